@@ -1,0 +1,1 @@
+"""Hopping controllers (paper Sections II and IV): pure kernels and, in controller_slave.py, the FMU shell."""

@@ -1,0 +1,128 @@
+"""Plants the reference engine can put on the terrain: the two-mass robot and a ball.
+
+A plant exposes its state size, the foot (the point that touches the ground), its equations of
+motion with a given hip torque and ground force, its energies, the static-friction hold and its
+fall test. The robot delegates to robot_fmu.dynamics; the ball is a point mass whose "foot" is
+the ball itself (the paper's Fig. 4 experiment).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from controller.xmp import Sensors
+from robot_fmu import dynamics as rd
+from robot_fmu.params import RobotParams
+
+
+class RobotPlant:
+    """The two-mass robot of eqs. (11)-(15)."""
+
+    name = "robot"
+    n_states = rd.N_STATES
+    n_fall_margins = 3
+    has_actuator = True
+
+    def __init__(self, params: RobotParams | None = None):
+        self.p = params or RobotParams()
+        self.F_stick = self.p.F_stick
+
+    def foot(self, z):
+        """(x_ft, y_ft, vx_ft, vy_ft) of the foot, m and m/s."""
+        return z[rd.I.XF], z[rd.I.YF], z[rd.I.VXF], z[rd.I.VYF]
+
+    def body_vy(self, z):
+        return z[rd.I.VY]
+
+    def derivatives(self, z, tau, F_g, held):
+        return rd.derivatives(z, tau, F_g, held, self.p)
+
+    def saturate(self, tau):
+        return rd.saturate(tau, self.p)
+
+    def mechanical_energy(self, z):
+        return rd.mechanical_energy(z, self.p)
+
+    def damping_power(self, z):
+        return rd.damping_power(z, self.p)
+
+    def actuator_power(self, z, tau):
+        return rd.actuator_power(z, tau)
+
+    def hold(self, z):
+        return rd.hold(z, self.p)
+
+    def friction_force(self, z, tau, held):
+        return rd.friction_force(z, tau, held, self.p)
+
+    def fall_reason(self, z):
+        return rd.fall_reason(z, self.p)
+
+    def fall_margins(self, z):
+        """Functions that cross zero downward when the robot falls (for event location)."""
+        lg = rd.leg(z)
+        return (z[rd.I.Y] - self.p.y_fall, self.p.gamma_fall - abs(lg.gamma), lg.l - self.p.l_min_ratio * self.p.L)
+
+    def sensors(self, z, F_g) -> Sensors:
+        lg = rd.leg(z)
+        return Sensors(z[rd.I.Y], z[rd.I.VX], z[rd.I.VY], lg.gamma, lg.gamma_dot, lg.l, lg.l_dot,
+                       z[rd.I.YF], z[rd.I.VXF], z[rd.I.VYF], F_g)
+
+
+@dataclass(frozen=True)
+class BallParams:
+    """A point mass m (kg) under gravity g (m/s^2)."""
+
+    m: float = 1.0
+    g: float = 9.81
+
+
+class BallPlant:
+    """A ball (point mass): state (x, y, vx, vy); the ball is its own foot and never held."""
+
+    name = "ball"
+    n_states = 4
+    n_fall_margins = 0
+    has_actuator = False
+    F_stick = math.inf
+
+    def __init__(self, params: BallParams | None = None):
+        self.p = params or BallParams()
+
+    def foot(self, z):
+        return z[0], z[1], z[2], z[3]
+
+    def body_vy(self, z):
+        return z[3]
+
+    def derivatives(self, z, tau, F_g, held):
+        return np.array([z[2], z[3], 0.0, F_g / self.p.m - self.p.g])
+
+    def saturate(self, tau):
+        return 0.0
+
+    def mechanical_energy(self, z):
+        return 0.5 * self.p.m * (z[2] ** 2 + z[3] ** 2) + self.p.m * self.p.g * z[1]
+
+    def damping_power(self, z):
+        return 0.0
+
+    def actuator_power(self, z, tau):
+        return 0.0
+
+    def hold(self, z):
+        return np.array(z, dtype=float), 0.0
+
+    def friction_force(self, z, tau, held):
+        return 0.0
+
+    def fall_reason(self, z):
+        return None if all(math.isfinite(v) for v in z) else "non-finite state"
+
+    def fall_margins(self, z):
+        return ()
+
+    def sensors(self, z, F_g) -> Sensors:
+        return Sensors(z[1], z[2], z[3], 0.0, 0.0, 0.0, 0.0, z[1], z[2], z[3], F_g)

@@ -1,0 +1,361 @@
+"""Contact points, the impact state machine and energy bookkeeping (paper eqs. 6-10, 21).
+
+Two layers:
+- pure transitions of one impact instance (start, maximum compression, recompression), used
+  both by the sampled `Terrain` below and by the event-driven reference engine;
+- `Terrain`, one call per sample: foot state in, `ContactResult` out. It remembers, per contact
+  point along x, the permanent depth y_e, the impact index i and lambda_r (bounded memory).
+
+Contact rules (PHYSICS.md section 2): a contact starts only when the foot moves into the
+ground (y_dot > 0) across the surface at its current position. A foot that is below the local
+surface without having crossed it (it swung sideways out of a crater) is "submerged": it makes
+no contact until it has risen above the surface (bulldozing is neglected, assumption iii).
+"""
+from __future__ import annotations
+
+import bisect
+import math
+from dataclasses import asdict, dataclass, replace
+
+from . import law
+from .params import TerrainParams
+from .profile import Profile, uniform
+
+COMPRESSION = 0
+RESTITUTION = 1
+
+
+@dataclass(frozen=True)
+class Instance:
+    """Impact instance i at one contact point.
+
+    y_start: y_e^{i-1}, m, the surface depth the instance started from.
+    y_max:   depth of maximum compression, m (nan while compressing).
+    y_end:   y_e^i, m, the permanent depth after this instance (nan while compressing).
+    """
+
+    i: int
+    phase: int
+    y_start: float
+    lambda_c: float
+    lambda_r: float
+    params: TerrainParams
+    y_max: float = math.nan
+    y_end: float = math.nan
+
+    @property
+    def spring(self) -> law.Spring:
+        """The active spring of eq. (6) in the current phase."""
+        p = self.params
+        if self.phase == COMPRESSION:
+            return law.Spring(self.y_start, self.lambda_c * p.k_g, p.b_g, p.n)
+        return law.Spring(self.y_end, self.lambda_r * p.k_g, p.b_g, p.n)
+
+    @property
+    def y_ref(self) -> float:
+        return self.y_start if self.phase == COMPRESSION else self.y_end
+
+
+def start_instance(i: int, y_start: float, lambda_r_prev: float, params: TerrainParams) -> Instance:
+    """Instance i (>= 1) in compression from the surface y_start = y_e^{i-1}, eq. (7)."""
+    lc, lr = law.instance_lambdas(i, lambda_r_prev, params)
+    return Instance(i, COMPRESSION, y_start, lc, lr, params)
+
+
+def reach_max_compression(inst: Instance, y_max: float) -> tuple[Instance, float]:
+    """Switch to restitution at depth y_max, eq. (9): returns (instance, plastic loss in J)."""
+    p = inst.params
+    y_end = law.y_e(p.ye_rule, y_max, inst.y_start, inst.lambda_c, inst.lambda_r, p.n)
+    y_end = min(max(y_end, inst.y_start), y_max)
+    nxt = replace(inst, phase=RESTITUTION, y_max=y_max, y_end=y_end)
+    return nxt, law.plastic_loss(inst.spring, nxt.spring, y_max)
+
+
+def recompress(inst: Instance) -> Instance:
+    """The foot turns back into the ground during restitution: instance i+1 starts from
+    y_e^i with lambda_c^{i+1} = lambda_r^i (the recompression of the paper's Fig. 5)."""
+    return start_instance(inst.i + 1, inst.y_end, inst.lambda_r, inst.params)
+
+
+@dataclass(frozen=True)
+class ContactPoint:
+    """Memory of one spot of ground: horizontal position x (m), permanent depth y_e (m, >= 0),
+    index i of the last impact instance there, its lambda_r, and the material there."""
+
+    x: float
+    y_e: float
+    i: int
+    lambda_r: float
+    params: TerrainParams
+
+
+class ContactMemory:
+    """Contact points along x, at most `capacity` of them (least recently used are forgotten).
+
+    A position within `footprint` of a stored point (the nearest one) belongs to that point.
+    Lookup is a bisection over the points sorted by x.
+    """
+
+    def __init__(self, footprint: float, capacity: int = 1024):
+        if not capacity >= 1:
+            raise ValueError("contact memory capacity = %r: must be >= 1" % (capacity,))
+        self.footprint = footprint
+        self.capacity = int(capacity)
+        self._xs: list[float] = []
+        self._points: list[ContactPoint] = []
+        self._last_use: list[int] = []
+        self._clock = 0
+
+    def __len__(self):
+        return len(self._points)
+
+    def _nearest_index(self, x: float) -> int | None:
+        k = bisect.bisect_left(self._xs, x)
+        best, best_d = None, self.footprint
+        for j in (k - 1, k):
+            if 0 <= j < len(self._xs) and abs(self._xs[j] - x) < best_d:
+                best, best_d = j, abs(self._xs[j] - x)
+        return best
+
+    def nearest(self, x: float) -> ContactPoint | None:
+        """The contact point x belongs to, or None on fresh ground."""
+        j = self._nearest_index(x)
+        return None if j is None else self._points[j]
+
+    def surface_depth(self, x: float) -> float:
+        """Depth of the surface at x, m: y_e of its contact point, 0 on fresh ground."""
+        j = self._nearest_index(x)
+        return 0.0 if j is None else self._points[j].y_e
+
+    def store(self, point: ContactPoint) -> None:
+        """Insert or update the point at exactly point.x, evicting the least recently used."""
+        self._clock += 1
+        k = bisect.bisect_left(self._xs, point.x)
+        if k < len(self._xs) and self._xs[k] == point.x:
+            self._points[k] = point
+            self._last_use[k] = self._clock
+            return
+        if len(self._points) >= self.capacity:
+            old = min(range(len(self._last_use)), key=self._last_use.__getitem__)
+            del self._xs[old], self._points[old], self._last_use[old]
+            k = bisect.bisect_left(self._xs, point.x)
+        self._xs.insert(k, point.x)
+        self._points.insert(k, point)
+        self._last_use.insert(k, self._clock)
+
+    def points(self) -> list[ContactPoint]:
+        return list(self._points)
+
+    def to_data(self) -> dict:
+        """Plain data (JSON-safe) of the memory, for FMU states."""
+        return {"clock": self._clock, "last_use": list(self._last_use),
+                "points": [_point_data(p) for p in self._points]}
+
+    def load_data(self, data: dict) -> None:
+        self._clock = int(data["clock"])
+        self._last_use = [int(v) for v in data["last_use"]]
+        self._points = [_point_from(d) for d in data["points"]]
+        self._xs = [p.x for p in self._points]
+
+
+@dataclass(frozen=True)
+class ContactResult:
+    """What the terrain reports for one sample.
+
+    F:          N, vertical ground force on the foot, >= 0.
+    depth:      m, max(0, -foot_y).
+    surface_y:  m, height of the surface under the foot (-y_e of its contact point).
+    impact_index: impact instance i at the current contact point (0 before any).
+    in_contact: F > 0.
+    phase:      -1 free, COMPRESSION or RESTITUTION.
+    dF_dy, dF_dvy: N/m, N s/m, partials of F with respect to foot_y and foot_vy.
+    E_damping, E_plastic: J, cumulative terrain losses; E_stored: J, elastic energy held now.
+    """
+
+    F: float
+    depth: float
+    surface_y: float
+    impact_index: int
+    in_contact: bool
+    phase: int
+    dF_dy: float
+    dF_dvy: float
+    E_damping: float
+    E_plastic: float
+    E_stored: float
+
+
+class Terrain:
+    """The viscoplastic terrain sampled at discrete times: one `sample` call per sample.
+
+    Between samples the foot path is taken as the cubic Hermite curve through the two samples'
+    depth and rate: it locates the maximum compression (y_max sets y_e, eq. 9-10) and the
+    damping loss is integrated by the trapezoidal rule. Continuous-time engines use the
+    instance transitions above directly instead.
+    """
+
+    def __init__(self, profile: Profile | TerrainParams | None = None, capacity: int = 1024):
+        if profile is None:
+            profile = TerrainParams()
+        if isinstance(profile, TerrainParams):
+            profile = uniform(profile)
+        self.profile = profile
+        self.capacity = capacity
+        self.reset()
+
+    def reset(self) -> None:
+        footprint = min(s.params.footprint for s in self.profile.segments)
+        self.memory = ContactMemory(footprint, self.capacity)
+        self.instance: Instance | None = None
+        self.contact_x = math.nan
+        self.submerged = False
+        self.prev: tuple[float, float, float] | None = None  # (t, y, y_dot)
+        self.prev_dissipation = 0.0
+        self.E_damping = 0.0
+        self.E_plastic = 0.0
+        self.n_instances = 0
+
+    def sample(self, t: float, foot_x: float, foot_y: float, foot_vy: float) -> ContactResult:
+        """Advance the contact state to time t (s) with the foot at (foot_x, foot_y) m moving
+        vertically at foot_vy m/s; return the ground force and what goes with it."""
+        y, y_dot = -foot_y, -foot_vy
+        prev = self.prev
+        if self.instance is None:
+            self._maybe_touch_down(foot_x, y, y_dot, prev)
+        else:
+            self._advance_instance(y, y_dot, t, prev)
+
+        inst = self.instance
+        if inst is None:
+            F = dF = dFv = stored = dissipation = 0.0
+            phase = -1
+            point = self.memory.nearest(foot_x)
+            surface = 0.0 if point is None else point.y_e
+            index = 0 if point is None else point.i
+        else:
+            s = inst.spring
+            F = law.force(y, y_dot, s)
+            dF, dFv = law.partials(y, y_dot, s)
+            stored = law.stored_energy(y, s)
+            dissipation = law.dissipation_rate(y, y_dot, s)
+            phase, surface, index = inst.phase, inst.y_ref, inst.i
+        if prev is not None and t > prev[0]:
+            self.E_damping += 0.5 * (self.prev_dissipation + dissipation) * (t - prev[0])
+        self.prev = (t, y, y_dot)
+        self.prev_dissipation = dissipation
+        return ContactResult(F, max(0.0, y), -surface, index, F > 0.0, phase, -dF, -dFv,
+                             self.E_damping, self.E_plastic, stored)
+
+    def _maybe_touch_down(self, foot_x, y, y_dot, prev):
+        surface = self.memory.surface_depth(foot_x)
+        if y <= surface:
+            self.submerged = False
+            return
+        crossed_here = prev is not None and prev[1] <= surface
+        if self.submerged or not crossed_here or y_dot <= 0.0:
+            self.submerged = True   # below the local surface without crossing it: no bulldozing
+            return
+        point = self.memory.nearest(foot_x)
+        if point is None:
+            point = ContactPoint(foot_x, 0.0, 0, 1.0, self.profile.params_at(foot_x))
+            self.memory.store(point)
+        self.contact_x = point.x
+        self.instance = start_instance(point.i + 1, point.y_e, point.lambda_r, point.params)
+        self.n_instances += 1
+
+    def _advance_instance(self, y, y_dot, t, prev):
+        inst = self.instance
+        if inst.phase == COMPRESSION and y_dot < 0.0:
+            y_max = max(y, prev[1]) if prev is None else hermite_max(prev[0], prev[1], prev[2], t, y, y_dot)
+            inst, loss = reach_max_compression(inst, y_max)
+            self.E_plastic += loss
+        elif inst.phase == RESTITUTION and y_dot >= 0.0 and y > inst.y_end:
+            inst = recompress(inst)
+            self.n_instances += 1
+        if inst.phase == RESTITUTION and y <= inst.y_end:
+            self._end_contact(inst)
+            return
+        self.instance = inst
+
+    def _end_contact(self, inst: Instance):
+        """Restitution reached y_e^i: the spot keeps its crater, the foot is free."""
+        point = ContactPoint(self.contact_x, inst.y_end, inst.i, inst.lambda_r, inst.params)
+        self.memory.store(point)
+        self.instance = None
+
+    # --- state as plain data (for FMU get/set/serialize) -------------------------------
+    def get_state(self) -> dict:
+        return {
+            "memory": self.memory.to_data(),
+            "instance": None if self.instance is None else _instance_data(self.instance),
+            "contact_x": self.contact_x, "submerged": self.submerged,
+            "prev": None if self.prev is None else list(self.prev),
+            "prev_dissipation": self.prev_dissipation,
+            "E_damping": self.E_damping, "E_plastic": self.E_plastic,
+            "n_instances": self.n_instances,
+        }
+
+    def set_state(self, data: dict) -> None:
+        self.memory.load_data(data["memory"])
+        self.instance = None if data["instance"] is None else _instance_from(data["instance"])
+        self.contact_x = float(data["contact_x"])
+        self.submerged = bool(data["submerged"])
+        self.prev = None if data["prev"] is None else tuple(float(v) for v in data["prev"])
+        self.prev_dissipation = float(data["prev_dissipation"])
+        self.E_damping = float(data["E_damping"])
+        self.E_plastic = float(data["E_plastic"])
+        self.n_instances = int(data["n_instances"])
+
+
+def hermite_max(t0, y0, v0, t1, y1, v1) -> float:
+    """Maximum of the cubic Hermite curve through (t0, y0, slope v0) and (t1, y1, slope v1),
+    where v0 >= 0 > v1 brackets one stationary point."""
+    h = t1 - t0
+    if not h > 0.0:
+        return max(y0, y1)
+    m0, m1 = h * v0, h * v1
+    qa = 6.0 * y0 + 3.0 * m0 - 6.0 * y1 + 3.0 * m1
+    qb = -6.0 * y0 - 4.0 * m0 + 6.0 * y1 - 2.0 * m1
+    qc = m0
+    roots = []
+    if abs(qa) < 1e-300:
+        if qb != 0.0:
+            roots.append(-qc / qb)
+    else:
+        disc = qb * qb - 4.0 * qa * qc
+        if disc >= 0.0:
+            r = math.sqrt(disc)
+            roots += [(-qb + r) / (2.0 * qa), (-qb - r) / (2.0 * qa)]
+    best = max(y0, y1)
+    for s in roots:
+        if 0.0 <= s <= 1.0:
+            s2, s3 = s * s, s * s * s
+            p = ((2 * s3 - 3 * s2 + 1) * y0 + (s3 - 2 * s2 + s) * m0
+                 + (-2 * s3 + 3 * s2) * y1 + (s3 - s2) * m1)
+            best = max(best, p)
+    return best
+
+
+def _params_data(p: TerrainParams) -> dict:
+    return asdict(p)
+
+
+def _point_data(p: ContactPoint) -> dict:
+    return {"x": p.x, "y_e": p.y_e, "i": p.i, "lambda_r": p.lambda_r, "params": _params_data(p.params)}
+
+
+def _point_from(d: dict) -> ContactPoint:
+    return ContactPoint(float(d["x"]), float(d["y_e"]), int(d["i"]), float(d["lambda_r"]),
+                        TerrainParams(**d["params"]))
+
+
+def _instance_data(inst: Instance) -> dict:
+    d = asdict(inst)
+    d["params"] = _params_data(inst.params)
+    return d
+
+
+def _instance_from(d: dict) -> Instance:
+    d = dict(d)
+    d["params"] = TerrainParams(**d["params"])
+    return Instance(**d)
