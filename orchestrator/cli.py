@@ -1,0 +1,58 @@
+"""The `hopper` command line."""
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+
+
+def _reference(args) -> int:
+    from . import experiments as ex
+    from .plots import plot_fig4, plot_fig5
+
+    os.makedirs(args.out, exist_ok=True)
+    which = ("fig4", "fig5") if args.experiment == "all" else (args.experiment,)
+    for name in which:
+        t0 = time.perf_counter()
+        if name == "fig4":
+            impacts = ex.fig4()
+            rows = [imp.row() for imp in impacts]
+            ex.write_csv(os.path.join(args.out, "fig4.csv"), ex.FIG4_COLUMNS, rows)
+            plot_fig4(impacts, os.path.join(args.out, "fig4.png"))
+            columns = ex.FIG4_COLUMNS
+        else:
+            result = ex.robot_drop()
+            rows = ex.fig5_rows(result)
+            ex.write_csv(os.path.join(args.out, "fig5.csv"), ex.FIG5_COLUMNS, rows)
+            plot_fig5(result, os.path.join(args.out, "fig5.png"))
+            columns = ex.FIG5_COLUMNS
+        print("%s: %d rows -> %s/%s.csv, %s.png (%.1f s)"
+              % (name, len(rows), args.out, name, name, time.perf_counter() - t0))
+        print(_table(columns, rows))
+    return 0
+
+
+def _table(columns, rows) -> str:
+    cells = [list(columns)] + [["%d" % v if isinstance(v, int) else "%.6g" % v for v in row] for row in rows]
+    widths = [max(len(r[k]) for r in cells) for k in range(len(columns))]
+    return "\n".join("  ".join(c.rjust(w) for c, w in zip(r, widths)) for r in cells)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="hopper", description=__doc__)
+    sub = parser.add_subparsers(dest="command", required=True)
+    ref = sub.add_parser("reference", help="the paper's impact experiments on the monolithic reference engine")
+    ref.add_argument("experiment", choices=("fig4", "fig5", "all"))
+    ref.add_argument("--out", default="results", help="output directory (default: results)")
+    ref.set_defaults(func=_reference)
+    return parser
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
+    return args.func(args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
