@@ -67,6 +67,7 @@ class GaitController:
         self.t_lo = math.nan
         self.apex_height = math.nan
         self.apex_vx = math.nan
+        self.n_apex = 0
         self.prev_vy = math.nan
         self.gamma_td = clamp(self.p.gamma_td_fixed, self.p.gamma_max)
         self.tau_s = clamp(self.p.tau_s_fixed, self.p.tau_max)
@@ -99,6 +100,7 @@ class GaitController:
     def on_apex(self, t: float, s: Sensors) -> None:
         self.apex_height = s.y
         self.apex_vx = s.vx
+        self.n_apex += 1
 
     # --- policy hooks (open loop: fixed values) -----------------------------------------
     def plan_flight(self, t: float, s: Sensors) -> None:

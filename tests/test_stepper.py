@@ -1,0 +1,76 @@
+"""Tier 1: the robot's communication-step integrator against the event-driven reference."""
+import math
+
+import numpy as np
+import pytest
+
+from controller.params import MODE_FIXED, ControllerParams
+from controller.xmp import GaitController, Sensors
+from orchestrator.plants import RobotPlant
+from orchestrator.reference import ReferenceEngine, stop_after_hops
+from robot_fmu import dynamics as rd
+from robot_fmu.params import RobotParams
+from robot_fmu.stepper import GroundInput, RobotState, advance, ground_force
+from terrain_fmu.contact import Terrain
+from terrain_fmu.params import TerrainParams
+
+
+def test_flight_step_matches_the_reference_flight():
+    """No ground: RK4 substeps reproduce the DOP853 flight to 1e-9 m, and energy closes."""
+    from scipy.integrate import solve_ivp
+    p = RobotParams()
+    z0 = rd.apex_state(0.0, 0.5, 1.0, 0.1, p)
+    z0[7] += 0.3
+    s = RobotState(z0.copy())
+    for _ in range(100):
+        s = advance(s, 1.0, GroundInput(0.0), 1e-3, p)
+    sol = solve_ivp(lambda t, z: rd.derivatives(z, 1.0, 0.0, False, p), (0, 0.1), z0, method="DOP853",
+                    rtol=1e-12, atol=1e-13)
+    assert np.allclose(s.z, sol.y[:, -1], atol=1e-9)
+    dE = rd.mechanical_energy(s.z, p) - rd.mechanical_energy(z0, p)
+    assert dE == pytest.approx(s.E_act - s.E_damp, abs=1e-9)
+
+
+def test_linearised_ground_force_is_clamped():
+    z0 = np.zeros(8)
+    z = z0.copy()
+    z[5] = 0.01  # foot moved up by 1 cm
+    g = GroundInput(F_g=100.0, dF_dy=-2e4, dF_dvy=0.0)
+    assert ground_force(z, z0, g) == 0.0
+    z[5] = -0.001
+    assert ground_force(z, z0, g) == pytest.approx(120.0)
+
+
+def cosimulate(p, tp, cp, z0, h, jacobian, hops):
+    """A minimal fixed-step loop: terrain sampled at communication points, robot stepped."""
+    st, terrain, ctl = RobotState(z0.copy()), Terrain(tp), GaitController(cp)
+    res = terrain.sample(0.0, st.z[4], st.z[5], st.z[7])
+    apexes, n = [], 0
+    while len(apexes) < hops and n < 100_000:
+        lg = rd.leg(st.z)
+        sensors = Sensors(st.z[1], st.z[2], st.z[3], lg.gamma, lg.gamma_dot, lg.l, lg.l_dot,
+                          st.z[5], st.z[6], st.z[7], res.F)
+        seen = ctl.n_apex
+        tau = ctl.sample(n * h, sensors)
+        if ctl.n_apex > seen:
+            apexes.append((ctl.apex_height, ctl.apex_vx))
+        g = GroundInput(res.F, res.dF_dy, res.dF_dvy) if jacobian else GroundInput(res.F)
+        st = advance(st, tau, g, h, p)
+        n += 1
+        res = terrain.sample(n * h, st.z[4], st.z[5], st.z[7])
+        assert not st.fallen, st.fallen
+    return apexes
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("h, jacobian, tol", [(1e-4, True, 2e-4), (1e-4, False, 5e-4), (1e-3, True, 5e-4)])
+def test_sampled_cosimulation_tracks_the_reference(h, jacobian, tol):
+    """Open-loop running over deformable ground (a = 0.5): apex heights within tol metres."""
+    p, tp = RobotParams(), TerrainParams(k_g=4e5, a=0.5)
+    cp = ControllerParams(mode=MODE_FIXED, gamma_td_fixed=math.radians(6), tau_s_fixed=-0.5)
+    z0 = rd.apex_state(0.0, 0.32, 1.0, 0.0, p)
+    ref = ReferenceEngine(RobotPlant(p), tp, GaitController(cp)).run(z0, 5.0, stop=stop_after_hops(2))
+    co = cosimulate(p, tp, cp, z0, h, jacobian, 2)
+    for a, (y, vx) in zip(ref.apexes, co):
+        assert y == pytest.approx(a["y"], abs=tol)
+        assert vx == pytest.approx(a["vx"], abs=10 * tol)
