@@ -33,6 +33,18 @@ def _reference(args) -> int:
     return 0
 
 
+def _build(args) -> int:
+    from .build import build_all, ensure_built
+
+    from .build import FMU_DIR
+
+    out = args.out or FMU_DIR
+    paths = build_all(out) if args.force else ensure_built(out)
+    for path in paths:
+        print(path)
+    return 0
+
+
 def _table(columns, rows) -> str:
     cells = [list(columns)] + [["%d" % v if isinstance(v, int) else "%.6g" % v for v in row] for row in rows]
     widths = [max(len(r[k]) for r in cells) for k in range(len(columns))]
@@ -46,6 +58,10 @@ def build_parser() -> argparse.ArgumentParser:
     ref.add_argument("experiment", choices=("fig4", "fig5", "all"))
     ref.add_argument("--out", default="results", help="output directory (default: results)")
     ref.set_defaults(func=_reference)
+    bld = sub.add_parser("build", help="build fmus/terrain.fmu, fmus/robot.fmu and fmus/controller.fmu")
+    bld.add_argument("--out", default=None, help="output directory (default: the project's fmus/)")
+    bld.add_argument("--force", action="store_true", help="rebuild even what is up to date")
+    bld.set_defaults(func=_build)
     return parser
 
 

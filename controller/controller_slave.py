@@ -1,0 +1,155 @@
+"""FMU shell of the hopping controller (model identifier `controller`), built with pythonfmu.
+
+do_step(t, h) takes the sensor inputs as the sample at t + h (in the default Gauss-Seidel
+order the robot and terrain have already stepped), lets the gait controller detect touchdown,
+liftoff and apex, and writes the torque command for the next step. Modes: 2 (open loop) now;
+0 (MP) and 1 (x-MP) plug into the same slave with the controllers issue and are refused with
+fmi2Error until then.
+"""
+import importlib
+import math
+
+from pythonfmu import Fmi2Causality, Fmi2Slave, Fmi2Variability, Integer, Real
+from pythonfmu.enums import Fmi2Status
+
+KERNELS = "controller"
+"""Package holding the kernels; the build bundles them under a name unique to this FMU."""
+
+params_mod = importlib.import_module(KERNELS + ".params")
+xmp = importlib.import_module(KERNELS + ".xmp")
+
+STATUS_OK, STATUS_DISCARD, STATUS_ERROR = 0, 2, 3
+_P = params_mod.ControllerParams()
+SENSORS = ("y", "vx", "vy", "gamma", "gamma_dot", "l", "l_dot", "foot_y", "foot_vx", "foot_vy", "F_g")
+_SENSOR_UNITS = ("m", "m/s", "m/s", "rad", "rad/s", "m", "m/s", "m", "m/s", "m/s", "N")
+_PARAM_NAMES = ("mode", "gamma_td_fixed", "tau_s_fixed", "kp", "kd", "F_contact", "gamma_max", "tau_max",
+                "M", "m", "L", "k", "b", "g")
+AVAILABLE_MODES = (params_mod.MODE_FIXED,)
+
+# name, causality, type, unit, description, (min, max); "status" first: value reference 0
+VARIABLES = (
+    ("status", "local", "Integer", "", "0 ok, 2 discard, 3 error: the last call's outcome (read by the status shim)", None),
+) + tuple((n, "input", "Real", u, "sensor signal: %s" % n, None) for n, u in zip(SENSORS, _SENSOR_UNITS)) + (
+    ("h_des", "input", "Real", "m", "set point: apex height", None),
+    ("vx_des", "input", "Real", "m/s", "set point: forward speed", None),
+    ("tau", "output", "Real", "N.m", "hip torque command", None),
+    ("phase", "output", "Integer", "", "0 flight, 1 stance", None),
+    ("hop", "output", "Integer", "", "number of completed gaits (liftoffs)", None),
+    ("gamma_td", "output", "Real", "rad", "touchdown angle planned for the current flight", None),
+    ("tau_s", "output", "Real", "N.m", "stance torque of the current or last stance", None),
+    ("k_est", "output", "Real", "N/m", "k' used for this gait (nominal k in MP and open-loop modes)", None),
+    ("b_est", "output", "Real", "N.s/m", "b' used for this gait (nominal b in MP and open-loop modes)", None),
+    ("E_gdis", "output", "Real", "J", "ground losses measured over the last gait", None),
+    ("E_dampgait", "output", "Real", "J", "leg damping losses measured over the last gait", None),
+    ("apex_height", "output", "Real", "m", "body height at the last apex", None),
+    ("apex_vx", "output", "Real", "m/s", "body speed at the last apex", None),
+    ("mode", "parameter", "Integer", "", "0 = MP, 1 = x-MP (default), 2 = fixed (open loop)", (0, 2)),
+    ("gamma_td_fixed", "parameter", "Real", "rad", "touchdown angle used in mode 2", None),
+    ("tau_s_fixed", "parameter", "Real", "N.m", "stance torque used in mode 2", None),
+    ("kp", "parameter", "Real", "N.m/rad", "flight PD proportional gain (eq. 2)", (0.0, None)),
+    ("kd", "parameter", "Real", "N.m.s/rad", "flight PD derivative gain (eq. 2)", (0.0, None)),
+    ("F_contact", "parameter", "Real", "N", "stance detection threshold on the foot force", (0.0, None)),
+    ("gamma_max", "parameter", "Real", "rad", "touchdown angle command limit", (0.0, 1.5707963267948966)),
+    ("tau_max", "parameter", "Real", "N.m", "torque command limit", (0.0, None)),
+    ("M", "parameter", "Real", "kg", "nominal body mass", (0.0, None)),
+    ("m", "parameter", "Real", "kg", "nominal foot mass", (0.0, None)),
+    ("L", "parameter", "Real", "m", "nominal leg free length", (0.0, None)),
+    ("k", "parameter", "Real", "N/m", "nominal leg stiffness", (0.0, None)),
+    ("b", "parameter", "Real", "N.s/m", "nominal leg damping", (0.0, None)),
+    ("g", "parameter", "Real", "m/s2", "gravitational acceleration", (0.0, None)),
+)
+
+
+class ControllerSlave(Fmi2Slave):
+    author = "deformable-hopper"
+    description = "Hopping controller: flight PD servo, stance torque; open loop now, MP and x-MP to come"
+
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        self.modelName = "controller"
+        self.status = STATUS_OK
+        for name in SENSORS:
+            setattr(self, name, 0.0)
+        self.h_des, self.vx_des = 0.32, 0.8
+        self.tau = self.gamma_td = self.tau_s = self.E_gdis = self.E_dampgait = 0.0
+        self.phase = self.hop = 0
+        self.k_est, self.b_est = _P.k, _P.b
+        self.apex_height = self.apex_vx = 0.0
+        for name in _PARAM_NAMES:
+            setattr(self, name, getattr(_P, name))
+        self.ctl = None
+        for name, causality, vtype, _unit, description, _range in VARIABLES:
+            kind = {"Real": Real, "Integer": Integer}[vtype]
+            if causality == "parameter":
+                var = Fmi2Variability.fixed
+            elif vtype == "Real":
+                var = Fmi2Variability.continuous
+            else:
+                var = Fmi2Variability.discrete
+            self.register_variable(kind(name, causality=getattr(Fmi2Causality, causality), variability=var,
+                                        description=description))
+
+    def exit_initialization_mode(self):
+        try:
+            p = params_mod.ControllerParams(**{n: getattr(self, n) for n in _PARAM_NAMES})
+        except params_mod.ControllerParameterError as exc:
+            return self._fail(str(exc))
+        if p.mode not in AVAILABLE_MODES:
+            return self._fail("controller parameter mode = %r: MP (0) and x-MP (1) are not available in this "
+                              "build yet; use mode = 2 (open loop)" % (p.mode,))
+        if not self._inputs_finite(0.0):
+            return False
+        self.ctl = xmp.GaitController(p)
+        self.status = STATUS_OK
+        self._control(0.0)
+
+    def do_step(self, current_time, step_size):
+        if self.ctl is None:
+            return self._fail("doStep called before a successful initialization")
+        if self.status == STATUS_ERROR:
+            return self._fail("doStep called after an error")
+        if not (math.isfinite(step_size) and step_size > 0):
+            return self._fail("controller doStep step_size = %r: must be positive and finite" % (step_size,))
+        if not self._inputs_finite(current_time):
+            return False
+        self._control(current_time + step_size)
+        return True
+
+    def _inputs_finite(self, t):
+        for name in SENSORS + ("h_des", "vx_des"):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and math.isfinite(value)):
+                self._fail("controller input %s = %r at t = %r: must be finite" % (name, value, t))
+                return False
+        return True
+
+    def _control(self, t):
+        c = self.ctl
+        self.tau = c.sample(t, xmp.Sensors(*(getattr(self, n) for n in SENSORS)))
+        self.phase, self.hop = c.phase, c.hop
+        self.gamma_td, self.tau_s = c.gamma_td, c.tau_s
+        self.k_est, self.b_est = c.p.k, c.p.b
+        self.apex_height = c.apex_height if math.isfinite(c.apex_height) else 0.0
+        self.apex_vx = c.apex_vx if math.isfinite(c.apex_vx) else 0.0
+
+    def _fail(self, message):
+        self.status = STATUS_ERROR
+        self.log(message, Fmi2Status.error)
+        return False
+
+    # --- FMU state: registered variables plus the gait controller's memory -------------------
+    def _get_fmu_state(self):
+        state = super()._get_fmu_state()
+        state["_controller"] = None if self.ctl is None else {
+            k: v for k, v in vars(self.ctl).items() if k != "p"}
+        return state
+
+    def _set_fmu_state(self, state):
+        state = dict(state)
+        memory = state.pop("_controller", None)
+        super()._set_fmu_state(state)
+        if memory is None:
+            self.ctl = None
+            return
+        self.ctl = xmp.GaitController(params_mod.ControllerParams(**{n: getattr(self, n) for n in _PARAM_NAMES}))
+        vars(self.ctl).update(memory)

@@ -1,0 +1,277 @@
+"""Build the three FMUs with pythonfmu, post-process their modelDescription.xml, zip them
+reproducibly.
+
+Each FMU bundles its own wing (terrain_fmu/, robot_fmu/, controller/) under a package name
+unique to that FMU and that build (`<wing>_k<hash>`), pythonfmu's Python runtime, and as its
+binary the status shim (fmu_status_shim.c, compiled here) beside pythonfmu's export library.
+The post-processing adds what pythonfmu leaves out: UnitDefinitions and units, min/max,
+InitialUnknowns, and output dependencies (none: outputs change only in doStep). The build is a
+pure function of its inputs: the same sources give the same bytes, and `guid` is their hash,
+so `ensure_built` rebuilds only what is stale.
+"""
+from __future__ import annotations
+
+import hashlib
+import importlib
+import io
+import os
+import shutil
+import subprocess
+import sys
+import sysconfig
+import tempfile
+import uuid
+import zipfile
+from dataclasses import dataclass
+from pathlib import Path
+from xml.dom.minidom import parseString
+from xml.etree.ElementTree import Element, SubElement, tostring
+
+import pythonfmu
+
+ROOT = Path(__file__).resolve().parent.parent
+FMU_DIR = ROOT / "fmus"
+SHIM_SOURCE = Path(__file__).resolve().parent / "fmu_status_shim.c"
+BUILD_FORMAT = "3"
+"""Bumped when the build's own output changes, so older FMUs count as stale."""
+
+
+@dataclass(frozen=True)
+class FmuSpec:
+    """One FMU: its model identifier, the wing it bundles and its slave script and class."""
+
+    identifier: str
+    wing: str
+    slave_module: str
+    slave_class: str
+
+
+SPECS = (
+    FmuSpec("terrain", "terrain_fmu", "terrain_slave", "TerrainSlave"),
+    FmuSpec("robot", "robot_fmu", "robot_slave", "RobotSlave"),
+    FmuSpec("controller", "controller", "controller_slave", "ControllerSlave"),
+)
+
+# unit name -> SI base-unit exponents (FMI 2.0 BaseUnit); None: no integer exponents exist
+UNITS = {
+    "m": {"m": 1}, "m/s": {"m": 1, "s": -1}, "m/s2": {"m": 1, "s": -2}, "s": {"s": 1},
+    "kg": {"kg": 1}, "N": {"kg": 1, "m": 1, "s": -2}, "J": {"kg": 1, "m": 2, "s": -2},
+    "N/m": {"kg": 1, "s": -2}, "N.s/m": {"kg": 1, "s": -1}, "N.m": {"kg": 1, "m": 2, "s": -2},
+    "rad": {"rad": 1}, "rad/s": {"rad": 1, "s": -1}, "N.m/rad": {"kg": 1, "m": 2, "s": -2, "rad": -1},
+    "N.m.s/rad": {"kg": 1, "m": 2, "s": -1, "rad": -1}, "N/m^1.5": None,
+}
+
+
+class BuildError(RuntimeError):
+    pass
+
+
+def _wing_files(spec: FmuSpec) -> list[Path]:
+    return sorted(p for p in (ROOT / spec.wing).glob("*.py"))
+
+
+def _pythonfmu_files() -> list[Path]:
+    return sorted(Path(pythonfmu.__file__).parent.glob("*.py"))
+
+
+def _pythonfmu_binaries() -> list[Path]:
+    src = Path(pythonfmu.__file__).parent / "resources" / "binaries"
+    return sorted(p for p in src.rglob("*") if p.suffix in (".so", ".dll", ".dylib"))
+
+
+def source_hash(spec: FmuSpec) -> str:
+    """Hash of everything that goes into the FMU (sources, runtime, shim, build format)."""
+    h = hashlib.sha256()
+    h.update(("format %s %s %s\n" % (BUILD_FORMAT, spec.identifier, pythonfmu.__version__)).encode())
+    for path in _wing_files(spec) + _pythonfmu_files() + _pythonfmu_binaries() + [SHIM_SOURCE, Path(__file__)]:
+        h.update(path.name.encode())
+        h.update(path.read_bytes())
+    return h.hexdigest()
+
+
+def guid_of(spec: FmuSpec) -> str:
+    return "{%s}" % uuid.UUID(source_hash(spec)[:32])
+
+
+def fmu_path(spec: FmuSpec, out_dir: Path = FMU_DIR) -> Path:
+    return Path(out_dir) / (spec.identifier + ".fmu")
+
+
+def is_fresh(spec: FmuSpec, out_dir: Path = FMU_DIR) -> bool:
+    """The FMU exists and was built from the current sources."""
+    path = fmu_path(spec, out_dir)
+    if not path.exists():
+        return False
+    try:
+        with zipfile.ZipFile(path) as zf:
+            xml = zf.read("modelDescription.xml").decode("utf-8")
+    except (zipfile.BadZipFile, KeyError):
+        return False
+    return ('guid="%s"' % guid_of(spec)) in xml
+
+
+def ensure_built(out_dir: Path = FMU_DIR, log=print) -> list[Path]:
+    """Build the FMUs that are missing or stale; return the paths of all three."""
+    paths = []
+    for spec in SPECS:
+        if not is_fresh(spec, out_dir):
+            log("building %s" % fmu_path(spec, out_dir))
+            build_fmu(spec, out_dir)
+        paths.append(fmu_path(spec, out_dir))
+    return paths
+
+
+def build_all(out_dir: Path = FMU_DIR) -> list[Path]:
+    return [build_fmu(spec, out_dir) for spec in SPECS]
+
+
+# --- the shim ---------------------------------------------------------------------------
+_SHIM_CACHE: dict[str, bytes | None] = {}
+
+
+def shim_binary() -> bytes | None:
+    """The compiled status shim (compiled once per process and source), or None."""
+    key = hashlib.sha256(SHIM_SOURCE.read_bytes()).hexdigest()
+    if key not in _SHIM_CACHE:
+        with tempfile.TemporaryDirectory(prefix="hopper_shim_") as tmp:
+            dest = Path(tmp) / "shim.so"
+            _SHIM_CACHE[key] = dest.read_bytes() if compile_shim(dest) else None
+    return _SHIM_CACHE[key]
+
+
+def compile_shim(dest: Path) -> bool:
+    """Compile the status shim to dest; False (with a warning) if no C compiler works."""
+    cc = os.environ.get("CC") or shutil.which("cc") or shutil.which("gcc")
+    if not cc:
+        print("warning: no C compiler found; FMUs use pythonfmu's binary directly (exceptions give fmi2Fatal)",
+              file=sys.stderr)
+        return False
+    cmd = [cc, "-shared", "-fPIC", "-O2", "-fvisibility=hidden", "-o", str(dest), str(SHIM_SOURCE), "-ldl"]
+    res = subprocess.run(cmd, capture_output=True, text=True)
+    if res.returncode != 0:
+        print("warning: compiling the status shim failed:\n%s" % res.stderr, file=sys.stderr)
+        return False
+    return True
+
+
+# --- model description ------------------------------------------------------------------
+def _slave_class(spec: FmuSpec):
+    module = importlib.import_module("%s.%s" % (spec.wing, spec.slave_module))
+    return module, getattr(module, spec.slave_class)
+
+
+def model_description(spec: FmuSpec) -> bytes:
+    """pythonfmu's modelDescription.xml, completed and with a deterministic guid."""
+    module, cls = _slave_class(spec)
+    instance = cls(instance_name="build", resources=str(ROOT / spec.wing))
+    root = instance.to_xml({"canGetAndSetFMUstate": True, "canSerializeFMUstate": True})
+    root.set("guid", guid_of(spec))
+    root.set("modelName", spec.identifier)
+    root.set("generationTool", "deformable-hopper build on PythonFMU %s" % pythonfmu.__version__)
+    root.attrib.pop("generationDateAndTime", None)
+    cs = root.find("CoSimulation")
+    cs.set("modelIdentifier", spec.identifier)
+    meta = {row[0]: row for row in module.VARIABLES}
+
+    used_units = []
+    for sv in root.find("ModelVariables"):
+        name = sv.get("name")
+        _, causality, vtype, unit, description, bounds = meta[name]
+        typed = sv[0]
+        if vtype == "Real" and unit and unit != "1":
+            if unit not in UNITS:
+                raise BuildError("%s.%s: unit %r has no definition" % (spec.identifier, name, unit))
+            typed.set("unit", unit)
+            if unit not in used_units:
+                used_units.append(unit)
+        if bounds is not None:
+            lo, hi = bounds
+            if lo is not None:
+                typed.set("min", _num(lo))
+            if hi is not None:
+                typed.set("max", _num(hi))
+        if causality == "local":
+            sv.set("initial", "exact")
+            typed.set("start", "0")
+
+    if used_units:
+        units = Element("UnitDefinitions")
+        for unit in sorted(used_units):
+            u = SubElement(units, "Unit", name=unit)
+            if UNITS[unit] is not None:
+                SubElement(u, "BaseUnit", {k: str(v) for k, v in UNITS[unit].items()})
+        root.insert(list(root).index(cs) + 1, units)
+
+    structure = root.find("ModelStructure")
+    for child in list(structure):
+        structure.remove(child)
+    outputs = [i + 1 for i, sv in enumerate(root.find("ModelVariables")) if sv.get("causality") == "output"]
+    if outputs:
+        out_node = SubElement(structure, "Outputs")
+        for index in outputs:
+            # co-simulation outputs change only in doStep: no direct feed-through from inputs
+            SubElement(out_node, "Unknown", index=str(index), dependencies="")
+        init_node = SubElement(structure, "InitialUnknowns")
+        for index in outputs:
+            SubElement(init_node, "Unknown", index=str(index))
+    return parseString(tostring(root, "UTF-8")).toprettyxml(encoding="UTF-8")
+
+
+def _num(v) -> str:
+    return repr(float(v)) if isinstance(v, float) else str(v)
+
+
+# --- the archive ------------------------------------------------------------------------
+def build_fmu(spec: FmuSpec, out_dir: Path = FMU_DIR) -> Path:
+    """Build one FMU into out_dir; returns its path."""
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    digest = source_hash(spec)
+    bundle = "%s_k%s" % (spec.wing, digest[:10])
+    entries: dict[str, bytes] = {"modelDescription.xml": model_description(spec)}
+
+    script = (ROOT / spec.wing / (spec.slave_module + ".py")).read_text(encoding="utf-8")
+    marker = 'KERNELS = "%s"' % spec.wing
+    if marker not in script:
+        raise BuildError("%s.py must define %s" % (spec.slave_module, marker))
+    entries["resources/%s.py" % spec.slave_module] = script.replace(marker, 'KERNELS = "%s"' % bundle).encode()
+    entries["resources/slavemodule.txt"] = spec.slave_module.encode()
+    for path in _wing_files(spec):
+        if path.stem != spec.slave_module:
+            entries["resources/%s/%s" % (bundle, path.name)] = path.read_bytes()
+    for path in _pythonfmu_files():
+        entries["resources/pythonfmu/%s" % path.name] = path.read_bytes()
+
+    src_bin = Path(pythonfmu.__file__).parent / "resources" / "binaries"
+    shim = shim_binary()
+    for lib in _pythonfmu_binaries():
+        platform = lib.parent.relative_to(src_bin).as_posix()
+        if platform == "linux64" and shim is not None:
+            entries["binaries/linux64/%s.so" % spec.identifier] = shim
+            entries["binaries/linux64/libpythonfmu-export.so"] = lib.read_bytes()
+        else:
+            entries["binaries/%s/%s%s" % (platform, spec.identifier, lib.suffix)] = lib.read_bytes()
+
+    target = fmu_path(spec, out_dir)
+    buffer = io.BytesIO()
+    with zipfile.ZipFile(buffer, "w", zipfile.ZIP_DEFLATED) as zf:
+        for name in sorted(entries):
+            info = zipfile.ZipInfo(name, date_time=(1980, 1, 1, 0, 0, 0))
+            info.compress_type = zipfile.ZIP_DEFLATED
+            info.external_attr = 0o644 << 16
+            zf.writestr(info, entries[name])
+    tmp_target = target.with_suffix(".fmu.tmp")
+    tmp_target.write_bytes(buffer.getvalue())
+    os.replace(tmp_target, target)
+    return target
+
+
+def libpython_path() -> str | None:
+    """The shared libpython a non-Python host must LD_PRELOAD, if this Python has one."""
+    libdir = sysconfig.get_config_var("LIBDIR")
+    name = sysconfig.get_config_var("LDLIBRARY")
+    if libdir and name:
+        path = os.path.join(libdir, name)
+        if os.path.exists(path) and (path.endswith(".so") or ".so." in path):
+            return path
+    return None

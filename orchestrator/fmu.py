@@ -1,0 +1,229 @@
+"""One FMU's lifecycle over fmpy: the slave wrapper of the co-simulation master.
+
+Value references are resolved once, at construction; each step costs at most one set and one
+get per variable type. Failures are values: `do_step` returns the FMI status instead of
+raising, and every message the FMU logs is kept in `messages` with its status, so the master
+can say who failed, when and why. Call order guaranteed to the FMU: instantiate ->
+setup_experiment -> enter_initialization -> parameters -> exit_initialization -> (set inputs,
+do_step, get outputs)* -> terminate -> free; `free` is safe to call at any point.
+"""
+from __future__ import annotations
+
+import shutil
+import tempfile
+from ctypes import byref
+from dataclasses import dataclass
+
+from fmpy import extract, read_model_description
+from fmpy.fmi1 import FMICallException
+from fmpy.fmi2 import (FMU2Slave, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE,
+                       fmi2CallbackFunctions, fmi2CallbackLoggerTYPE, fmi2OK)
+
+STATUS_LABELS = ("ok", "warning", "discard", "error", "fatal", "pending")
+
+
+@dataclass(frozen=True)
+class LogMessage:
+    status: int
+    category: str
+    text: str
+
+    @property
+    def label(self) -> str:
+        return STATUS_LABELS[self.status] if 0 <= self.status < len(STATUS_LABELS) else str(self.status)
+
+
+class FmuCallError(RuntimeError):
+    """An FMI call returned discard or worse; carries the status and the FMU's messages."""
+
+    def __init__(self, fmu: str, function: str, status: int, messages):
+        self.fmu, self.function, self.status = fmu, function, status
+        self.messages = list(messages)
+        reason = "; ".join(m.text for m in self.messages if m.status >= 2) or "no message logged"
+        super().__init__("%s: %s returned %s: %s" % (fmu, function, STATUS_LABELS[status] if status < 6 else status,
+                                                     reason))
+
+
+class Fmu:
+    """An extracted FMU archive (shared by its instances)."""
+
+    def __init__(self, path, unzip_dir: str | None = None):
+        self.path = str(path)
+        self.md = read_model_description(self.path)
+        self.owns_dir = unzip_dir is None
+        self.unzip_dir = extract(self.path, unzipdir=unzip_dir or tempfile.mkdtemp(prefix="hopper_fmu_"))
+        self.variables = {v.name: v for v in self.md.modelVariables}
+
+    def instance(self, name: str, logging: bool = True) -> "FmuSlave":
+        return FmuSlave(self, name, logging)
+
+    def cleanup(self):
+        if self.owns_dir:
+            shutil.rmtree(self.unzip_dir, ignore_errors=True)
+
+
+class FmuSlave:
+    """One instance of an FMU, driven through fmpy with value references resolved once."""
+
+    def __init__(self, fmu: Fmu, name: str, logging: bool = True):
+        self.fmu = fmu
+        self.name = _unique_name(name)
+        self.messages: list[LogMessage] = []
+        _SINKS[self.name] = self.messages
+        md = fmu.md
+        self.slave = FMU2Slave(guid=md.guid, unzipDirectory=fmu.unzip_dir,
+                               modelIdentifier=md.coSimulation.modelIdentifier, instanceName=self.name)
+        self.instantiated = False
+        try:
+            self.slave.instantiate(callbacks=_shared_callbacks(), loggingOn=logging)
+        except Exception as exc:
+            _SINKS.pop(self.name, None)
+            raise FmuCallError(self.name, "fmi2Instantiate", 3, self.messages) from exc
+        self.instantiated = True
+
+    def errors(self) -> list[LogMessage]:
+        return [m for m in self.messages if m.status >= 2]
+
+    # --- value references ------------------------------------------------------------------
+    def refs(self, names) -> list[int]:
+        """Value references of `names` (resolve once, reuse every step)."""
+        try:
+            return [self.fmu.variables[n].valueReference for n in names]
+        except KeyError as exc:
+            raise KeyError("%s has no variable %s" % (self.name, exc)) from None
+
+    def type_of(self, name: str) -> str:
+        return self.fmu.variables[name].type
+
+    # --- lifecycle ------------------------------------------------------------------------
+    def _call(self, function, *args):
+        try:
+            return getattr(self.slave, function)(*args)
+        except FMICallException as exc:
+            raise FmuCallError(self.name, exc.function, exc.status, self.messages) from None
+
+    def initialize(self, parameters: dict | None = None, t0: float = 0.0) -> None:
+        """setupExperiment, enterInitializationMode, set parameters, exitInitializationMode."""
+        self._call("setupExperiment", None, t0)
+        self._call("enterInitializationMode")
+        if parameters:
+            self.set_values(parameters)
+        self._call("exitInitializationMode")
+
+    def set_values(self, values: dict) -> None:
+        """Set variables of any type by name (for parameters and one-off changes)."""
+        by_type: dict[str, tuple[list, list]] = {}
+        for name, value in values.items():
+            vr, = self.refs([name])
+            t = self.type_of(name)
+            by_type.setdefault(t, ([], []))
+            by_type[t][0].append(vr)
+            by_type[t][1].append(value)
+        for t, (vrs, vals) in by_type.items():
+            setter = {"Real": "setReal", "Integer": "setInteger", "Boolean": "setBoolean", "String": "setString"}[t]
+            if t == "Real":
+                vals = [float(v) for v in vals]
+            elif t == "Integer":
+                vals = [int(v) for v in vals]
+            elif t == "Boolean":
+                vals = [bool(v) for v in vals]
+            else:
+                vals = [str(v) for v in vals]
+            self._call(setter, vrs, vals)
+
+    def get_values(self, names) -> dict:
+        """Get variables of any type by name."""
+        out = {}
+        for n in names:
+            vr, = self.refs([n])
+            getter = {"Real": "getReal", "Integer": "getInteger", "Boolean": "getBoolean", "String": "getString"}[self.type_of(n)]
+            out[n] = self._call(getter, [vr])[0]
+        return out
+
+    def set_real(self, vrs, values) -> None:
+        self._call("setReal", vrs, values)
+
+    def get_real(self, vrs) -> list[float]:
+        return self._call("getReal", vrs)
+
+    def do_step(self, t: float, h: float) -> int:
+        """One doStep; returns the FMI status (0 ok, 2 discard, 3 error, ...) without raising."""
+        try:
+            self.slave.doStep(t, h)
+            return fmi2OK
+        except FMICallException as exc:
+            return exc.status
+
+    def get_state(self):
+        return self._call("getFMUstate")
+
+    def set_state(self, state) -> None:
+        self._call("setFMUstate", state)
+
+    def free_state(self, state) -> None:
+        self._call("freeFMUstate", state)
+
+    def serialize(self, state) -> bytes:
+        return self._call("serializeFMUstate", state)
+
+    def deserialize(self, data: bytes):
+        return self._call("deSerializeFMUstate", data)
+
+    def reset(self) -> None:
+        self._call("reset")
+
+    def terminate(self) -> None:
+        self._call("terminate")
+
+    def free(self) -> None:
+        """Terminate (if possible) and free the instance; never raises."""
+        if not self.instantiated:
+            return
+        try:
+            self.slave.terminate()
+        except Exception:
+            pass
+        try:
+            self.slave.freeInstance()
+        finally:
+            self.instantiated = False
+            _SINKS.pop(self.name, None)
+
+
+# fmpy's native logger proxy (which formats the variadic message) holds one Python logger for
+# the whole process, so every instance shares one callback that dispatches by instance name.
+_SINKS: dict[str, list] = {}
+_CALLBACKS = []
+
+
+def _log(env, instance, status, category, message):
+    name = (instance or b"").decode("utf-8", "replace")
+    sink = _SINKS.get(name)
+    if sink is not None:
+        sink.append(LogMessage(int(status), (category or b"").decode("utf-8", "replace"),
+                               (message or b"").decode("utf-8", "replace")))
+
+
+def _shared_callbacks():
+    if not _CALLBACKS:
+        from fmpy.fmi2 import calloc, free
+        cb = fmi2CallbackFunctions()
+        cb.logger = fmi2CallbackLoggerTYPE(_log)
+        cb.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
+        cb.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
+        try:
+            from fmpy.logging import addLoggerProxy
+            addLoggerProxy(byref(cb))
+        except Exception:  # pragma: no cover - fmpy without its native logging proxy
+            pass
+        _CALLBACKS.append(cb)
+    return _CALLBACKS[0]
+
+
+def _unique_name(name: str) -> str:
+    if name not in _SINKS:
+        return name
+    k = 2
+    while "%s#%d" % (name, k) in _SINKS:
+        k += 1
+    return "%s#%d" % (name, k)

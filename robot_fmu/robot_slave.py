@@ -1,0 +1,192 @@
+"""FMU shell of the two-mass robot (model identifier `robot`), built with pythonfmu.
+
+do_step reads tau and the ground force (with its optional Jacobian), advances the stepper
+kernel over the step, writes the outputs. Invalid parameters and non-finite inputs set
+`status` = 3 (fmi2Error through the status shim) with a logged message; a fall makes doStep
+return a discard with the reason logged, and the robot stays fallen.
+"""
+import importlib
+import math
+
+import numpy as np
+
+from pythonfmu import Boolean, Fmi2Causality, Fmi2Slave, Fmi2Variability, Integer, Real
+from pythonfmu.enums import Fmi2Status
+
+KERNELS = "robot_fmu"
+"""Package holding the kernels; the build bundles them under a name unique to this FMU."""
+
+params_mod = importlib.import_module(KERNELS + ".params")
+dyn = importlib.import_module(KERNELS + ".dynamics")
+stepper = importlib.import_module(KERNELS + ".stepper")
+
+STATUS_OK, STATUS_DISCARD, STATUS_ERROR = 0, 2, 3
+_P = params_mod.RobotParams()
+
+# name, causality, type, unit, description, (min, max); "status" first: value reference 0
+VARIABLES = (
+    ("status", "local", "Integer", "", "0 ok, 2 discard, 3 error: the last call's outcome (read by the status shim)", None),
+    ("tau", "input", "Real", "N.m", "hip torque (saturated at tau_max)", None),
+    ("F_g", "input", "Real", "N", "vertical ground force on the foot", None),
+    ("dF_dy", "input", "Real", "N/m", "terrain Jacobian dF_g/dfoot_y for implicit contact over the step (0 = hold F_g)", None),
+    ("dF_dvy", "input", "Real", "N.s/m", "terrain Jacobian dF_g/dfoot_vy (0 = hold F_g)", None),
+    ("x", "output", "Real", "m", "body horizontal position", None),
+    ("y", "output", "Real", "m", "body height", None),
+    ("vx", "output", "Real", "m/s", "body horizontal velocity", None),
+    ("vy", "output", "Real", "m/s", "body vertical velocity", None),
+    ("foot_x", "output", "Real", "m", "foot horizontal position", None),
+    ("foot_y", "output", "Real", "m", "foot height", None),
+    ("foot_vx", "output", "Real", "m/s", "foot horizontal velocity", None),
+    ("foot_vy", "output", "Real", "m/s", "foot vertical velocity", None),
+    ("gamma", "output", "Real", "rad", "leg angle from vertical (foot ahead > 0)", None),
+    ("gamma_dot", "output", "Real", "rad/s", "leg angle rate", None),
+    ("l", "output", "Real", "m", "leg length", None),
+    ("l_dot", "output", "Real", "m/s", "leg length rate", None),
+    ("stance", "output", "Boolean", "", "foot held by static friction", None),
+    ("F_friction", "output", "Real", "N", "horizontal force needed to hold the foot (eq. 13)", None),
+    ("E_damp", "output", "Real", "J", "cumulative energy dissipated in the leg damper", None),
+    ("E_mech", "output", "Real", "J", "kinetic + gravitational + spring energy", None),
+    ("E_act", "output", "Real", "J", "cumulative work done by the hip torque", None),
+    ("E_impact", "output", "Real", "J", "cumulative kinetic energy lost when touchdown stops the foot horizontally", None),
+    ("W_ground", "output", "Real", "J", "cumulative work done by the ground force on the foot", None),
+    ("tau_applied", "output", "Real", "N.m", "hip torque after saturation, applied over the last step", None),
+    ("fallen", "output", "Boolean", "", "the robot has fallen; doStep then returns a discard with the reason logged", None),
+    ("M", "parameter", "Real", "kg", "body mass", (0.0, None)),
+    ("m", "parameter", "Real", "kg", "foot mass", (0.0, None)),
+    ("L", "parameter", "Real", "m", "leg free length", (0.0, None)),
+    ("k", "parameter", "Real", "N/m", "leg spring stiffness", (0.0, None)),
+    ("b", "parameter", "Real", "N.s/m", "leg damping", (0.0, None)),
+    ("g", "parameter", "Real", "m/s2", "gravitational acceleration", (0.0, None)),
+    ("tau_max", "parameter", "Real", "N.m", "actuator limit", (0.0, None)),
+    ("F_stick", "parameter", "Real", "N", "static friction holds the foot while F_g >= F_stick", (0.0, None)),
+    ("y_fall", "parameter", "Real", "m", "the robot has fallen when the body is lower than this", None),
+    ("gamma_fall", "parameter", "Real", "rad", "the robot has fallen when |gamma| exceeds this", (0.0, 1.5707963267948966)),
+    ("x0", "parameter", "Real", "m", "initial apex state: body x", None),
+    ("y0", "parameter", "Real", "m", "initial apex state: body height", None),
+    ("vx0", "parameter", "Real", "m/s", "initial apex state: forward speed", None),
+    ("gamma0", "parameter", "Real", "rad", "initial apex state: leg angle (leg at free length)", None),
+    ("max_substep", "parameter", "Real", "s", "largest RK4 substep inside a communication step", (0.0, None)),
+)
+_PHYSICAL = ("M", "m", "L", "k", "b", "g", "tau_max", "F_stick", "y_fall", "gamma_fall")
+_INITIAL = {"x0": 0.0, "y0": 0.32, "vx0": 1.0, "gamma0": 0.0}
+
+
+class RobotSlave(Fmi2Slave):
+    author = "deformable-hopper"
+    description = "Two-mass hopping robot with a springy leg and hip torque (eqs. 11-15)"
+
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        self.modelName = "robot"
+        self.status = STATUS_OK
+        self.tau = self.F_g = self.dF_dy = self.dF_dvy = 0.0
+        for name in ("x", "y", "vx", "vy", "foot_x", "foot_y", "foot_vx", "foot_vy", "gamma", "gamma_dot",
+                     "l", "l_dot", "F_friction", "E_damp", "E_mech", "E_act", "E_impact", "W_ground", "tau_applied"):
+            setattr(self, name, 0.0)
+        self.stance = False
+        self.fallen = False
+        for name in _PHYSICAL:
+            setattr(self, name, getattr(_P, name))
+        for name, value in _INITIAL.items():
+            setattr(self, name, value)
+        self.max_substep = 2e-5
+        self.state = None
+        self.params = None
+        for name, causality, vtype, _unit, description, _range in VARIABLES:
+            kind = {"Real": Real, "Integer": Integer, "Boolean": Boolean}[vtype]
+            if causality == "parameter":
+                var = Fmi2Variability.fixed
+            elif vtype == "Real":
+                var = Fmi2Variability.continuous
+            else:
+                var = Fmi2Variability.discrete
+            self.register_variable(kind(name, causality=getattr(Fmi2Causality, causality), variability=var,
+                                        description=description))
+        self._write_outputs_from(dyn.apex_state(self.x0, self.y0, self.vx0, self.gamma0, _P), _P)
+
+    def exit_initialization_mode(self):
+        try:
+            self.params = params_mod.RobotParams(**{n: getattr(self, n) for n in _PHYSICAL})
+        except params_mod.RobotParameterError as exc:
+            return self._fail(str(exc))
+        for name in tuple(_INITIAL) + ("max_substep",):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and math.isfinite(value)) or (name == "max_substep" and value <= 0):
+                return self._fail("robot parameter %s = %r: must be %s" % (
+                    name, value, "positive and finite" if name == "max_substep" else "finite"))
+        z = dyn.apex_state(self.x0, self.y0, self.vx0, self.gamma0, self.params)
+        reason = dyn.fall_reason(z, self.params)
+        if reason:
+            return self._fail("robot initial state (x0, y0, vx0, gamma0) = (%r, %r, %r, %r) is invalid: %s"
+                              % (self.x0, self.y0, self.vx0, self.gamma0, reason))
+        self.state = stepper.RobotState(z)
+        self.status = STATUS_OK
+        self._write_outputs()
+
+    def do_step(self, current_time, step_size):
+        if self.state is None:
+            return self._fail("doStep called before a successful initialization")
+        if self.status == STATUS_ERROR:
+            return self._fail("doStep called after an error")
+        for name in ("tau", "F_g", "dF_dy", "dF_dvy"):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and math.isfinite(value)):
+                return self._fail("robot input %s = %r at t = %r: must be finite" % (name, value, current_time))
+        if not (math.isfinite(step_size) and step_size > 0):
+            return self._fail("robot doStep step_size = %r: must be positive and finite" % (step_size,))
+        if self.state.fallen:
+            self.status = STATUS_DISCARD
+            self.log("robot has fallen: %s" % self.state.fallen, Fmi2Status.discard)
+            return False
+        ground = stepper.GroundInput(max(self.F_g, 0.0), self.dF_dy, self.dF_dvy)
+        self.state = stepper.advance(self.state, self.tau, ground, step_size, self.params, self.max_substep)
+        self.tau_applied = dyn.saturate(self.tau, self.params)
+        self._write_outputs()
+        if self.state.fallen:
+            self.status = STATUS_DISCARD
+            self.log("robot fell in the step from t = %r: %s" % (current_time, self.state.fallen), Fmi2Status.discard)
+            return False
+        return True
+
+    def _write_outputs(self):
+        s = self.state
+        self._write_outputs_from(s.z, self.params)
+        self.stance = s.held
+        self.F_friction = dyn.friction_force(s.z, self.tau_applied, s.held, self.params)
+        self.E_damp, self.E_act, self.E_impact, self.W_ground = s.E_damp, s.E_act, s.E_impact, s.W_ground
+        self.fallen = bool(s.fallen)
+
+    def _write_outputs_from(self, z, p):
+        I = dyn.I
+        self.x, self.y, self.vx, self.vy = float(z[I.X]), float(z[I.Y]), float(z[I.VX]), float(z[I.VY])
+        self.foot_x, self.foot_y = float(z[I.XF]), float(z[I.YF])
+        self.foot_vx, self.foot_vy = float(z[I.VXF]), float(z[I.VYF])
+        if all(math.isfinite(v) for v in z):
+            lg = dyn.leg(z)
+            self.gamma, self.gamma_dot, self.l, self.l_dot = lg.gamma, lg.gamma_dot, lg.l, lg.l_dot
+            self.E_mech = dyn.mechanical_energy(z, p)
+
+    def _fail(self, message):
+        self.status = STATUS_ERROR
+        self.log(message, Fmi2Status.error)
+        return False
+
+    # --- FMU state: registered variables plus the integrator state ------------------------
+    def _get_fmu_state(self):
+        state = super()._get_fmu_state()
+        s = self.state
+        state["_robot"] = None if s is None else {
+            "z": [float(v) for v in s.z], "held": s.held, "E_damp": s.E_damp, "E_act": s.E_act,
+            "E_impact": s.E_impact, "W_ground": s.W_ground, "fallen": s.fallen}
+        return state
+
+    def _set_fmu_state(self, state):
+        state = dict(state)
+        robot = state.pop("_robot", None)
+        super()._set_fmu_state(state)
+        if robot is None:
+            self.state = self.params = None
+            return
+        self.params = params_mod.RobotParams(**{n: getattr(self, n) for n in _PHYSICAL})
+        self.state = stepper.RobotState(np.array(robot["z"], dtype=float), bool(robot["held"]), robot["E_damp"],
+                                        robot["E_act"], robot["E_impact"], robot["W_ground"], robot["fallen"])

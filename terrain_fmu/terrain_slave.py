@@ -1,0 +1,166 @@
+"""FMU shell of the viscoplastic terrain (model identifier `terrain`), built with pythonfmu.
+
+do_step reads the foot inputs, calls the contact kernel once at the end of the step, writes the
+outputs. Expected failures never raise: they set `status` (read by the FMU's status shim, which
+turns it into fmi2Error) and log a message naming the variable and value. Outputs read after
+doStep(t, h) belong to t + h.
+"""
+import importlib
+import json
+import math
+
+from pythonfmu import Boolean, Fmi2Causality, Fmi2Slave, Fmi2Variability, Integer, Real, String
+from pythonfmu.enums import Fmi2Status
+
+KERNELS = "terrain_fmu"
+"""Package holding the kernels; the build bundles them under a name unique to this FMU."""
+
+params_mod = importlib.import_module(KERNELS + ".params")
+profile_mod = importlib.import_module(KERNELS + ".profile")
+contact_mod = importlib.import_module(KERNELS + ".contact")
+
+STATUS_OK, STATUS_DISCARD, STATUS_ERROR = 0, 2, 3
+
+# name, causality, type, unit, description, (min, max): the build writes units and ranges.
+# "status" comes first: value reference 0 is what the status shim reads.
+VARIABLES = (
+    ("status", "local", "Integer", "", "0 ok, 2 discard, 3 error: the last call's outcome (read by the status shim)", None),
+    ("foot_x", "input", "Real", "m", "horizontal foot position", None),
+    ("foot_y", "input", "Real", "m", "foot height above the undeformed surface (negative = below)", None),
+    ("foot_vy", "input", "Real", "m/s", "foot vertical velocity", None),
+    ("F_g", "output", "Real", "N", "vertical ground force on the foot, >= 0", None),
+    ("depth", "output", "Real", "m", "penetration below the undeformed surface, max(0, -foot_y)", None),
+    ("surface_y", "output", "Real", "m", "surface height at the foot now (-y_e of the contact point)", None),
+    ("impact_index", "output", "Integer", "", "impact instance i at the current contact point (0 before any)", None),
+    ("in_contact", "output", "Boolean", "", "F_g > 0", None),
+    ("E_damping", "output", "Real", "J", "cumulative energy dissipated by terrain damping", None),
+    ("E_plastic", "output", "Real", "J", "cumulative energy dissipated by permanent deformation", None),
+    ("E_stored", "output", "Real", "J", "elastic energy held by the terrain spring now", None),
+    ("dF_dy", "output", "Real", "N/m", "partial derivative of F_g with respect to foot_y, now", None),
+    ("dF_dvy", "output", "Real", "N.s/m", "partial derivative of F_g with respect to foot_vy, now", None),
+    ("phase", "output", "Integer", "", "-1 no contact, 0 compression, 1 restitution", None),
+    ("k_g", "parameter", "Real", "N/m^1.5", "terrain stiffness k_g of eq. (4), N/m^n", (0.0, None)),
+    ("c_a", "parameter", "Real", "1", "damping factor, b_g = 1.5 c_a k_g, eq. (5) (physically s/m)", (0.0, None)),
+    ("n", "parameter", "Real", "1", "force exponent of eq. (4)", (0.0, None)),
+    ("a", "parameter", "Real", "1", "max lambda_r - 1, eq. (8)", (0.0, None)),
+    ("beta", "parameter", "Real", "1", "lambda growth rate, eq. (8)", (0.0, None)),
+    ("ye_rule", "parameter", "Integer", "", "0 = force-continuous rule (default), 1 = the paper's eq. (10)", (0, 1)),
+    ("footprint", "parameter", "Real", "m", "touchdowns closer than this reuse a contact point", (0.0, None)),
+    ("profile", "parameter", "String", "", "path of a terrain profile file (segments along x); empty = uniform", None),
+    ("memory_capacity", "parameter", "Integer", "", "most contact points remembered (least recently used are forgotten)", (1, None)),
+)
+_DEFAULTS = params_mod.TerrainParams()
+
+
+class TerrainSlave(Fmi2Slave):
+    author = "deformable-hopper"
+    description = "Viscoplastic terrain (Hunt-Crossley base, permanent deformation and compaction, eqs. 4-10)"
+
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        self.modelName = "terrain"
+        self.foot_x = 0.0
+        self.foot_y = 0.0
+        self.foot_vy = 0.0
+        self.F_g = 0.0
+        self.depth = 0.0
+        self.surface_y = 0.0
+        self.impact_index = 0
+        self.in_contact = False
+        self.E_damping = 0.0
+        self.E_plastic = 0.0
+        self.E_stored = 0.0
+        self.dF_dy = 0.0
+        self.dF_dvy = 0.0
+        self.phase = -1
+        self.k_g = _DEFAULTS.k_g
+        self.c_a = _DEFAULTS.c_a
+        self.n = _DEFAULTS.n
+        self.a = _DEFAULTS.a
+        self.beta = _DEFAULTS.beta
+        self.ye_rule = _DEFAULTS.ye_rule
+        self.footprint = _DEFAULTS.footprint
+        self.profile = ""
+        self.memory_capacity = 1024
+        self.status = STATUS_OK
+        self.terrain = None
+        for name, causality, vtype, _unit, description, _range in VARIABLES:
+            kind = {"Real": Real, "Integer": Integer, "Boolean": Boolean, "String": String}[vtype]
+            cz = getattr(Fmi2Causality, causality)
+            if causality == "parameter":
+                var = Fmi2Variability.fixed
+            elif vtype == "Real":
+                var = Fmi2Variability.continuous
+            else:
+                var = Fmi2Variability.discrete
+            self.register_variable(kind(name, causality=cz, variability=var, description=description))
+
+    # --- lifecycle ------------------------------------------------------------------
+    def exit_initialization_mode(self):
+        try:
+            base = params_mod.TerrainParams(
+                k_g=self.k_g, c_a=self.c_a, n=self.n, a=self.a, beta=self.beta,
+                ye_rule=self.ye_rule, footprint=self.footprint)
+            prof = profile_mod.load_profile(self.profile, base) if self.profile else profile_mod.uniform(base)
+            if not (isinstance(self.memory_capacity, int) and self.memory_capacity >= 1):
+                raise params_mod.TerrainParameterError(
+                    "terrain parameter memory_capacity = %r: must be >= 1" % (self.memory_capacity,))
+        except params_mod.TerrainParameterError as exc:
+            return self._fail(str(exc))
+        self.terrain = contact_mod.Terrain(prof, capacity=self.memory_capacity)
+        self.status = STATUS_OK
+        self._sample(0.0)
+
+    def do_step(self, current_time, step_size):
+        if self.terrain is None:
+            return self._fail("doStep called before a successful initialization")
+        if self.status == STATUS_ERROR:
+            return self._fail("doStep called after an error")
+        for name in ("foot_x", "foot_y", "foot_vy"):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and math.isfinite(value)):
+                return self._fail("terrain input %s = %r at t = %r: must be finite" % (name, value, current_time))
+        if not (math.isfinite(step_size) and step_size > 0):
+            return self._fail("terrain doStep step_size = %r: must be positive and finite" % (step_size,))
+        self._sample(current_time + step_size)
+        return True
+
+    def _sample(self, t):
+        r = self.terrain.sample(t, self.foot_x, self.foot_y, self.foot_vy)
+        self.F_g, self.depth, self.surface_y = r.F, r.depth, r.surface_y
+        self.impact_index, self.in_contact, self.phase = r.impact_index, r.in_contact, r.phase
+        self.E_damping, self.E_plastic, self.E_stored = r.E_damping, r.E_plastic, r.E_stored
+        self.dF_dy, self.dF_dvy = r.dF_dy, r.dF_dvy
+
+    def _fail(self, message):
+        self.status = STATUS_ERROR
+        self.log(message, Fmi2Status.error)
+        return False
+
+    # --- FMU state: registered variables plus the contact memory --------------------------
+    def _get_fmu_state(self):
+        state = super()._get_fmu_state()
+        state["_terrain"] = None if self.terrain is None else json.dumps(self.terrain.get_state())
+        state["_profile_params"] = None if self.terrain is None else _profile_data(self.terrain.profile)
+        return state
+
+    def _set_fmu_state(self, state):
+        state = dict(state)
+        memory = state.pop("_terrain", None)
+        prof = state.pop("_profile_params", None)
+        super()._set_fmu_state(state)
+        if memory is None:
+            self.terrain = None
+            return
+        self.terrain = contact_mod.Terrain(_profile_from(prof), capacity=self.memory_capacity)
+        self.terrain.set_state(json.loads(memory))
+
+
+def _profile_data(profile):
+    return [[s.name, s.x_end, {k: getattr(s.params, k) for k in ("k_g", "c_a", "n", "a", "beta", "ye_rule", "footprint")}]
+            for s in profile.segments]
+
+
+def _profile_from(data):
+    return profile_mod.Profile(tuple(profile_mod.Segment(name, float(x_end), params_mod.TerrainParams(**p))
+                                     for name, x_end, p in data))
