@@ -8,6 +8,7 @@ doStep(t, h) belong to t + h.
 import importlib
 import json
 import math
+from dataclasses import asdict
 
 from pythonfmu import Boolean, Fmi2Causality, Fmi2Slave, Fmi2Variability, Integer, Real, String
 from pythonfmu.enums import Fmi2Status
@@ -47,6 +48,8 @@ VARIABLES = (
     ("ye_rule", "parameter", "Integer", "", "0 = force-continuous rule (default), 1 = the paper's eq. (10)", (0, 1)),
     ("footprint", "parameter", "Real", "m", "touchdowns closer than this reuse a contact point", (0.0, None)),
     ("profile", "parameter", "String", "", "path of a terrain profile file (segments along x); empty = uniform", None),
+    ("lambda_c_fixed", "parameter", "Real", "1", "fixed lambda_c of every impact instance, as in Fig. 4 (0 = eqs. 7-8)", (0.0, None)),
+    ("lambda_r_fixed", "parameter", "Real", "1", "fixed lambda_r of every impact instance, as in Fig. 4 (0 = eqs. 7-8)", (0.0, None)),
     ("memory_capacity", "parameter", "Integer", "", "most contact points remembered (least recently used are forgotten)", (1, None)),
 )
 _DEFAULTS = params_mod.TerrainParams()
@@ -81,6 +84,8 @@ class TerrainSlave(Fmi2Slave):
         self.ye_rule = _DEFAULTS.ye_rule
         self.footprint = _DEFAULTS.footprint
         self.profile = ""
+        self.lambda_c_fixed = 0.0
+        self.lambda_r_fixed = 0.0
         self.memory_capacity = 1024
         self.status = STATUS_OK
         self.terrain = None
@@ -100,7 +105,8 @@ class TerrainSlave(Fmi2Slave):
         try:
             base = params_mod.TerrainParams(
                 k_g=self.k_g, c_a=self.c_a, n=self.n, a=self.a, beta=self.beta,
-                ye_rule=self.ye_rule, footprint=self.footprint)
+                ye_rule=self.ye_rule, footprint=self.footprint,
+                lambda_c_fixed=self.lambda_c_fixed or None, lambda_r_fixed=self.lambda_r_fixed or None)
             prof = profile_mod.load_profile(self.profile, base) if self.profile else profile_mod.uniform(base)
             if not (isinstance(self.memory_capacity, int) and self.memory_capacity >= 1):
                 raise params_mod.TerrainParameterError(
@@ -157,8 +163,7 @@ class TerrainSlave(Fmi2Slave):
 
 
 def _profile_data(profile):
-    return [[s.name, s.x_end, {k: getattr(s.params, k) for k in ("k_g", "c_a", "n", "a", "beta", "ye_rule", "footprint")}]
-            for s in profile.segments]
+    return [[s.name, s.x_end, asdict(s.params)] for s in profile.segments]
 
 
 def _profile_from(data):

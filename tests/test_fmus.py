@@ -1,0 +1,385 @@
+"""Tier 3: the built FMUs in tmp_path, driven by fmpy through orchestrator.fmu.
+
+Checks the public contract (shared/checks/check_contract.py and `fmpy validate`), that the
+three FMUs run together in one process, instance independence, bit-for-bit FMU states (also
+serialized into a fresh instance), reset, every invalid parameter, non-finite inputs, the
+fallen robot, and a co-simulated ball drop against the monolithic Fig. 4 numbers.
+"""
+import math
+import os
+import subprocess
+import sys
+import zipfile
+from pathlib import Path
+
+import numpy as np
+import pytest
+from fmpy.validation import validate_fmu
+
+from controller.params import MODE_FIXED, ControllerParams
+from controller.xmp import GaitController
+from orchestrator import build, experiments
+from orchestrator.fmu import Fmu, FmuCallError
+from orchestrator.plants import RobotPlant
+from orchestrator.reference import ReferenceEngine, stop_after_hops
+from robot_fmu import dynamics as rd
+from robot_fmu.params import RobotParams
+from terrain_fmu.params import TerrainParams
+
+ROOT = Path(__file__).resolve().parent.parent
+CONTRACT = ROOT.parent / "shared" / "checks" / "check_contract.py"
+G = 9.81
+
+
+@pytest.fixture(scope="module")
+def fmu_dir(tmp_path_factory):
+    out = tmp_path_factory.mktemp("fmus")
+    build.build_all(out)
+    return out
+
+
+@pytest.fixture(scope="module")
+def fmus(fmu_dir):
+    loaded = {name: Fmu(fmu_dir / ("%s.fmu" % name)) for name in ("terrain", "robot", "controller")}
+    yield loaded
+    for f in loaded.values():
+        f.cleanup()
+
+
+def test_contract_check_passes(fmu_dir):
+    if not CONTRACT.exists():
+        if os.environ.get("CI"):
+            pytest.fail("shared/checks/check_contract.py is missing beside the clone")
+        pytest.skip("shared/checks not beside this clone")
+    res = subprocess.run([sys.executable, str(CONTRACT), str(fmu_dir)], capture_output=True, text=True)
+    assert res.returncode == 0, res.stdout + res.stderr
+    assert "all FMUs conform" in res.stdout
+
+
+@pytest.mark.parametrize("name", ["terrain", "robot", "controller"])
+def test_fmpy_validate_finds_no_problem(fmu_dir, name):
+    assert validate_fmu(str(fmu_dir / ("%s.fmu" % name))) == []
+
+
+def test_build_is_reproducible_and_fresh(fmu_dir, tmp_path):
+    again = build.build_all(tmp_path)
+    for path in again:
+        assert path.read_bytes() == (fmu_dir / path.name).read_bytes()
+    assert all(build.is_fresh(spec, tmp_path) for spec in build.SPECS)
+    with zipfile.ZipFile(again[0]) as zf:
+        names = zf.namelist()
+    assert any(n.startswith("resources/terrain_fmu_k") for n in names), "kernels bundled under a unique name"
+    assert "binaries/linux64/terrain.so" in names
+
+
+def test_bundled_module_names_are_unique_per_fmu(fmu_dir):
+    tops = []
+    for spec in build.SPECS:
+        with zipfile.ZipFile(fmu_dir / ("%s.fmu" % spec.identifier)) as zf:
+            tops.append({n.split("/")[1] for n in zf.namelist() if n.startswith("resources/") and n.count("/") >= 2}
+                        - {"pythonfmu"})
+    assert not (tops[0] & tops[1]) and not (tops[0] & tops[2]) and not (tops[1] & tops[2])
+
+
+# --- a tiny Gauss-Seidel loop over the three FMUs -------------------------------------------
+ROBOT_OUT = ("x", "y", "vx", "vy", "foot_x", "foot_y", "foot_vx", "foot_vy", "gamma", "gamma_dot", "l", "l_dot")
+SENSORS = ("y", "vx", "vy", "gamma", "gamma_dot", "l", "l_dot", "foot_y", "foot_vx", "foot_vy")
+
+
+def run_three(fmus, h, n_steps, robot_params=None, terrain_params=None, ctrl_params=None, tag=""):
+    robot = fmus["robot"].instance("robot" + tag)
+    terrain = fmus["terrain"].instance("terrain" + tag)
+    ctrl = fmus["controller"].instance("controller" + tag)
+    try:
+        robot.initialize(robot_params or {})
+        terrain.initialize(terrain_params or {})
+        ctrl.initialize(ctrl_params or {"mode": 2})
+        r_out = robot.refs(ROBOT_OUT)
+        r_in = robot.refs(("tau", "F_g", "dF_dy", "dF_dvy"))
+        t_in, t_out = terrain.refs(("foot_x", "foot_y", "foot_vy")), terrain.refs(("F_g", "dF_dy", "dF_dvy"))
+        c_in, c_out = ctrl.refs(SENSORS + ("F_g",)), ctrl.refs(("tau",))
+        ro = dict(zip(ROBOT_OUT, robot.get_real(r_out)))
+        terrain.set_real(t_in, [ro["foot_x"], ro["foot_y"], ro["foot_vy"]])
+        tout = terrain.get_real(t_out)
+        ctrl.set_real(c_in, [ro[n] for n in SENSORS] + [tout[0]])
+        tau = ctrl.get_real(c_out)[0]
+        rows = []
+        for k in range(n_steps):
+            t = k * h
+            robot.set_real(r_in, [tau] + tout)
+            assert robot.do_step(t, h) == 0, robot.errors()
+            ro = dict(zip(ROBOT_OUT, robot.get_real(r_out)))
+            terrain.set_real(t_in, [ro["foot_x"], ro["foot_y"], ro["foot_vy"]])
+            assert terrain.do_step(t, h) == 0, terrain.errors()
+            tout = terrain.get_real(t_out)
+            ctrl.set_real(c_in, [ro[n] for n in SENSORS] + [tout[0]])
+            assert ctrl.do_step(t, h) == 0, ctrl.errors()
+            tau = ctrl.get_real(c_out)[0]
+            rows.append([t + h, ro["y"], ro["vx"], ro["foot_y"], tout[0], tau])
+        return np.array(rows)
+    finally:
+        for s in (robot, terrain, ctrl):
+            s.free()
+
+
+def test_three_fmus_run_together_and_track_the_reference(fmus):
+    """Open-loop running on deformable ground: the first apex after touchdown matches the
+    monolithic reference within 0.2 mm (Jacobian coupling at 1e-4 s)."""
+    gamma_td = math.radians(6)
+    rows = run_three(fmus, 1e-4, 3000, robot_params={"vx0": 1.0}, terrain_params={"a": 0.5},
+                     ctrl_params={"mode": 2, "gamma_td_fixed": gamma_td, "tau_s_fixed": -0.5})
+    assert np.all(np.isfinite(rows))
+    assert rows[:, 4].max() > 50.0, "the foot touched the ground"
+    p = RobotParams()
+    ref = ReferenceEngine(RobotPlant(p), TerrainParams(a=0.5),
+                          GaitController(ControllerParams(mode=MODE_FIXED, gamma_td_fixed=gamma_td, tau_s_fixed=-0.5))
+                          ).run(rd.apex_state(0, 0.32, 1.0, 0, p), 1.0, stop=stop_after_hops(1))
+    apex_ref = ref.apexes[0]
+    vy_sign = np.sign(np.diff(rows[:, 1]))
+    k = next(i for i in range(1, len(vy_sign)) if rows[i, 0] > 0.1 and vy_sign[i - 1] > 0 >= vy_sign[i])
+    assert rows[k, 1] == pytest.approx(apex_ref["y"], abs=2e-4)
+    assert rows[k, 2] == pytest.approx(apex_ref["vx"], abs=2e-3)
+
+
+def test_two_terrain_instances_are_independent(fmus):
+    a, b = fmus["terrain"].instance("A"), fmus["terrain"].instance("B")
+    try:
+        a.initialize({"k_g": 8e4, "a": 1.0})
+        b.initialize({"k_g": 8e4, "a": 1.0})
+        ins, outs = a.refs(("foot_x", "foot_y", "foot_vy")), a.refs(("F_g", "surface_y"))
+        path = [(0.0, 0.001 - 1e-4 * k, -1.0) for k in range(40)] + [(0.0, -0.003 + 1e-4 * k, 1.0) for k in range(60)]
+        alone = []
+        for k, u in enumerate(path):
+            a.set_real(ins, list(u))
+            a.do_step(k * 1e-4, 1e-4)
+            b.set_real(ins, [0.5, 0.2, 0.0])   # B stays in the air
+            b.do_step(k * 1e-4, 1e-4)
+            alone.append(a.get_real(outs))
+        assert b.get_values(["F_g", "impact_index", "surface_y"]) == {"F_g": 0.0, "impact_index": 0, "surface_y": 0.0}
+        assert a.get_values(["surface_y"])["surface_y"] < 0.0
+    finally:
+        a.free()
+        b.free()
+
+
+def drive_terrain(slave, h, n, start=0):
+    """Scripted ball against the terrain: returns the outputs per step."""
+    ins, outs = slave.refs(("foot_x", "foot_y", "foot_vy")), slave.refs(("F_g", "E_damping", "E_plastic", "surface_y"))
+    rows = []
+    for k in range(start, start + n):
+        t = k * h
+        y = 0.001 - 1.0 * t + 50.0 * t * t     # 4 mm deep at t = 10 ms, out again by 20 ms
+        slave.set_real(ins, [0.0, y, -1.0 + 100.0 * t])
+        assert slave.do_step(t, h) == 0
+        rows.append(slave.get_real(outs))
+    return rows
+
+
+def test_terrain_state_mid_impact_restores_bit_for_bit(fmus):
+    s = fmus["terrain"].instance("S")
+    fresh = fmus["terrain"].instance("F")
+    try:
+        params = {"k_g": 8e4, "a": 1.0}
+        s.initialize(params)
+        drive_terrain(s, 1e-4, 15)            # into the ground, mid-compression
+        state = s.get_state()
+        blob = s.serialize(state)
+        first = drive_terrain(s, 1e-4, 200, start=15)   # through max compression and beyond
+        s.set_state(state)
+        again = drive_terrain(s, 1e-4, 200, start=15)
+        assert again == first
+        fresh.initialize(params)
+        fresh.set_state(fresh.deserialize(blob))
+        assert drive_terrain(fresh, 1e-4, 200, start=15) == first
+        assert any(r[3] < 0 for r in first), "a crater was made after the snapshot"
+        s.free_state(state)
+    finally:
+        s.free()
+        fresh.free()
+
+
+def test_robot_and_controller_state_restore_bit_for_bit(fmus):
+    kw = dict(robot_params={"vx0": 1.0}, terrain_params={"a": 0.5},
+              ctrl_params={"mode": 2, "gamma_td_fixed": 0.1, "tau_s_fixed": -0.5})
+    robot, ctrl = fmus["robot"].instance("R"), fmus["controller"].instance("C")
+    try:
+        robot.initialize({"vx0": 1.0})
+        ctrl.initialize(kw["ctrl_params"])
+        r_in, r_out = robot.refs(("tau", "F_g")), robot.refs(ROBOT_OUT)
+        c_in, c_out = ctrl.refs(SENSORS + ("F_g",)), ctrl.refs(("tau", "gamma_td"))
+
+        def go(n, start, F):
+            out = []
+            for k in range(start, start + n):
+                robot.set_real(r_in, [1.0, F(k)])
+                robot.do_step(k * 1e-4, 1e-4)
+                ro = dict(zip(ROBOT_OUT, robot.get_real(r_out)))
+                ctrl.set_real(c_in, [ro[n] for n in SENSORS] + [F(k)])
+                ctrl.do_step(k * 1e-4, 1e-4)
+                out.append(robot.get_real(r_out) + ctrl.get_real(c_out))
+            return out
+
+        F = lambda k: 60.0 if 100 <= k < 400 else 0.0   # a stance-like force pulse
+        go(200, 0, F)                                    # mid "stance", foot held
+        assert robot.get_values(["stance"])["stance"]
+        rs, cs = robot.get_state(), ctrl.get_state()
+        rb, cb = robot.serialize(rs), ctrl.serialize(cs)
+        first = go(400, 200, F)
+        robot.set_state(rs)
+        ctrl.set_state(cs)
+        assert go(400, 200, F) == first
+        robot.set_state(robot.deserialize(rb))
+        ctrl.set_state(ctrl.deserialize(cb))
+        assert go(400, 200, F) == first
+    finally:
+        robot.free()
+        ctrl.free()
+
+
+def test_reset_restores_the_initial_state(fmus):
+    s = fmus["terrain"].instance("reset")
+    try:
+        s.initialize({"k_g": 8e4, "a": 1.0})
+        first = drive_terrain(s, 1e-4, 100)
+        s.reset()
+        s.initialize({"k_g": 8e4, "a": 1.0})
+        assert s.get_values(["F_g", "impact_index", "E_damping"]) == {"F_g": 0.0, "impact_index": 0, "E_damping": 0.0}
+        assert drive_terrain(s, 1e-4, 100) == first
+    finally:
+        s.free()
+
+
+INVALID = [
+    ("terrain", "k_g", -1.0), ("terrain", "k_g", 0.0), ("terrain", "k_g", math.nan), ("terrain", "k_g", math.inf),
+    ("terrain", "c_a", -0.1), ("terrain", "n", 0.0), ("terrain", "n", -1.5), ("terrain", "a", -0.5),
+    ("terrain", "beta", -1.0), ("terrain", "ye_rule", 2), ("terrain", "footprint", 0.0),
+    ("terrain", "memory_capacity", 0), ("terrain", "lambda_c_fixed", 0.5),
+    ("robot", "M", 0.0), ("robot", "m", -0.1), ("robot", "L", math.nan), ("robot", "k", -1.0), ("robot", "b", -3.0),
+    ("robot", "g", math.inf), ("robot", "tau_max", 0.0), ("robot", "F_stick", -5.0), ("robot", "y0", math.nan),
+    ("robot", "max_substep", 0.0), ("robot", "y0", 0.05),
+    ("controller", "mode", 7), ("controller", "kp", 0.0), ("controller", "kd", -1.0), ("controller", "F_contact", 0.0),
+    ("controller", "gamma_max", -0.1), ("controller", "tau_max", math.nan), ("controller", "M", 0.0),
+    ("controller", "k", -1.0), ("controller", "b", -1.0),
+]
+
+
+@pytest.mark.parametrize("fmu, name, value", INVALID)
+def test_invalid_parameter_gives_fmi2error_naming_it(fmus, fmu, name, value):
+    s = fmus[fmu].instance("bad")
+    try:
+        params = {"mode": 2} if fmu == "controller" and name != "mode" else {}
+        params[name] = value
+        if name == "lambda_c_fixed":
+            params["lambda_r_fixed"] = 2.0
+        with pytest.raises(FmuCallError) as err:
+            s.initialize(params)
+        assert err.value.status == 3, "fmi2Error, not fatal or discard"
+        text = " ".join(m.text for m in s.errors())
+        assert name in text and repr(value).replace("'", "") in text.replace("'", "")
+        # the instance stays usable for diagnostics and a clean free
+        assert s.do_step(0.0, 1e-3) == 3
+    finally:
+        s.free()
+
+
+@pytest.mark.parametrize("profile, words", [
+    ("/nonexistent/profile.toml", "no such file"),
+    ("MALFORMED", "malformed TOML"),
+    ("BADKEY", "unknown key"),
+])
+def test_bad_profile_file_gives_fmi2error(fmus, tmp_path, profile, words):
+    if profile == "MALFORMED":
+        profile = str(tmp_path / "bad.toml")
+        Path(profile).write_text("[[segment]\nk_g = ")
+    elif profile == "BADKEY":
+        profile = str(tmp_path / "key.toml")
+        Path(profile).write_text("[[segment]]\nk_gg = 3.0\n")
+    s = fmus["terrain"].instance("prof")
+    try:
+        with pytest.raises(FmuCallError) as err:
+            s.initialize({"profile": profile})
+        assert err.value.status == 3
+        assert words in " ".join(m.text for m in s.errors())
+    finally:
+        s.free()
+
+
+def test_profile_file_sets_material_by_region(fmus, tmp_path):
+    prof = tmp_path / "regions.toml"
+    prof.write_text('[[segment]]\nname = "stiff"\nx_end = 1.0\nk_g = 4e5\n\n[[segment]]\nname = "soft"\nk_g = 8e4\n')
+    forces = []
+    for x in (0.5, 1.5):
+        s = fmus["terrain"].instance("regions")
+        try:
+            s.initialize({"profile": str(prof)})
+            ins = s.refs(("foot_x", "foot_y", "foot_vy"))
+            s.set_real(ins, [x, 0.001, -0.01])
+            s.do_step(0.0, 1e-4)
+            s.set_real(ins, [x, -0.001, -0.01])    # moving down: a contact may start
+            s.do_step(1e-4, 1e-4)
+            forces.append(s.get_values(["F_g"])["F_g"])
+        finally:
+            s.free()
+    for F, k_g in zip(forces, (4e5, 8e4)):
+        assert F == pytest.approx((k_g + 1.5 * 0.2 * k_g * 0.01) * 0.001 ** 1.5)
+
+
+@pytest.mark.parametrize("fmu, name", [("terrain", "foot_y"), ("terrain", "foot_vy"), ("robot", "tau"),
+                                       ("robot", "F_g"), ("controller", "F_g"), ("controller", "gamma")])
+@pytest.mark.parametrize("value", [math.nan, math.inf, -math.inf])
+def test_non_finite_input_gives_fmi2error_at_do_step(fmus, fmu, name, value):
+    s = fmus[fmu].instance("nan")
+    try:
+        s.initialize({"mode": 2} if fmu == "controller" else {})
+        s.set_values({name: value})
+        assert s.do_step(0.0, 1e-3) == 3
+        assert any(name in m.text and "must be finite" in m.text for m in s.errors())
+    finally:
+        s.free()
+
+
+def test_fallen_robot_returns_discard_with_reason(fmus):
+    s = fmus["robot"].instance("faller")
+    try:
+        s.initialize({"vx0": 0.0})
+        statuses = [s.do_step(k * 1e-3, 1e-3) for k in range(400)]   # no ground force at all
+        assert 2 in statuses and 3 not in statuses
+        assert s.get_values(["fallen"])["fallen"]
+        assert any("fell" in m.text and "body height" in m.text for m in s.messages)
+        assert s.do_step(0.4, 1e-3) == 2   # stays fallen
+    finally:
+        s.free()
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("lambda_r", experiments.FIG4_LAMBDAS)
+def test_cosimulated_ball_drop_matches_monolithic_fig4(fmus, lambda_r):
+    """A scripted 1 kg ball (semi-implicit Euler at 1e-5 s) against terrain.fmu agrees with the
+    monolithic Fig. 4 impact within 0.5 % in y_max, y_e and v_out."""
+    ref = experiments.ball_drop(lambda_r)
+    s = fmus["terrain"].instance("ball")
+    try:
+        s.initialize({"k_g": 8e4, "c_a": 0.2, "n": 1.5, "lambda_c_fixed": 1.0, "lambda_r_fixed": lambda_r})
+        ins, outs = s.refs(("foot_x", "foot_y", "foot_vy")), s.refs(("F_g",))
+        ints = s.refs(("phase",))
+        h, y, v, F, y_min, touched = 1e-5, 1e-4, -math.sqrt(ref.v_in ** 2 - 2 * G * 1e-4), 0.0, 0.0, False
+        for k in range(20000):
+            v += (F - G) * h
+            y += v * h
+            s.set_real(ins, [0.0, y, v])
+            assert s.do_step(k * h, h) == 0
+            F = s.get_real(outs)[0]
+            y_min = min(y_min, y)
+            phase = s.slave.getInteger(ints)[0]
+            touched = touched or phase >= 0
+            if touched and phase == -1:
+                break
+        y_e = -s.get_values(["surface_y"])["surface_y"]
+    finally:
+        s.free()
+    assert -y_min == pytest.approx(ref.y_max, rel=5e-3)
+    if lambda_r > 1:
+        assert y_e == pytest.approx(ref.y_e, rel=5e-3)
+    else:
+        assert y_e == 0.0 and ref.y_e == 0.0
+    assert v == pytest.approx(ref.v_out, rel=5e-3)

@@ -1,0 +1,93 @@
+"""Tier 2: the slave classes in-process, without building an FMU."""
+import json
+import math
+
+import pytest
+
+from controller.controller_slave import ControllerSlave
+from robot_fmu.robot_slave import RobotSlave
+from terrain_fmu.terrain_slave import TerrainSlave
+
+
+def make(cls, **params):
+    s = cls(instance_name="test", resources=".")
+    for k, v in params.items():
+        setattr(s, k, v)
+    s.exit_initialization_mode()
+    return s
+
+
+def test_status_is_value_reference_zero_in_every_slave():
+    """The status shim reads Integer value reference 0."""
+    for cls in (TerrainSlave, RobotSlave, ControllerSlave):
+        s = cls(instance_name="x", resources=".")
+        assert s.vars[0].name == "status"
+
+
+def test_terrain_slave_samples_at_the_end_of_the_step():
+    s = make(TerrainSlave, k_g=8e4)
+    s.foot_y, s.foot_vy = 0.001, -1.0
+    assert s.do_step(0.0, 1e-4) and s.F_g == 0.0
+    s.foot_y = -0.002
+    assert s.do_step(1e-4, 1e-4)
+    assert s.F_g == pytest.approx(8e4 * 0.002 ** 1.5 + 1.5 * 0.2 * 8e4 * 1.0 * 0.002 ** 1.5)
+    assert s.in_contact and s.impact_index == 1 and s.depth == 0.002
+    assert s.dF_dvy == pytest.approx(-1.5 * 0.2 * 8e4 * 0.002 ** 1.5)
+
+
+def test_terrain_slave_rejects_bad_parameters_without_raising():
+    s = make(TerrainSlave, n=0.0)
+    assert s.status == 3 and s.terrain is None
+    assert "n = 0.0" in s.log_queue[-1].msg
+    assert s.do_step(0.0, 1e-3) is False
+
+
+def test_terrain_state_round_trips_through_json():
+    s = make(TerrainSlave, k_g=8e4, a=1.0)
+    for k, y in enumerate((0.001, -0.001, -0.003)):
+        s.foot_y, s.foot_vy = y, -1.0
+        s.do_step(k * 1e-4, 1e-4)
+    state = json.loads(json.dumps(s._get_fmu_state()))
+    s.foot_y, s.foot_vy = -0.004, -0.5
+    s.do_step(3e-4, 1e-4)
+    after = (s.F_g, s.E_damping, s.impact_index)
+    fresh = make(TerrainSlave, k_g=8e4, a=1.0)
+    fresh._set_fmu_state(state)
+    fresh.foot_y, fresh.foot_vy = -0.004, -0.5
+    fresh.do_step(3e-4, 1e-4)
+    assert (fresh.F_g, fresh.E_damping, fresh.impact_index) == after
+
+
+def test_robot_slave_falls_with_a_discard_and_reason():
+    s = make(RobotSlave, y0=0.32, vx0=0.0)
+    s.F_g = 0.0
+    ok = True
+    for k in range(2000):   # free fall through the floor: no ground force
+        ok = s.do_step(k * 1e-3, 1e-3)
+        if not ok:
+            break
+    assert not ok and s.fallen and s.status == 2
+    assert "body height" in s.log_queue[-1].msg
+
+
+def test_robot_slave_rejects_non_finite_input():
+    s = make(RobotSlave)
+    s.tau = math.inf
+    assert s.do_step(0.0, 1e-3) is False and s.status == 3
+    assert "tau = inf" in s.log_queue[-1].msg
+
+
+def test_controller_slave_open_loop_torque():
+    s = make(ControllerSlave, mode=2, gamma_td_fixed=0.1, tau_s_fixed=-1.0)
+    s.gamma, s.gamma_dot = 0.0, 0.0
+    assert s.do_step(0.0, 1e-3)
+    assert s.tau == 10.0       # kp * 0.1 rad = 15 N m, saturated at tau_max = 10
+    s.gamma = 0.09
+    s.do_step(5e-4, 5e-4)
+    assert s.tau == pytest.approx(150.0 * 0.01)
+    s.F_g = 50.0
+    s.do_step(1e-3, 1e-3)   # the force sensor reads a contact: stance, constant torque
+    assert s.phase == 1 and s.tau == -1.0
+    s.F_g = 0.0
+    s.do_step(2e-3, 1e-3)
+    assert s.phase == 0 and s.hop == 1
