@@ -1,0 +1,62 @@
+"""The terrain FMU outside our master: fmpy's own simulate_fmu (the example script) and the
+non-Python C++ engine ecos with libpython preloaded, as the README shows."""
+import csv
+import os
+import shutil
+import subprocess
+import sys
+import sysconfig
+from pathlib import Path
+
+import pytest
+
+from orchestrator import build
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+@pytest.fixture(scope="module")
+def terrain_fmu(tmp_path_factory):
+    out = tmp_path_factory.mktemp("fmus")
+    return build.build_fmu(build.SPECS[0], out)
+
+
+def test_example_drives_the_terrain_fmu_alone(terrain_fmu, tmp_path):
+    sys.path.insert(0, str(ROOT / "examples"))
+    try:
+        import terrain_alone
+    finally:
+        sys.path.pop(0)
+    png = tmp_path / "t.png"
+    result = terrain_alone.main([str(terrain_fmu), "--out", str(png)])
+    assert png.stat().st_size > 10_000
+    assert result["impact_index"].max() == 2, "the second press reuses the contact point"
+    assert result["surface_y"][-1] < 0 and result["E_plastic"][-1] > 0
+    assert (result["F_g"] >= 0).all()
+
+
+def _ecos():
+    try:
+        import ecospy
+    except ImportError:
+        return None
+    exe = Path(ecospy.__file__).parent / "binaries" / "ecos"
+    return exe if exe.exists() else None
+
+
+def test_terrain_fmu_runs_under_ecos(terrain_fmu, tmp_path):
+    exe = _ecos()
+    if exe is None:
+        if os.environ.get("CI"):
+            pytest.fail("ecospy is not installed: .ci/run installs it")
+        pytest.skip("ecospy not installed")
+    os.chmod(exe, 0o755)
+    lib = os.path.join(sysconfig.get_config_var("LIBDIR"), sysconfig.get_config_var("LDLIBRARY"))
+    env = dict(os.environ, LD_PRELOAD=lib)
+    res = subprocess.run([str(exe), "simulate", "--path", str(terrain_fmu), "--stepSize", "1e-3", "--stopTime", "0.05"],
+                         cwd=tmp_path, env=env, capture_output=True, text=True, timeout=120)
+    assert res.returncode == 0, res.stdout + res.stderr
+    rows = list(csv.reader(open(tmp_path / "terrain.csv")))
+    header = [h.strip() for h in rows[0]]
+    assert any("F_g" in h for h in header)
+    assert len(rows) > 40
