@@ -383,3 +383,14 @@ def test_cosimulated_ball_drop_matches_monolithic_fig4(fmus, lambda_r):
     else:
         assert y_e == 0.0 and ref.y_e == 0.0
     assert v == pytest.approx(ref.v_out, rel=5e-3)
+
+
+def test_ensure_built_rebuilds_only_what_is_stale(tmp_path):
+    build.build_all(tmp_path)
+    stamps = {p.name: p.stat().st_mtime_ns for p in tmp_path.glob("*.fmu")}
+    (tmp_path / "robot.fmu").write_bytes(b"not a zip")          # a stale or broken FMU
+    logged = []
+    build.ensure_built(tmp_path, log=logged.append)
+    assert logged == ["building %s" % (tmp_path / "robot.fmu")]
+    assert (tmp_path / "terrain.fmu").stat().st_mtime_ns == stamps["terrain.fmu"]
+    assert build.is_fresh(build.SPECS[1], tmp_path)
