@@ -33,6 +33,50 @@ def _reference(args) -> int:
     return 0
 
 
+DEFAULT_SCENARIO = "open_loop.toml"
+"""The default of `hopper run` until the controllers land (then: fig7.toml, MP and x-MP)."""
+
+
+def _scenario_path(name):
+    from pathlib import Path
+    scenarios = Path(__file__).resolve().parent.parent / "scenarios"
+    if name is None:
+        return str(scenarios / DEFAULT_SCENARIO)
+    if not os.path.exists(name) and (scenarios / name).exists():
+        return str(scenarios / name)
+    if not os.path.exists(name) and (scenarios / (name + ".toml")).exists():
+        return str(scenarios / (name + ".toml"))
+    return name
+
+
+def _run(args) -> int:
+    from .plots import plot_runs
+    from .runs import exit_code, run_scenario, summary_table
+    from .scenario import ScenarioError, load_scenario
+
+    try:
+        scenario = load_scenario(_scenario_path(args.scenario))
+    except (ScenarioError, ValueError) as exc:
+        print("error: %s" % exc, file=sys.stderr)
+        return 2
+    out = args.out or os.path.join("results", scenario.name)
+    t0 = time.perf_counter()
+    results = run_scenario(scenario, out, engine=args.engine, jobs=args.jobs, progress=not args.quiet)
+    plots = plot_runs(results, out)
+    print(summary_table(results))
+    print("wrote %s: %s, hops.csv, %s (%.1f s)" % (out, ", ".join("%s.csv" % r.name for r in results),
+                                                   ", ".join(os.path.basename(p) for p in plots),
+                                                   time.perf_counter() - t0))
+    return exit_code(results)
+
+
+def _compare(args) -> int:
+    from .runs import compare
+
+    print(compare(args.dir_a, args.dir_b))
+    return 0
+
+
 def _build(args) -> int:
     from .build import build_all, ensure_built
 
@@ -58,6 +102,19 @@ def build_parser() -> argparse.ArgumentParser:
     ref.add_argument("experiment", choices=("fig4", "fig5", "all"))
     ref.add_argument("--out", default="results", help="output directory (default: results)")
     ref.set_defaults(func=_reference)
+    run = sub.add_parser("run", help="co-simulate a scenario (TOML) and write results and plots")
+    run.add_argument("scenario", nargs="?", default=None,
+                     help="scenario file or name in scenarios/ (default: %s)" % DEFAULT_SCENARIO)
+    run.add_argument("--out", default=None, help="output directory (default: results/<scenario name>)")
+    run.add_argument("--engine", choices=("cosim", "reference"), default=None,
+                     help="cosim: the FMUs through our master (default); reference: the monolithic engine")
+    run.add_argument("--jobs", type=int, default=None, help="parallel processes for several runs")
+    run.add_argument("--quiet", action="store_true", help="no progress bar")
+    run.set_defaults(func=_run)
+    cmp_ = sub.add_parser("compare", help="per-hop differences between two result folders")
+    cmp_.add_argument("dir_a")
+    cmp_.add_argument("dir_b")
+    cmp_.set_defaults(func=_compare)
     bld = sub.add_parser("build", help="build fmus/terrain.fmu, fmus/robot.fmu and fmus/controller.fmu")
     bld.add_argument("--out", default=None, help="output directory (default: the project's fmus/)")
     bld.add_argument("--force", action="store_true", help="rebuild even what is up to date")

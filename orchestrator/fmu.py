@@ -146,6 +146,12 @@ class FmuSlave:
     def get_real(self, vrs) -> list[float]:
         return self._call("getReal", vrs)
 
+    def get_integer(self, vrs) -> list[int]:
+        return self._call("getInteger", vrs)
+
+    def get_boolean(self, vrs) -> list[bool]:
+        return self._call("getBoolean", vrs)
+
     def do_step(self, t: float, h: float) -> int:
         """One doStep; returns the FMI status (0 ok, 2 discard, 3 error, ...) without raising."""
         try:

@@ -77,3 +77,124 @@ def plot_fig5(result, path: str) -> None:
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
+
+
+# --- co-simulation runs -------------------------------------------------------------------
+def _regions(rows):
+    """Spans of consecutive hops on the same terrain (k_g, a): [(hop0, hop1, label)]."""
+    spans = []
+    for r in rows:
+        key = (r["k_g"], r["a"])
+        if spans and spans[-1][2] == key:
+            spans[-1][1] = r["hop"]
+        else:
+            spans.append([r["hop"], r["hop"], key])
+    return [(a, b, "k_g=%.3g, a=%g" % key) for a, b, key in spans]
+
+
+def plot_hops(results, path: str) -> None:
+    """Apex height and forward speed per hop against the set points, terrain regions shaded."""
+    fig, (ax, bx) = plt.subplots(2, 1, figsize=(9, 6.5), sharex=True)
+    shades = ("#f2f2f2", "#dde8f5", "#f7e6d5", "#e3f2e1", "#efe0f3", "#f5f0d0")
+    first = results[0].hops if results and results[0].hops else []
+    for k, (a, b, label) in enumerate(_regions(first)):
+        for axis in (ax, bx):
+            axis.axvspan(a - 0.5, b + 0.5, color=shades[k % len(shades)], zorder=0)
+        ax.text((a + b) / 2, 1.0, label, transform=ax.get_xaxis_transform(), ha="center", va="bottom", fontsize=7)
+    for res in results:
+        hops = [r["hop"] for r in res.hops]
+        ax.plot(hops, [r["apex_height"] for r in res.hops], "o-", ms=3, label=res.name)
+        bx.plot(hops, [r["apex_vx"] for r in res.hops], "o-", ms=3, label=res.name)
+    if first:
+        hops = [r["hop"] for r in first]
+        ax.step(hops, [r["h_des"] for r in first], "k--", where="mid", lw=1, label="h_des")
+        bx.step(hops, [r["vx_des"] for r in first], "k--", where="mid", lw=1, label="vx_des")
+    ax.set_ylabel("apex height [m]")
+    bx.set_ylabel("forward speed at apex [m/s]")
+    bx.set_xlabel("hop")
+    for axis in (ax, bx):
+        axis.grid(alpha=0.3)
+        axis.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def _col(res, name):
+    return res.samples[:, res.header.index(name)] if name in res.header else None
+
+
+def plot_torque(results, path: str) -> None:
+    fig, ax = plt.subplots(figsize=(9, 3.5))
+    for res in results:
+        tau = _col(res, "robot.tau_applied")
+        if tau is not None and len(tau):
+            ax.plot(res.samples[:, 0], tau, lw=0.8, label=res.name)
+    ax.set_xlabel("time [s]")
+    ax.set_ylabel("hip torque [N m]")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def plot_force_penetration(results, path: str, n_impacts: int = 3) -> None:
+    """Force against penetration for the first, a middle and the last contact of each run."""
+    fig, axes = plt.subplots(1, len(results), figsize=(5 * len(results), 4), squeeze=False)
+    for ax, res in zip(axes[0], results):
+        F, yf = _col(res, "terrain.F_g"), _col(res, "robot.foot_y")
+        if F is None or yf is None or not len(F):
+            continue
+        on = F > 0
+        starts = np.flatnonzero(on & ~np.r_[False, on[:-1]])
+        ends = np.flatnonzero(on & ~np.r_[on[1:], False])
+        picks = sorted({0, len(starts) // 2, len(starts) - 1}) if len(starts) else []
+        for k in picks[:n_impacts]:
+            sl = slice(starts[k], ends[k] + 1)
+            ax.plot(-yf[sl] * 1e3, F[sl], label="contact %d" % (k + 1))
+        ax.set_title(res.name)
+        ax.set_xlabel("penetration [mm]")
+        ax.set_ylabel("F_g [N]")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+ENERGY_FLOWS = (("E_act", "actuator work"), ("E_damp", "leg damping"), ("E_impact", "touchdown loss"),
+                ("E_terrain_damping", "terrain damping"), ("E_terrain_plastic", "terrain plastic"))
+
+
+def plot_energy(results, path: str) -> None:
+    """Energy flows per hop (differences of the cumulative values between apexes)."""
+    fig, axes = plt.subplots(len(results), 1, figsize=(9, 3.2 * len(results)), squeeze=False)
+    for ax, res in zip(axes[:, 0], results):
+        rows = res.hops
+        if len(rows) < 2:
+            continue
+        hops = [r["hop"] for r in rows[1:]]
+        width = 0.8 / len(ENERGY_FLOWS)
+        for k, (key, label) in enumerate(ENERGY_FLOWS):
+            vals = [b[key] - a[key] for a, b in zip(rows, rows[1:])]
+            ax.bar(np.array(hops) + (k - 2) * width, vals, width, label=label)
+        ax.set_title(res.name, fontsize=9)
+        ax.set_ylabel("energy per hop [J]")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7, ncol=3)
+    axes[-1, 0].set_xlabel("hop")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def plot_runs(results, out_dir: str) -> list[str]:
+    import os
+    paths = []
+    for name, fn in (("hops", plot_hops), ("torque", plot_torque), ("force_penetration", plot_force_penetration),
+                     ("energy", plot_energy)):
+        path = os.path.join(out_dir, "%s.png" % name)
+        fn(results, path)
+        paths.append(path)
+    return paths

@@ -251,8 +251,13 @@ class ReferenceEngine:
         elif name == "apex":
             F, _ = self._ground(Y)
             self.controller.on_apex(t, self.plant.sensors(Y, F))
-            bx = Y[0]
-            self.apexes.append({"hop": self.controller.hop, "t": t, "x": bx, "y": Y[1], "vx": Y[2]})
+            n = self.n
+            self.apexes.append({
+                "hop": self.controller.hop, "t": t, "x": Y[0], "y": Y[1], "vx": Y[2],
+                "gamma_td": self.controller.gamma_td, "tau_s": self.controller.tau_s,
+                "E_act": Y[n + 1], "E_damp": Y[n], "E_impact": self.E_impact,
+                "E_terrain_damping": Y[n + 3], "E_terrain_plastic": self.E_plastic,
+                "E_mech": self.plant.mechanical_energy(Y[:n])})
             info = dict(self.apexes[-1])
         elif name == "fall":
             self.fall = self.plant.fall_reason(Y[: self.n]) or "fall margin crossed"

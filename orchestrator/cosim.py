@@ -1,0 +1,180 @@
+"""One scenario run through the three FMUs: wiring, set-point events, stop rules, recording.
+
+The data flow of one step (Gauss-Seidel, order robot -> terrain -> controller): the robot steps
+with the torque and ground force of the previous step; the terrain gets the new foot state and
+returns the force (and, with coupling "jacobian", its partial derivatives, which the robot uses
+to integrate the contact implicitly over its next step); the controller gets the new sensor
+signals and returns the torque for the next step.
+"""
+from __future__ import annotations
+
+import math
+import os
+import sys
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from terrain_fmu.params import TerrainParams
+from terrain_fmu.profile import load_profile, parse_profile, uniform
+
+from . import build
+from .fmu import Fmu
+from .master import Connection, Master, Outcome
+from .observers import HopsObserver, Recorder
+from .scenario import RunSpec, setpoints_at
+
+ORDER = ("robot", "terrain", "controller")
+SENSORS = ("y", "vx", "vy", "gamma", "gamma_dot", "l", "l_dot", "foot_y", "foot_vx", "foot_vy")
+
+DEFAULT_RECORD = {
+    "robot": {"x": "Real", "y": "Real", "vx": "Real", "vy": "Real", "foot_x": "Real", "foot_y": "Real",
+              "foot_vx": "Real", "foot_vy": "Real", "gamma": "Real", "l": "Real", "stance": "Boolean",
+              "F_friction": "Real", "E_mech": "Real", "E_act": "Real", "E_damp": "Real", "E_impact": "Real",
+              "W_ground": "Real", "tau_applied": "Real"},
+    "terrain": {"F_g": "Real", "depth": "Real", "surface_y": "Real", "impact_index": "Integer", "phase": "Integer",
+                "E_damping": "Real", "E_plastic": "Real", "E_stored": "Real"},
+    "controller": {"tau": "Real", "phase": "Integer", "hop": "Integer", "gamma_td": "Real", "tau_s": "Real",
+                   "k_est": "Real", "b_est": "Real", "E_gdis": "Real", "E_dampgait": "Real",
+                   "apex_height": "Real", "apex_vx": "Real"},
+}
+
+
+def connections(coupling: str) -> list[Connection]:
+    out = [Connection("robot", v, "terrain", v) for v in ("foot_x", "foot_y", "foot_vy")]
+    out.append(Connection("terrain", "F_g", "robot", "F_g"))
+    if coupling == "jacobian":
+        out += [Connection("terrain", v, "robot", v) for v in ("dF_dy", "dF_dvy")]
+    out += [Connection("robot", v, "controller", v) for v in SENSORS]
+    out.append(Connection("terrain", "F_g", "controller", "F_g"))
+    out.append(Connection("controller", "tau", "robot", "tau"))
+    return out
+
+
+def terrain_profile(spec: RunSpec):
+    """The terrain profile a run uses (for the tables and plots), and the FMU parameters."""
+    params = {k: v for k, v in spec.terrain.items() if k != "segment"}
+    base = TerrainParams(**{k: v for k, v in params.items() if k in ("k_g", "c_a", "n", "a", "beta", "ye_rule",
+                                                                     "footprint")})
+    if "segment" in spec.terrain:
+        return parse_profile({"segment": spec.terrain["segment"]}, base, source="scenario [[terrain.segment]]"), params
+    if params.get("profile"):
+        return load_profile(params["profile"], base), params
+    return uniform(base), params
+
+
+def write_inline_profile(segments, path):
+    """[[terrain.segment]] tables of a scenario as a profile file the terrain FMU can read."""
+    lines = []
+    for seg in segments:
+        lines.append("[[segment]]")
+        for k, v in seg.items():
+            lines.append('%s = %s' % (k, ('"%s"' % v) if isinstance(v, str) else repr(float(v))))
+        lines.append("")
+    with open(path, "w", encoding="utf-8") as f:
+        f.write("\n".join(lines))
+
+
+class SetpointEvents:
+    """Applies the set-point schedule (by hop or time) to the controller's inputs."""
+
+    def __init__(self, spec: RunSpec):
+        self.spec = spec
+
+    def before_step(self, master, n, t):
+        hop = int(master.values["controller"].get("hop", 0))
+        for var, value in setpoints_at(self.spec, hop, t).items():
+            if master.external["controller"][var] != value:
+                master.set_external("controller", var, value)
+
+
+class Progress:
+    """A progress line on stderr for runs longer than a second."""
+
+    def __init__(self, label: str, t_end: float, stream=sys.stderr):
+        self.label, self.t_end, self.stream = label, t_end, stream
+        self.t_start = time.perf_counter()
+        self.last = self.t_start
+        self.shown = False
+
+    def after_step(self, master):
+        now = time.perf_counter()
+        if now - self.last >= 0.5 and now - self.t_start >= 1.0:
+            self.last = now
+            self.shown = True
+            frac = min(1.0, master.t / self.t_end)
+            bar = "#" * int(30 * frac)
+            self.stream.write("\r%-8s [%-30s] t = %6.2f s  %3.0f%%  rtf %.2f" % (
+                self.label, bar, master.t, 100 * frac, master.t / (now - self.t_start)))
+            self.stream.flush()
+
+    def finish(self, master, outcome):
+        if self.shown:
+            self.stream.write("\n")
+
+
+@dataclass
+class RunResult:
+    name: str
+    outcome: Outcome
+    header: list
+    samples: np.ndarray
+    hops: list
+
+
+def run_cosim(spec: RunSpec, work_dir: str, fmu_dir=None, progress: bool = True) -> RunResult:
+    """Co-simulate one run; returns what it recorded even when it failed."""
+    fmu_dir = fmu_dir or build.FMU_DIR
+    build.ensure_built(fmu_dir, log=lambda msg: print(msg, file=sys.stderr))
+    profile, terrain_params = terrain_profile(spec)
+    if "segment" in spec.terrain:
+        path = os.path.join(work_dir, "%s.profile.toml" % spec.name)
+        write_inline_profile(spec.terrain["segment"], path)
+        terrain_params["profile"] = path
+    fmus = {name: Fmu(os.path.join(fmu_dir, "%s.fmu" % name)) for name in ORDER}
+    try:
+        slaves = {}
+        try:
+            for name in ORDER:
+                slaves[name] = fmus[name].instance("%s.%s" % (spec.name, name))
+        except Exception:
+            for s in slaves.values():
+                s.free()
+            raise
+        record = {c: dict(v) for c, v in DEFAULT_RECORD.items()}
+        for item in spec.record:
+            comp, var = item.split(".")
+            if var not in fmus[comp].variables:
+                raise KeyError("record: %s has no variable %r" % (comp, var))
+            record[comp][var] = fmus[comp].variables[var].type
+        master = Master(slaves, connections(spec.coupling), ORDER, spec.algorithm, outputs=record,
+                        external_inputs={"controller": setpoints_at(spec, 0, 0.0)})
+        recorder = Recorder([(c, v) for c in ORDER for v in record[c]], spec.decimation)
+        hops = HopsObserver(spec.name, profile, g=spec.robot.get("g", 9.81))
+        observers = [recorder, hops]
+        if progress:
+            observers.append(_ProgressObserver(spec.name, spec.t_end))
+        n_max = int(math.floor(spec.t_end / spec.step + 1e-9))
+        stop = (lambda m: hops.hops >= spec.max_hops) if spec.max_hops else None
+        params = {"robot": spec.robot, "terrain": terrain_params, "controller": spec.controller}
+        outcome = master.run(params, 0.0, spec.step, n_max, observers, SetpointEvents(spec), stop)
+        return RunResult(spec.name, outcome, recorder.header, recorder.array(), hops.rows)
+    finally:
+        for f in fmus.values():
+            f.cleanup()
+
+
+class _ProgressObserver:
+    def __init__(self, label, t_end):
+        self.p = Progress(label, t_end)
+
+    def start(self, master):
+        pass
+
+    def after_step(self, master):
+        if master.step_index % 200 == 0:
+            self.p.after_step(master)
+
+    def finish(self, master, outcome):
+        self.p.finish(master, outcome)

@@ -1,0 +1,201 @@
+"""The co-simulation algorithm: connections and fixed-step stepping of named slaves.
+
+Roles (after libcosim): a *slave* is one FMU instance behind orchestrator.fmu.FmuSlave (or a
+mock with the same methods); the *algorithm* here owns connections and stepping; *observers*
+record; *events* change inputs (set points) and decide when to stop.
+
+Call order the master guarantees:
+1. every slave is initialized with its parameters (in `order`);
+2. every slave's outputs are read once, and connections are seeded from these values (not zeros);
+3. for step n = 0, 1, ...: t = t0 + n h (an integer step counter, never t += h);
+   events.before_step(n, t) may change external inputs;
+   Gauss-Seidel: for each slave in `order`: set its inputs from the latest outputs, doStep(t, h),
+   read its outputs (so later slaves see this step's values);
+   Jacobi: set every slave's inputs from the outputs at t, doStep all, read all;
+   outputs read after doStep(t, h) are stamped t + h; observers.after_step(n + 1, t + h);
+4. a slave that returns discard or error stops the run: the outcome names who, when and why;
+5. `finally`: every slave is freed, whatever happened.
+Per slave and step: one set for its Real inputs, one get per type of its outputs.
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+STATUS_LABELS = ("ok", "warning", "discard", "error", "fatal", "pending")
+
+
+@dataclass(frozen=True)
+class Connection:
+    """Output `src_var` of slave `src` feeds input `dst_var` of slave `dst` (Real)."""
+
+    src: str
+    src_var: str
+    dst: str
+    dst_var: str
+
+
+@dataclass
+class Outcome:
+    """How a run ended: `reason` in {"t_end", "stop", "fall", "fmu_error", "interrupted",
+    "exception"}; who failed (slave name), at what time, and the FMU's message."""
+
+    reason: str
+    t: float
+    steps: int
+    who: str | None = None
+    status: int | None = None
+    message: str = ""
+    wall: float = 0.0
+
+    @property
+    def ok(self) -> bool:
+        return self.reason in ("t_end", "stop")
+
+    def describe(self) -> str:
+        if self.ok:
+            return "finished (%s) at t = %.4f s after %d steps" % (self.reason, self.t, self.steps)
+        who = "%s " % self.who if self.who else ""
+        return "%s: %sat t = %.6f s (step %d): %s" % (self.reason, who, self.t, self.steps, self.message)
+
+
+@dataclass
+class _Port:
+    """Resolved value references of one slave: Real inputs, and outputs by type."""
+
+    in_names: list = field(default_factory=list)
+    in_vrs: list = field(default_factory=list)
+    out: dict = field(default_factory=dict)     # type -> (names, vrs)
+
+
+class Master:
+    """Fixed-step co-simulation of `slaves` (dict name -> slave) joined by `connections`."""
+
+    def __init__(self, slaves: dict, connections, order, algorithm: str = "gauss-seidel",
+                 outputs: dict | None = None, external_inputs: dict | None = None):
+        if algorithm not in ("gauss-seidel", "jacobi"):
+            raise ValueError("algorithm = %r: must be 'gauss-seidel' or 'jacobi'" % (algorithm,))
+        self.slaves = slaves
+        self.connections = list(connections)
+        self.order = list(order)
+        self.algorithm = algorithm
+        self.external = {name: dict(v) for name, v in (external_inputs or {}).items()}
+        wanted = {name: dict(v) for name, v in (outputs or {}).items()}   # name -> {var: type}
+        for c in self.connections:
+            wanted.setdefault(c.src, {})[c.src_var] = "Real"
+        self.ports = {}
+        for name, slave in slaves.items():
+            port = _Port()
+            port.in_names = [c.dst_var for c in self.connections if c.dst == name] + list(self.external.get(name, {}))
+            port.in_vrs = slave.refs(port.in_names) if port.in_names else []
+            by_type: dict = {}
+            for var, vtype in wanted.get(name, {}).items():
+                by_type.setdefault(vtype, []).append(var)
+            port.out = {t: (names, slave.refs(names)) for t, names in by_type.items()}
+            self.ports[name] = port
+        self._feeds = {name: [(c.src, c.src_var) for c in self.connections if c.dst == name] for name in slaves}
+        self.values = {name: {} for name in slaves}   # latest outputs, by variable name
+        self.t = 0.0
+        self.step_index = 0
+
+    # --- value exchange ------------------------------------------------------------------
+    def _read(self, name):
+        slave, port, vals = self.slaves[name], self.ports[name], self.values[name]
+        for vtype, (names, vrs) in port.out.items():
+            got = slave.get_real(vrs) if vtype == "Real" else slave.get_integer(vrs) if vtype == "Integer" \
+                else slave.get_boolean(vrs)
+            vals.update(zip(names, got))
+
+    def _inputs_for(self, name, snapshot):
+        ext = self.external.get(name, {})
+        return [snapshot[src][var] for src, var in self._feeds[name]] + list(ext.values())
+
+    def _push(self, name, snapshot):
+        port = self.ports[name]
+        if port.in_vrs:
+            self.slaves[name].set_real(port.in_vrs, [float(v) for v in self._inputs_for(name, snapshot)])
+
+    def set_external(self, slave: str, var: str, value: float) -> None:
+        """Change an external input (a set point); takes effect at the next step."""
+        if var not in self.external.get(slave, {}):
+            raise KeyError("%s has no external input %s" % (slave, var))
+        self.external[slave][var] = value
+
+    # --- the run ---------------------------------------------------------------------------
+    def run(self, parameters: dict, t0: float, h: float, n_max: int, observers=(), events=None,
+            stop=None) -> Outcome:
+        """Initialize, then step until n_max steps, `stop(master)` is true, or a slave fails."""
+        start = time.perf_counter()
+        self.t, self.step_index = t0, 0
+        outcome = None
+        try:
+            for name in self.order:
+                self.slaves[name].initialize(parameters.get(name, {}), t0)
+            for name in self.order:
+                self._read(name)
+            for name in self.order:   # seed inputs from the initialized outputs
+                self._push(name, self.values)
+            for ob in observers:
+                ob.start(self)
+            for n in range(n_max):
+                t = t0 + n * h
+                if events is not None:
+                    events.before_step(self, n, t)
+                failure = self._gauss_seidel(t, h) if self.algorithm == "gauss-seidel" else self._jacobi(t, h)
+                self.step_index, self.t = n + 1, t0 + (n + 1) * h
+                if failure is not None:
+                    who, status = failure
+                    outcome = self._failure(who, status, self.t)
+                    break
+                for ob in observers:
+                    ob.after_step(self)
+                if stop is not None and stop(self):
+                    outcome = Outcome("stop", self.t, self.step_index)
+                    break
+            if outcome is None:
+                outcome = Outcome("t_end", self.t, self.step_index)
+        except KeyboardInterrupt:
+            outcome = Outcome("interrupted", self.t, self.step_index, message="interrupted by the user")
+        except Exception as exc:  # a bug or an FMU call failure outside doStep
+            who = getattr(exc, "fmu", None)
+            outcome = Outcome("fmu_error" if who else "exception", self.t, self.step_index, who=who,
+                              status=getattr(exc, "status", None), message=str(exc))
+        finally:
+            for name in self.order:
+                self.slaves[name].free()
+        outcome.wall = time.perf_counter() - start
+        for ob in observers:
+            ob.finish(self, outcome)
+        return outcome
+
+    def _gauss_seidel(self, t, h):
+        for name in self.order:
+            self._push(name, self.values)
+            status = self.slaves[name].do_step(t, h)
+            if status > 1:
+                return name, status
+            self._read(name)
+        return None
+
+    def _jacobi(self, t, h):
+        snapshot = {name: dict(v) for name, v in self.values.items()}
+        for name in self.order:
+            self._push(name, snapshot)
+        for name in self.order:
+            status = self.slaves[name].do_step(t, h)
+            if status > 1:
+                return name, status
+        for name in self.order:
+            self._read(name)
+        return None
+
+    def _failure(self, who, status, t) -> Outcome:
+        slave = self.slaves[who]
+        errors = [m.text for m in slave.errors()] if hasattr(slave, "errors") else []
+        message = errors[-1] if errors else "doStep returned %s" % STATUS_LABELS[status]
+        fallen = status == 2 and ("fell" in message or "fallen" in message)
+        return Outcome("fall" if fallen else "fmu_error", t, self.step_index, who=who, status=status,
+                       message=message)

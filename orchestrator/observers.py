@@ -1,0 +1,107 @@
+"""Observers of a co-simulation run: an in-memory recorder with decimation and the hops table.
+
+An observer has start(master), after_step(master) and finish(master, outcome); the master calls
+them in that order (after_step once per completed step, with outputs stamped master.t).
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+HOPS_COLUMNS = ("run", "hop", "t", "x", "apex_height", "apex_vx", "h_des", "vx_des", "gamma_td", "tau_s",
+                "k_est", "b_est", "E_gdis", "E_dampgait", "k_g", "a",
+                "E_act", "E_damp", "E_impact", "E_terrain_damping", "E_terrain_plastic", "E_mech")
+"""hops.csv: the columns of INTERFACES.md, then cumulative energies at the apex (J)."""
+
+
+class Recorder:
+    """Every `decimation`-th sample (and the first and last) of `columns` ((slave, var) pairs)."""
+
+    def __init__(self, columns, decimation: int = 1):
+        self.columns = list(columns)
+        self.decimation = max(1, int(decimation))
+        self.times: list[float] = []
+        self.rows: list[list[float]] = []
+        self._last_step = -1
+
+    @property
+    def header(self) -> list[str]:
+        return ["time"] + ["%s.%s" % c for c in self.columns]
+
+    def _take(self, master):
+        self.times.append(master.t)
+        self.rows.append([float(master.values[s][v]) for s, v in self.columns])
+        self._last_step = master.step_index
+
+    def start(self, master):
+        self._take(master)
+
+    def after_step(self, master):
+        if master.step_index % self.decimation == 0:
+            self._take(master)
+
+    def finish(self, master, outcome):
+        if master.step_index != self._last_step and master.values and all(
+                v in master.values[s] for s, v in self.columns):
+            self._take(master)
+
+    def array(self) -> np.ndarray:
+        return np.column_stack([np.array(self.times), np.array(self.rows)]) if self.rows else np.zeros((0, 1))
+
+
+class HopsObserver:
+    """One row per apex of the body in flight (and hop 0 at the start).
+
+    The apex is located between two samples where the body's vy turns from positive to not
+    positive during the controller's flight phase, refined ballistically from the last rising
+    sample: y_apex = y + vy^2 / (2 g). k_g and a are the terrain's values under the foot at the
+    last touchdown (from `profile`).
+    """
+
+    def __init__(self, run: str, profile, g: float = 9.81):
+        self.run = run
+        self.profile = profile
+        self.g = g
+        self.rows: list[dict] = []
+        self.prev = None
+        self.prev_phase = 0
+        self.touchdown_x = math.nan
+
+    @property
+    def hops(self) -> int:
+        return self.rows[-1]["hop"] if self.rows else 0
+
+    def _row(self, master, hop, t, x, y, vx):
+        r, c, tr = master.values["robot"], master.values["controller"], master.values["terrain"]
+        ext = master.external.get("controller", {})
+        mat = self.profile.params_at(self.touchdown_x if math.isfinite(self.touchdown_x) else x)
+        return {"run": self.run, "hop": hop, "t": t, "x": x, "apex_height": y, "apex_vx": vx,
+                "h_des": ext.get("h_des", math.nan), "vx_des": ext.get("vx_des", math.nan),
+                "gamma_td": c.get("gamma_td", math.nan), "tau_s": c.get("tau_s", math.nan),
+                "k_est": c.get("k_est", math.nan), "b_est": c.get("b_est", math.nan),
+                "E_gdis": c.get("E_gdis", math.nan), "E_dampgait": c.get("E_dampgait", math.nan),
+                "k_g": mat.k_g, "a": mat.a,
+                "E_act": r.get("E_act", math.nan), "E_damp": r.get("E_damp", math.nan),
+                "E_impact": r.get("E_impact", math.nan), "E_terrain_damping": tr.get("E_damping", math.nan),
+                "E_terrain_plastic": tr.get("E_plastic", math.nan), "E_mech": r.get("E_mech", math.nan)}
+
+    def start(self, master):
+        r = master.values["robot"]
+        self.rows.append(self._row(master, 0, master.t, r["x"], r["y"], r["vx"]))
+        self.prev = (master.t, r["x"], r["y"], r["vx"], r["vy"])
+
+    def after_step(self, master):
+        r, c = master.values["robot"], master.values["controller"]
+        phase = int(c.get("phase", 0))
+        if phase == 1 and self.prev_phase == 0:
+            self.touchdown_x = r["foot_x"]
+        t0, x0, y0, vx0, vy0 = self.prev
+        if phase == 0 and vy0 > 0.0 >= r["vy"] and int(c.get("hop", 0)) >= 1:
+            tau = vy0 / self.g
+            self.rows.append(self._row(master, int(c["hop"]), t0 + tau, x0 + vx0 * tau, y0 + vy0 * vy0 / (2 * self.g), vx0))
+        self.prev = (master.t, r["x"], r["y"], r["vx"], r["vy"])
+        self.prev_phase = phase
+
+    def finish(self, master, outcome):
+        pass

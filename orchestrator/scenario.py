@@ -1,0 +1,249 @@
+"""Scenario files (TOML): what to simulate, validated before anything runs.
+
+Format (all values SI; every key is optional unless marked)::
+
+    name = "fig5"                         # default: the file name
+    description = "..."
+
+    [run]
+    engine = "cosim"                      # "cosim" (FMUs through our master) or "reference"
+    step = 1e-4                           # communication step, s
+    algorithm = "gauss-seidel"            # or "jacobi"
+    coupling = "jacobian"                 # "jacobian": the robot integrates the contact with the
+                                          #  terrain's dF_dy, dF_dvy; "zoh": F_g held over the step
+    t_end = 5.0                           # stop time, s
+    max_hops = 10                         # stop at the apex after this many liftoffs (0: no limit)
+    record = ["robot.y", "terrain.F_g"]   # extra variables to record (component.variable)
+    decimation = 10                       # record every n-th step
+
+    [robot]        # robot FMU parameters by their INTERFACES.md names (M, m, L, ..., y0, vx0)
+    [terrain]      # terrain FMU parameters (k_g, c_a, n, a, beta, ye_rule, footprint, profile);
+                   # `profile` is a path relative to the scenario file, or [[terrain.segment]]
+                   # tables inline (the format of terrain_fmu/profile.py)
+    [controller]   # controller FMU parameters (mode, gamma_td_fixed, tau_s_fixed, kp, ...)
+
+    [setpoints]
+    h_des = 0.32
+    vx_des = 0.8
+    [[setpoints.change]]                  # set-point schedule: from this hop (or time t) on
+    hop = 10
+    h_des = 0.33
+
+    [[runs]]                              # several runs of the scenario, run in parallel
+    name = "xmp"                          # each may override [robot], [terrain], [controller]
+    controller = { mode = 1 }
+
+Unknown keys, wrong types and out-of-range values raise ScenarioError naming the key.
+"""
+from __future__ import annotations
+
+import copy
+import math
+import os
+from dataclasses import dataclass, field
+
+try:
+    import tomllib
+except ModuleNotFoundError:  # Python < 3.11
+    import tomli as tomllib
+
+COMPONENTS = ("robot", "terrain", "controller")
+RUN_KEYS = {"engine": str, "step": float, "algorithm": str, "coupling": str, "t_end": float, "max_hops": int,
+            "record": list, "decimation": int}
+ROBOT_KEYS = ("M", "m", "L", "k", "b", "g", "tau_max", "F_stick", "y_fall", "gamma_fall", "x0", "y0", "vx0",
+              "gamma0", "max_substep")
+TERRAIN_KEYS = ("k_g", "c_a", "n", "a", "beta", "ye_rule", "footprint", "profile", "segment", "lambda_c_fixed",
+                "lambda_r_fixed", "memory_capacity")
+CONTROLLER_KEYS = ("mode", "gamma_td_fixed", "tau_s_fixed", "kp", "kd", "F_contact", "gamma_max", "tau_max",
+                   "M", "m", "L", "k", "b", "g")
+INTEGER_PARAMS = {"ye_rule", "memory_capacity", "mode"}
+MAX_FILE_BYTES = 1_000_000
+
+
+class ScenarioError(ValueError):
+    """A scenario file that cannot run; the message names the file and the key."""
+
+
+@dataclass(frozen=True)
+class SetpointChange:
+    """From hop `hop` (or time `t`, s) on, these set points apply."""
+
+    hop: int | None
+    t: float | None
+    values: dict
+
+
+@dataclass
+class RunSpec:
+    """One run: parameters per component, set points, schedule and run options."""
+
+    name: str
+    robot: dict
+    terrain: dict
+    controller: dict
+    setpoints: dict
+    schedule: list
+    engine: str = "cosim"
+    step: float = 1e-4
+    algorithm: str = "gauss-seidel"
+    coupling: str = "jacobian"
+    t_end: float = 5.0
+    max_hops: int = 0
+    record: list = field(default_factory=list)
+    decimation: int = 10
+
+
+@dataclass
+class Scenario:
+    name: str
+    description: str
+    path: str | None
+    runs: list
+
+
+def load_scenario(path: str) -> Scenario:
+    if not os.path.isfile(path):
+        raise ScenarioError("scenario %r: no such file" % path)
+    if os.path.getsize(path) > MAX_FILE_BYTES:
+        raise ScenarioError("scenario %r: larger than %d bytes" % (path, MAX_FILE_BYTES))
+    try:
+        with open(path, "rb") as f:
+            data = tomllib.load(f)
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        raise ScenarioError("scenario %r: malformed TOML: %s" % (path, exc)) from None
+    return parse_scenario(data, path)
+
+
+def parse_scenario(data: dict, path: str | None = None) -> Scenario:
+    src = path or "scenario"
+    allowed = {"name", "description", "run", "setpoints", "runs"} | set(COMPONENTS)
+    _no_unknown(data, allowed, src)
+    name = _typed(data, "name", str, src, default=os.path.splitext(os.path.basename(path))[0] if path else "run")
+    description = _typed(data, "description", str, src, default="")
+    base_dir = os.path.dirname(os.path.abspath(path)) if path else os.getcwd()
+    base = {c: _component(data.get(c, {}), c, "%s: [%s]" % (src, c), base_dir) for c in COMPONENTS}
+    run_opts = _run_options(data.get("run", {}), "%s: [run]" % src)
+    setpoints, schedule = _setpoints(data.get("setpoints", {}), "%s: [setpoints]" % src)
+    runs_data = data.get("runs", [{}])
+    if not isinstance(runs_data, list) or not runs_data:
+        raise ScenarioError("%s: runs must be a non-empty array of tables [[runs]]" % src)
+    runs, names = [], set()
+    for k, rd in enumerate(runs_data):
+        where = "%s: runs[%d]" % (src, k)
+        if not isinstance(rd, dict):
+            raise ScenarioError("%s: expected a table" % where)
+        _no_unknown(rd, {"name", "run"} | set(COMPONENTS), where)
+        rname = _typed(rd, "name", str, where, default=name if len(runs_data) == 1 else "run%d" % k)
+        if rname in names:
+            raise ScenarioError("%s: name = %r is used twice" % (where, rname))
+        names.add(rname)
+        comps = {}
+        for c in COMPONENTS:
+            merged = copy.deepcopy(base[c])
+            merged.update(_component(rd.get(c, {}), c, "%s.%s" % (where, c), base_dir))
+            comps[c] = merged
+        opts = dict(run_opts)
+        opts.update(_run_options(rd.get("run", {}), "%s.run" % where))
+        runs.append(RunSpec(rname, comps["robot"], comps["terrain"], comps["controller"], setpoints, schedule, **opts))
+    return Scenario(name, description, path, runs)
+
+
+def _no_unknown(table, allowed, where):
+    if not isinstance(table, dict):
+        raise ScenarioError("%s: expected a table, got %r" % (where, table))
+    unknown = sorted(set(table) - set(allowed))
+    if unknown:
+        raise ScenarioError("%s: unknown key %r (allowed: %s)" % (where, unknown[0], ", ".join(sorted(allowed))))
+
+
+def _typed(table, key, kind, where, default=None):
+    if key not in table:
+        return default
+    value = table[key]
+    if kind is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+            raise ScenarioError("%s: %s = %r: must be a finite number" % (where, key, value))
+        return float(value)
+    if kind is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ScenarioError("%s: %s = %r: must be an integer" % (where, key, value))
+        return value
+    if not isinstance(value, kind) or (kind is not bool and isinstance(value, bool)):
+        raise ScenarioError("%s: %s = %r: must be a %s" % (where, key, value, kind.__name__))
+    return value
+
+
+def _component(table, comp, where, base_dir):
+    keys = {"robot": ROBOT_KEYS, "terrain": TERRAIN_KEYS, "controller": CONTROLLER_KEYS}[comp]
+    _no_unknown(table, keys, where)
+    out = {}
+    for key, value in table.items():
+        if key == "profile":
+            p = _typed(table, key, str, where)
+            out[key] = p if not p or os.path.isabs(p) else os.path.normpath(os.path.join(base_dir, p))
+            if out[key] and not os.path.isfile(out[key]):
+                raise ScenarioError("%s: profile = %r: no such file" % (where, value))
+        elif key == "segment":
+            if not isinstance(value, list):
+                raise ScenarioError("%s: segment must be an array of tables [[terrain.segment]]" % where)
+            out[key] = value
+        elif key in INTEGER_PARAMS:
+            out[key] = _typed(table, key, int, where)
+        else:
+            out[key] = _typed(table, key, float, where)
+    if comp == "terrain" and "segment" in out and out.get("profile"):
+        raise ScenarioError("%s: give either profile or [[terrain.segment]], not both" % where)
+    return out
+
+
+def _run_options(table, where):
+    _no_unknown(table, RUN_KEYS, where)
+    opts = {}
+    for key, kind in RUN_KEYS.items():
+        if key in table:
+            opts[key] = _typed(table, key, kind, where)
+    checks = {
+        "engine": (lambda v: v in ("cosim", "reference"), "must be 'cosim' or 'reference'"),
+        "algorithm": (lambda v: v in ("gauss-seidel", "jacobi"), "must be 'gauss-seidel' or 'jacobi'"),
+        "coupling": (lambda v: v in ("jacobian", "zoh"), "must be 'jacobian' or 'zoh'"),
+        "step": (lambda v: 1e-7 <= v <= 0.1, "must be in [1e-7, 0.1] s"),
+        "t_end": (lambda v: 0 < v <= 1e6, "must be in (0, 1e6] s"),
+        "max_hops": (lambda v: v >= 0, "must be >= 0"),
+        "decimation": (lambda v: v >= 1, "must be >= 1"),
+        "record": (lambda v: all(isinstance(s, str) and s.count(".") == 1 and s.split(".")[0] in COMPONENTS
+                                 for s in v), "must be a list of 'component.variable' strings"),
+    }
+    for key, (ok, rule) in checks.items():
+        if key in opts and not ok(opts[key]):
+            raise ScenarioError("%s: %s = %r: %s" % (where, key, opts[key], rule))
+    return opts
+
+
+def _setpoints(table, where):
+    _no_unknown(table, {"h_des", "vx_des", "change"}, where)
+    values = {"h_des": _typed(table, "h_des", float, where, default=0.32),
+              "vx_des": _typed(table, "vx_des", float, where, default=0.8)}
+    changes = table.get("change", [])
+    if not isinstance(changes, list):
+        raise ScenarioError("%s: change must be an array of tables [[setpoints.change]]" % where)
+    schedule = []
+    for k, ch in enumerate(changes):
+        w = "%s.change[%d]" % (where, k)
+        _no_unknown(ch, {"hop", "t", "h_des", "vx_des"}, w)
+        hop, t = _typed(ch, "hop", int, w), _typed(ch, "t", float, w)
+        if (hop is None) == (t is None):
+            raise ScenarioError("%s: give exactly one of hop and t" % w)
+        vals = {k2: _typed(ch, k2, float, w) for k2 in ("h_des", "vx_des") if k2 in ch}
+        if not vals:
+            raise ScenarioError("%s: no set point (h_des or vx_des) to change" % w)
+        schedule.append(SetpointChange(hop, t, vals))
+    return values, schedule
+
+
+def setpoints_at(spec: RunSpec, hop: int, t: float) -> dict:
+    """Set points in force at hop `hop` and time t (s): the schedule applied in order."""
+    values = dict(spec.setpoints)
+    for ch in spec.schedule:
+        if (ch.hop is not None and hop >= ch.hop) or (ch.t is not None and t >= ch.t):
+            values.update(ch.values)
+    return values
