@@ -41,7 +41,8 @@ class Connection:
 @dataclass
 class Outcome:
     """How a run ended: `reason` in {"t_end", "stop", "fall", "fmu_error", "interrupted",
-    "exception"}; who failed (slave name), at what time, and the FMU's message."""
+    "exception"}; who failed (slave name), the start time t of the step that failed (or the
+    end time of a completed run), and the FMU's message."""
 
     reason: str
     t: float
@@ -145,11 +146,11 @@ class Master:
                 if events is not None:
                     events.before_step(self, n, t)
                 failure = self._gauss_seidel(t, h) if self.algorithm == "gauss-seidel" else self._jacobi(t, h)
-                self.step_index, self.t = n + 1, t0 + (n + 1) * h
-                if failure is not None:
+                if failure is not None:   # the step from t did not complete: time stays at t
                     who, status = failure
-                    outcome = self._failure(who, status, self.t)
+                    outcome = self._failure(who, status, t)
                     break
+                self.step_index, self.t = n + 1, t0 + (n + 1) * h
                 for ob in observers:
                     ob.after_step(self)
                 if stop is not None and stop(self):

@@ -1,0 +1,62 @@
+"""Tier 4: co-simulation of the three FMUs against the monolithic reference engine, at the
+default communication step (1e-4 s, Gauss-Seidel, Jacobian coupling) and other schemes."""
+import pytest
+
+from orchestrator.cosim import run_cosim
+from orchestrator.runs import run_reference
+from orchestrator.scenario import parse_scenario
+
+pytestmark = pytest.mark.slow
+
+
+def both(data, tmp_path):
+    spec = parse_scenario(data).runs[0]
+    return run_cosim(spec, str(tmp_path), progress=False), run_reference(spec, str(tmp_path), progress=False)
+
+
+def test_hopping_in_place_until_the_hops_die_out(tmp_path):
+    """(a) vx0 = 0, touchdown angle 0, no torque, stiff ground: every apex within 1 mm."""
+    data = {"run": {"t_end": 6.0}, "robot": {"vx0": 0.0}, "terrain": {"k_g": 4e5, "a": 0.0},
+            "controller": {"mode": 2, "gamma_td_fixed": 0.0, "tau_s_fixed": 0.0}}
+    co, ref = both(data, tmp_path)
+    assert co.outcome.ok and ref.outcome.ok
+    assert len(ref.hops) >= 20, "the hops die out within the run"
+    assert ref.hops[-1]["t"] < 5.5, "no hop in the last half second: the hopping has died out"
+    assert len(co.hops) == len(ref.hops)
+    worst = max(abs(a["apex_height"] - b["apex_height"]) for a, b in zip(co.hops, ref.hops))
+    assert worst < 1e-3
+
+
+# Measured (first four hops): Gauss-Seidel 0.06 mm / 0.0008 m/s with the Jacobian coupling,
+# 0.52 mm / 0.0024 m/s holding F_g. Jacobi hands the terrain the foot state of the step's start,
+# so the ground force reaches the robot one step late: 1.06 mm / 0.0053 m/s (Jacobian) and
+# 1.58 mm / 0.0074 m/s (held); it gets a looser bound here until input extrapolation exists.
+@pytest.mark.parametrize("algorithm, coupling, tol_h", [("gauss-seidel", "jacobian", 1e-3),
+                                                        ("gauss-seidel", "zoh", 1e-3),
+                                                        ("jacobi", "jacobian", 2e-3), ("jacobi", "zoh", 2e-3)])
+def test_running_first_four_hops(tmp_path, algorithm, coupling, tol_h):
+    """(b) fixed touchdown angle and stance torque: the first four apexes within 1 mm in height
+    and 0.01 m/s in speed at the default scheme (an open-loop gait drifts, later hops magnify
+    any difference)."""
+    data = {"run": {"t_end": 3.0, "max_hops": 4, "algorithm": algorithm, "coupling": coupling},
+            "robot": {"vx0": 1.0}, "terrain": {"k_g": 4e5, "a": 0.0},
+            "controller": {"mode": 2, "gamma_td_fixed": 0.14, "tau_s_fixed": -1.0}}
+    co, ref = both(data, tmp_path)
+    assert co.outcome.ok and ref.outcome.ok
+    assert [h["hop"] for h in co.hops] == [h["hop"] for h in ref.hops] == [0, 1, 2, 3, 4]
+    for a, b in zip(co.hops, ref.hops):
+        assert a["apex_height"] == pytest.approx(b["apex_height"], abs=tol_h)
+        assert a["apex_vx"] == pytest.approx(b["apex_vx"], abs=0.01)
+    assert co.hops[-1]["x"] > 0.8, "it ran forward"
+
+
+def test_fig5_drop_cosimulated_matches_the_reference(tmp_path):
+    from pathlib import Path
+    from orchestrator.scenario import load_scenario
+    spec = load_scenario(str(Path(__file__).resolve().parent.parent / "scenarios" / "fig5.toml")).runs[0]
+    co, ref = run_cosim(spec, str(tmp_path), progress=False), run_reference(spec, str(tmp_path), progress=False)
+    assert co.hops[-1]["hop"] == ref.hops[-1]["hop"] == 1
+    assert co.hops[-1]["apex_height"] == pytest.approx(ref.hops[-1]["apex_height"], abs=1e-4)
+    # the co-simulated terrain saw the recompressions too
+    idx = co.header.index("terrain.impact_index")
+    assert co.samples[:, idx].max() >= 4

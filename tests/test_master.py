@@ -1,0 +1,167 @@
+"""Tier 4 (without FMUs): the co-simulation master against mock slaves.
+
+Checks the call order the master documents: time from an integer step counter, outputs after
+doStep(t, h) stamped t + h, connections seeded from the initialized outputs, Gauss-Seidel
+against Jacobi, failures reported with who/when/why, and every slave freed whatever happens.
+"""
+import pytest
+
+from orchestrator.master import Connection, Master
+from orchestrator.observers import Recorder
+
+
+class Msg:
+    def __init__(self, status, text):
+        self.status, self.text = status, text
+
+
+class MockSlave:
+    """A slave with Real variables in a dict; `law(self, t, h)` runs in do_step."""
+
+    def __init__(self, name, variables, law=None, fail_at=None, fail_status=2, message="mock failure"):
+        self.name = name
+        self.values = dict(variables)
+        self.names = list(variables)
+        self.law = law
+        self.fail_at, self.fail_status, self.message = fail_at, fail_status, message
+        self.calls = []
+        self.freed = False
+        self.messages = []
+        self.steps = 0
+
+    def refs(self, names):
+        return [self.names.index(n) for n in names]
+
+    def initialize(self, parameters, t0):
+        self.calls.append(("initialize", t0))
+        self.values.update(parameters)
+
+    def set_real(self, vrs, values):
+        self.calls.append(("set", tuple(values)))
+        for vr, v in zip(vrs, values):
+            self.values[self.names[vr]] = v
+
+    def get_real(self, vrs):
+        return [self.values[self.names[vr]] for vr in vrs]
+
+    get_integer = get_boolean = get_real
+
+    def do_step(self, t, h):
+        self.calls.append(("step", t, h))
+        if self.fail_at is not None and self.steps == self.fail_at:
+            self.messages.append(Msg(self.fail_status, self.message))
+            return self.fail_status
+        self.steps += 1
+        if self.law:
+            self.law(self, t, h)
+        return 0
+
+    def errors(self):
+        return [m for m in self.messages if m.status >= 2]
+
+    def free(self):
+        self.freed = True
+
+
+def clock_law(s, t, h):
+    s.values["time_out"] = t + h
+
+
+def test_time_comes_from_a_step_counter_and_outputs_are_stamped_t_plus_h():
+    clock = MockSlave("clock", {"time_out": 0.0}, clock_law)
+    rec = Recorder([("clock", "time_out")], decimation=1)
+    h = 0.1
+    m = Master({"clock": clock}, [], ["clock"], outputs={"clock": {"time_out": "Real"}})
+    out = m.run({}, 0.0, h, 1000, observers=[rec])
+    assert out.reason == "t_end" and out.steps == 1000
+    data = rec.array()
+    assert data[-1, 0] == 1000 * h             # t0 + n h, not a sum of 1000 increments
+    assert sum([h] * 1000) != 1000 * h         # (a sum would have drifted)
+    # the clock reports t + h computed from the t it was given; the stamp is (n + 1) h
+    assert all(row[0] == pytest.approx(row[1], rel=1e-12, abs=1e-12) for row in data[1:]), \
+        "outputs read after doStep(t, h) belong to t + h"
+    steps = [c for c in clock.calls if c[0] == "step"]
+    assert steps[7] == ("step", 7 * h, h)
+
+
+def test_connections_are_seeded_from_the_initialized_outputs():
+    source = MockSlave("source", {"y": 5.0})
+    sink = MockSlave("sink", {"u": 0.0})
+    m = Master({"source": source, "sink": sink}, [Connection("source", "y", "sink", "u")], ["source", "sink"])
+    m.run({}, 0.0, 0.1, 1)
+    sets = [c for c in sink.calls if c[0] == "set"]
+    assert sets[0] == ("set", (5.0,)), "the first input is the initialized output, not zero"
+
+
+def counter_law(s, t, h):
+    s.values["y"] = s.values["y"] + 1.0
+
+
+def echo_law(s, t, h):
+    s.values["seen"] = s.values["u"]
+
+
+@pytest.mark.parametrize("algorithm, expected", [("gauss-seidel", [1.0, 2.0, 3.0]), ("jacobi", [0.0, 1.0, 2.0])])
+def test_gauss_seidel_passes_this_steps_values_jacobi_the_previous_ones(algorithm, expected):
+    a = MockSlave("a", {"y": 0.0}, counter_law)
+    b = MockSlave("b", {"u": -1.0, "seen": -1.0}, echo_law)
+    rec = Recorder([("b", "seen")])
+    m = Master({"a": a, "b": b}, [Connection("a", "y", "b", "u")], ["a", "b"], algorithm=algorithm,
+               outputs={"b": {"seen": "Real"}})
+    m.run({}, 0.0, 1.0, 3, observers=[rec])
+    assert list(rec.array()[1:, 1]) == expected
+
+
+def test_a_failing_slave_stops_the_run_naming_who_when_and_why_and_all_are_freed():
+    a = MockSlave("a", {"y": 0.0}, counter_law)
+    b = MockSlave("b", {"u": 0.0, "seen": 0.0}, echo_law, fail_at=4, fail_status=2, message="robot fell: body too low")
+    rec = Recorder([("b", "seen")])
+    m = Master({"a": a, "b": b}, [Connection("a", "y", "b", "u")], ["a", "b"], outputs={"b": {"seen": "Real"}})
+    out = m.run({}, 0.0, 0.5, 100, observers=[rec])
+    assert out.reason == "fall" and out.who == "b" and out.status == 2
+    assert out.t == pytest.approx(2.0) and out.steps == 4, "the step from t = 2.0 failed"
+    assert "body too low" in out.message
+    assert a.freed and b.freed
+    assert len(rec.array()) == 5, "what was recorded before the failure is kept"
+    err = MockSlave("c", {"y": 0.0}, fail_at=0, fail_status=3, message="input tau = nan: must be finite")
+    out = Master({"c": err}, [], ["c"]).run({}, 0.0, 0.1, 10)
+    assert out.reason == "fmu_error" and "tau = nan" in out.message and err.freed
+
+
+def test_an_exception_inside_the_loop_still_frees_every_slave():
+    def boom(s, t, h):
+        raise RuntimeError("bug in a law")
+    a, b = MockSlave("a", {"y": 0.0}), MockSlave("b", {"y": 0.0}, boom)
+    out = Master({"a": a, "b": b}, [], ["a", "b"]).run({}, 0.0, 0.1, 10)
+    assert out.reason == "exception" and "bug in a law" in out.message
+    assert a.freed and b.freed
+
+
+def test_external_inputs_change_at_the_next_step_and_stop_predicate_ends_the_run():
+    b = MockSlave("b", {"u": 0.0, "seen": 0.0}, echo_law)
+
+    class Events:
+        def before_step(self, master, n, t):
+            if n == 2:
+                master.set_external("b", "u", 7.0)
+
+    rec = Recorder([("b", "seen")])
+    m = Master({"b": b}, [], ["b"], outputs={"b": {"seen": "Real"}}, external_inputs={"b": {"u": 1.0}})
+    out = m.run({}, 0.0, 1.0, 100, observers=[rec], events=Events(), stop=lambda mm: mm.step_index >= 5)
+    assert out.reason == "stop" and out.steps == 5
+    assert list(rec.array()[1:, 1]) == [1.0, 1.0, 7.0, 7.0, 7.0]
+    with pytest.raises(KeyError):
+        m.set_external("b", "nope", 1.0)
+
+
+def test_recorder_decimates_but_keeps_the_last_sample():
+    clock = MockSlave("clock", {"time_out": 0.0}, clock_law)
+    rec = Recorder([("clock", "time_out")], decimation=4)
+    Master({"clock": clock}, [], ["clock"], outputs={"clock": {"time_out": "Real"}}).run({}, 0.0, 1.0, 10,
+                                                                                         observers=[rec])
+    assert list(rec.array()[:, 0]) == [0.0, 4.0, 8.0, 10.0]
+
+
+def test_unknown_algorithm_is_rejected():
+    with pytest.raises(ValueError, match="algorithm"):
+        Master({}, [], [], algorithm="newton")
