@@ -86,7 +86,10 @@ class GaitController:
         return s.F_g > self.p.F_contact
 
     # --- transitions (called at located crossings, or by sample) -------------------------
-    def on_touchdown(self, t: float, s: Sensors) -> None:
+    def start(self, t: float, s: Sensors) -> None:
+        """Called once with the initial state, before the first step."""
+
+    def on_touchdown(self, t: float, s: Sensors, foot_vx_before: float | None = None) -> None:
         self.phase = STANCE
         self.t_td = t
         self.plan_stance(t, s)
@@ -124,3 +127,249 @@ class GaitController:
             self.on_apex(t, s)
         self.prev_vy = s.vy
         return self.torque(s)
+
+
+# --- MP and x-MP (PHYSICS.md section 4) --------------------------------------------------------
+from scipy.optimize import brentq, minimize_scalar  # noqa: E402
+
+from .params import MODE_MP, MODE_XMP  # noqa: E402
+from .stance_model import BodyState, NominalModel, predict_apex  # noqa: E402
+
+IDENT_CONSISTENT = 0
+"""k' <- k' (T_pred / dt_s)^2, b' = (E_gdis + E_damp) / I_pred: eqs. (16), (20) applied to the
+controller's own stance model (exact on the nominal plant)."""
+IDENT_PAPER = 1
+"""The paper's closed forms: k' = (pi / dt_s)^2 M (16), b' from the harmonic leg length (19)-(20)."""
+
+
+def desired_energy(h_des, vx_des, gamma_td, M, m, L, g):
+    """E_des^j of eq. (23), J."""
+    return 0.5 * (M + m) * vx_des ** 2 + M * g * h_des + m * g * (h_des - L * math.cos(gamma_td))
+
+
+def liftoff_energy(s: Sensors, M, m, L, k, g):
+    """E_lo of eq. (24) from sensor signals, J."""
+    return (0.5 * M * (s.vx ** 2 + s.vy ** 2) + 0.5 * m * (s.foot_vx ** 2 + s.foot_vy ** 2)
+            + M * g * s.y + m * g * s.foot_y + 0.5 * k * (L - s.l) ** 2)
+
+
+def stance_torque(E_m, sweep, tau_max):
+    """tau_s^j = E_m^j / (gamma_lo^{j-1} - gamma_td^{j-1}), eq. (26), clamped to the limit."""
+    if abs(sweep) < 1e-6:
+        return 0.0
+    return clamp(E_m / sweep, tau_max)
+
+
+def identify_consistent(k_prev, T_pred, I_pred, dt_s, E_loss):
+    """k', b' such that the model would have predicted the stance just measured (see
+    IDENT_CONSISTENT). Fed a stance of the nominal model itself it returns its k and b."""
+    return k_prev * (T_pred / dt_s) ** 2, E_loss / I_pred
+
+
+def identify_paper(M, L, dt_s, y_min, E_loss):
+    """The paper's closed forms: k' = (pi/dt_s)^2 M (16); b' = E_loss / integral of l_nd_dot^2
+    over the half period, pi omega dl_max^2 / 2 with dl_max = L - y_min (18)-(20)."""
+    omega = math.pi / dt_s
+    dl_max = L - y_min
+    return omega ** 2 * M, E_loss / (math.pi * omega * dl_max ** 2 / 2)
+
+
+class HoppingController(GaitController):
+    """The MP (mode 0: nominal k, b and nominal losses) and the x-MP (mode 1: identified k', b'
+    and the losses measured over the previous gait), planned at every liftoff:
+    gamma_td^j solves predict_apex(...) = h_des within +-gamma_max (eq. 1) with the planned
+    tau_s^j of eqs. (23)-(26) inside the prediction (eq. 3)."""
+
+    def __init__(self, params: ControllerParams, ident: int = IDENT_CONSISTENT, setpoints=None):
+        self.ident = ident
+        self.setpoints = setpoints          # optional callable (hop, t) -> (h_des, vx_des)
+        super().__init__(params)
+
+    def reset(self) -> None:
+        super().reset()
+        p = self.p
+        self.h_des, self.vx_des = 0.32, 0.8
+        self.k_est, self.b_est = p.k, p.b
+        self.W = 0.0                  # cumulative work of the foot on the ground, J
+        self.L2 = 0.0                 # cumulative integral of l_dot^2, m^2/s
+        self.A = 0.0                  # cumulative work of the hip torque (tau gamma_dot), J
+        self.W_td = self.L2_lo = self.A_lo = 0.0
+        self.E_servo = 0.0            # work of the flight servo over the last flight, J
+        self.foot_vx_td = 0.0
+        self.gamma_td_meas = math.nan
+        self.y_min = math.inf
+        self.E_gdis = self.E_dampgait = 0.0
+        self.prediction = None
+        self.planned_tau_s = 0.0
+        self.prev_sample = None
+        self.planned = False
+        self.E_lo_last = math.nan     # eq. (24) at the last liftoff, J
+        self.due_prediction = None    # the prediction the coming apex answers
+        self.apex_bias = 0.0          # measured minus predicted apex height of the last gait, m
+        self.flight_loss = 0.0        # E_lo at a liftoff minus eq. (24) at the apex after it, J
+
+    def model(self) -> NominalModel:
+        return NominalModel(self.p.M, self.p.L, self.k_est, self.b_est, self.p.g)
+
+    # --- measurements ------------------------------------------------------------------------
+    def integrate(self, t: float, s: Sensors) -> None:
+        """Trapezoidal sums of the gait integrals from consecutive samples (sampled hosts)."""
+        if self.prev_sample is not None:
+            t0, s0 = self.prev_sample
+            dt = t - t0
+            if dt > 0:
+                self.W += 0.5 * dt * (s0.F_g * -s0.foot_vy + s.F_g * -s.foot_vy)
+                self.L2 += 0.5 * dt * (s0.l_dot ** 2 + s.l_dot ** 2)
+                tau = self.torque(s0)   # the command held over [t0, t]
+                self.A += 0.5 * dt * tau * (s0.gamma_dot + s.gamma_dot)
+        if self.phase == STANCE:
+            self.y_min = min(self.y_min, s.y)
+        self.prev_sample = (t, s)
+
+    def set_integrals(self, W: float, L2: float, A: float) -> None:
+        """Exact cumulative integrals from a continuous-time host (the reference engine)."""
+        self.W, self.L2, self.A = W, L2, A
+
+    # --- transitions -----------------------------------------------------------------------------
+    def on_touchdown(self, t, s, foot_vx_before=None):
+        self.foot_vx_td = s.foot_vx if foot_vx_before is None else foot_vx_before
+        self.W_td = self.W
+        self.E_servo = self.A - self.A_lo
+        self.gamma_td_meas = s.gamma
+        self.y_min = s.y
+        super().on_touchdown(t, s)
+
+    def plan_stance(self, t, s):
+        self.tau_s = self.planned_tau_s
+
+    def on_apex(self, t, s):
+        super().on_apex(t, s)
+        due = self.due_prediction
+        if self.p.mode == MODE_XMP and due is not None and due.ok:
+            self.apex_bias = s.y - due.apex_height
+        if self.p.mode == MODE_XMP and math.isfinite(self.E_lo_last):
+            p = self.p
+            # the apex energy in the terms of eq. (23): leg at L and angle gamma, the foot moving
+            # with the body; residual leg oscillation raises neither height nor speed
+            useful = 0.5 * (p.M + p.m) * s.vx ** 2 + p.M * p.g * s.y + p.m * p.g * (s.y - p.L * math.cos(s.gamma))
+            self.flight_loss = self.E_lo_last - useful
+
+    def on_liftoff(self, t, s):
+        p = self.p
+        dt_s = t - self.t_td
+        self.E_gdis = abs(self.W - self.W_td) + 0.5 * p.m * self.foot_vx_td ** 2
+        self.E_dampgait = p.b * (self.L2 - self.L2_lo)
+        self.L2_lo, self.A_lo = self.L2, self.A
+        if p.mode == MODE_XMP and self.prediction is not None and self.prediction.ok and dt_s > 0:
+            loss = self.E_gdis + self.E_dampgait
+            if self.ident == IDENT_PAPER:
+                k, b = identify_paper(p.M, p.L, dt_s, self.y_min, loss)
+            else:
+                k, b = identify_consistent(self.k_est, self.prediction.stance_time, self.prediction.l_dot_sq,
+                                           dt_s, loss)
+            self.k_est = min(max(k, 0.1 * p.k), 10.0 * p.k)
+            self.b_est = min(max(b, 0.0), 100.0 * max(p.b, 1.0))
+        super().on_liftoff(t, s)
+
+    def plan_flight(self, t, s):
+        """At liftoff (and at the start): choose gamma_td^j and tau_s^j for the coming gait."""
+        p = self.p
+        if self.setpoints is not None:
+            self.h_des, self.vx_des = self.setpoints(self.hop, t)
+        lo = BodyState(s.y, s.vx, s.vy)
+        E_lo = liftoff_energy(s, p.M, p.m, p.L, p.k, p.g)
+        first = self.hop == 0
+        self.E_lo_last = math.nan if first else E_lo
+        sweep = None if first else s.gamma - self.gamma_td_meas
+        if p.mode == MODE_XMP and not first:
+            # the flight servo's work (negative: it brakes the swing) is lost to the gait too
+            losses = self.E_gdis + self.E_dampgait - self.E_servo
+        elif self.prediction is not None and self.prediction.ok:
+            losses = self.b_est * self.prediction.l_dot_sq   # what the nominal model predicts
+        else:
+            losses = None
+        model = self.model()
+
+        # x-MP: aim the liftoff energy at E_des plus what the last flight lost before its apex
+        # (residual foot oscillation, the end of the contact below F_contact), so that the apex,
+        # where (23) is defined, gets E_des (a departure from eq. 25, see PHYSICS notes in docs)
+        offset = self.flight_loss if p.mode == MODE_XMP else 0.0
+
+        def plan(gamma):
+            E_m = desired_energy(self.h_des, self.vx_des, gamma, p.M, p.m, p.L, p.g) + offset - E_lo
+            if sweep is None or losses is None:
+                # before the first gait: nominal losses and sweep from the model itself
+                pre = predict_apex(lo, gamma, 0.0, model)
+                if not pre.ok:
+                    return None, 0.0
+                loss0 = self.b_est * pre.l_dot_sq if losses is None else losses
+                sw = pre.gamma_lo - gamma if sweep is None else sweep
+                tau = stance_torque(E_m + loss0, sw, p.tau_max)
+            else:
+                tau = stance_torque(E_m + losses, sweep, p.tau_max)
+            return predict_apex(lo, gamma, tau, model), tau
+
+        # x-MP: the nominal model's apex prediction is biased against the two-mass plant (after
+        # liftoff the body is not ballistic while the foot oscillates); aim off by the error the
+        # last gait's prediction made (response feedback, like k' and b')
+        h_aim = self.h_des - (self.apex_bias if p.mode == MODE_XMP else 0.0)
+
+        def miss(gamma):
+            pred, _ = plan(gamma)
+            return math.inf if pred is None or not pred.ok else pred.apex_height - h_aim
+
+        gmax = p.gamma_max
+        grid = [-gmax + 2 * gmax * k / 8 for k in range(9)]
+        vals = [miss(g) for g in grid]
+        roots = []
+        for (g0, v0), (g1, v1) in zip(zip(grid, vals), zip(grid[1:], vals[1:])):
+            if math.isfinite(v0) and math.isfinite(v1) and v0 * v1 <= 0:
+                roots.append(brentq(miss, g0, g1, xtol=1e-12, rtol=1e-12) if v0 != v1 else g0)
+        if roots:
+            ref = self.gamma_td if self.planned else 0.0
+            gamma = min(roots, key=lambda g: (abs(g - ref), -g))
+        else:
+            finite = [(abs(v), g) for g, v in zip(grid, vals) if math.isfinite(v)]
+            if not finite:
+                gamma = clamp(self.gamma_td, gmax)
+            else:
+                g_best = min(finite)[1]
+                res = minimize_scalar(lambda g: abs(miss(g)), bounds=(max(-gmax, g_best - gmax / 4),
+                                                                     min(gmax, g_best + gmax / 4)),
+                                      method="bounded", options={"xatol": 1e-10})
+                gamma = float(res.x)
+        pred, tau = plan(gamma)
+        self.gamma_td = gamma
+        self.planned_tau_s = tau
+        self.due_prediction = self.prediction
+        self.prediction = pred
+        self.planned = True
+
+    def start(self, t, s):
+        """Plan the first flight from the initial (apex) state."""
+        if self.setpoints is not None:
+            self.h_des, self.vx_des = self.setpoints(0, t)
+        self.plan_flight(t, s)
+
+    def sample(self, t, s):
+        self.integrate(t, s)
+        contact = self.in_contact(s)
+        if self.phase == FLIGHT and contact:
+            prev = self._prev_sensors
+            self.on_touchdown(t, s, foot_vx_before=prev.foot_vx if prev is not None else s.foot_vx)
+        elif self.phase == STANCE and not contact:
+            self.on_liftoff(t, s)
+        elif self.phase == FLIGHT and self.prev_vy > 0.0 >= s.vy:
+            self.on_apex(t, s)
+        self.prev_vy = s.vy
+        self._prev_sensors = s
+        return self.torque(s)
+
+    _prev_sensors = None
+
+
+def make_controller(params: ControllerParams, ident: int = IDENT_CONSISTENT, setpoints=None) -> GaitController:
+    """The controller of `params.mode`: open loop, MP or x-MP."""
+    if params.mode == MODE_FIXED:
+        return GaitController(params)
+    return HoppingController(params, ident, setpoints)

@@ -51,14 +51,17 @@ class RobotPlant:
     def actuator_power(self, z, tau):
         return rd.actuator_power(z, tau)
 
+    def leg_rate_sq(self, z):
+        return rd.leg(z).l_dot ** 2
+
     def hold(self, z):
         return rd.hold(z, self.p)
 
     def friction_force(self, z, tau, held):
         return rd.friction_force(z, tau, held, self.p)
 
-    def fall_reason(self, z):
-        return rd.fall_reason(z, self.p)
+    def fall_reason(self, z, tol=0.0):
+        return rd.fall_reason(z, self.p, tol)
 
     def fall_margins(self, z):
         """Functions that cross zero downward when the robot falls (for event location)."""
@@ -112,13 +115,16 @@ class BallPlant:
     def actuator_power(self, z, tau):
         return 0.0
 
+    def leg_rate_sq(self, z):
+        return 0.0
+
     def hold(self, z):
         return np.array(z, dtype=float), 0.0
 
     def friction_force(self, z, tau, held):
         return 0.0
 
-    def fall_reason(self, z):
+    def fall_reason(self, z, tol=0.0):
         return None if all(math.isfinite(v) for v in z) else "non-finite state"
 
     def fall_margins(self, z):

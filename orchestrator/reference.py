@@ -33,9 +33,9 @@ from terrain_fmu.contact import (COMPRESSION, RESTITUTION, ContactMemory, Contac
 from terrain_fmu.params import TerrainParams
 from terrain_fmu.profile import Profile, uniform
 
-EXTRAS = ("E_damp", "E_act", "W_ground", "D_terrain")
-"""Integrated alongside the plant state, J: leg damping loss, actuator work, work done by the
-foot on the terrain (integral of F_g y_dot), terrain damping loss."""
+EXTRAS = ("E_damp", "E_act", "W_ground", "D_terrain", "L2")
+"""Integrated alongside the plant state: leg damping loss, actuator work, work done by the foot
+on the terrain (integral of F_g y_dot), terrain damping loss (J), integral of l_dot^2 (m^2/s)."""
 
 
 @dataclass(frozen=True)
@@ -152,6 +152,7 @@ class ReferenceEngine:
         out[self.n + 1] = self.plant.actuator_power(z, tau)
         out[self.n + 2] = F * y_dot
         out[self.n + 3] = 0.0 if s is None else law.dissipation_rate(y, y_dot, s)
+        out[self.n + 4] = self.plant.leg_rate_sq(z)
         return out
 
     # --- event functions of the current mode ------------------------------------------
@@ -173,12 +174,12 @@ class ReferenceEngine:
             specs.append(("clamp", lambda t, Y: s.stiffness + s.b_g * self._foot(Y)[2], 0))
         if inst is not None:
             force_minus = lambda level: (lambda t, Y: self._ground(Y)[0] - level)
-            if math.isfinite(self.plant.F_stick):
-                specs.append(("liftoff", force_minus(self.plant.F_stick), -1) if self.held
-                             else ("hold", force_minus(self.plant.F_stick), 1))
             c = self.controller
             specs.append(("controller_liftoff", force_minus(c.p.F_contact), -1) if c.phase != FLIGHT
                          else ("controller_touchdown", force_minus(c.p.F_contact), 1))
+            if math.isfinite(self.plant.F_stick):
+                specs.append(("liftoff", force_minus(self.plant.F_stick), -1) if self.held
+                             else ("hold", force_minus(self.plant.F_stick), 1))
         if self.controller.phase == FLIGHT:
             specs.append(("apex", lambda t, Y: self.plant.body_vy(Y), -1))
         for k in range(self.plant.n_fall_margins):
@@ -230,9 +231,11 @@ class ReferenceEngine:
                 name, info, self.held = "liftoff", {}, False
             if self.controller.phase != FLIGHT:
                 self.events.append(Event(t, name, info))
+                self._controller_integrals(Y)
                 self.controller.on_liftoff(t, self.plant.sensors(Y, 0.0))
                 name, info = "controller_liftoff", {"hop": self.controller.hop}
         elif name == "hold":
+            self._hold_vx = (t, self.plant.foot(Y)[2])
             z, lost = self.plant.hold(Y[: self.n])
             Y = Y.copy()
             Y[: self.n] = z
@@ -243,9 +246,12 @@ class ReferenceEngine:
             self.held = False
         elif name == "controller_touchdown":
             F, _ = self._ground(Y)
-            self.controller.on_touchdown(t, self.plant.sensors(Y, F))
+            self._controller_integrals(Y)
+            before = self._hold_vx[1] if self._hold_vx[0] == t else None
+            self.controller.on_touchdown(t, self.plant.sensors(Y, F), foot_vx_before=before)
         elif name == "controller_liftoff":
             F, _ = self._ground(Y)
+            self._controller_integrals(Y)
             self.controller.on_liftoff(t, self.plant.sensors(Y, F))
             info = {"hop": self.controller.hop}
         elif name == "apex":
@@ -257,13 +263,22 @@ class ReferenceEngine:
                 "gamma_td": self.controller.gamma_td, "tau_s": self.controller.tau_s,
                 "E_act": Y[n + 1], "E_damp": Y[n], "E_impact": self.E_impact,
                 "E_terrain_damping": Y[n + 3], "E_terrain_plastic": self.E_plastic,
-                "E_mech": self.plant.mechanical_energy(Y[:n])})
+                "E_mech": self.plant.mechanical_energy(Y[:n]),
+                "k_est": getattr(self.controller, "k_est", math.nan), "b_est": getattr(self.controller, "b_est", math.nan),
+                "E_gdis": getattr(self.controller, "E_gdis", math.nan),
+                "E_dampgait": getattr(self.controller, "E_dampgait", math.nan)})
             info = dict(self.apexes[-1])
         elif name == "fall":
-            self.fall = self.plant.fall_reason(Y[: self.n]) or "fall margin crossed"
+            self.fall = self.plant.fall_reason(Y[: self.n], tol=1e-9) or "fall margin crossed"
             info = {"reason": self.fall}
         self.events.append(Event(t, name, info))
         return Y
+
+    def _controller_integrals(self, Y):
+        """Hand a sensor-based controller the exact gait integrals (work on the ground, the
+        integral of l_dot^2, the hip torque's work) instead of the sums it would form from samples."""
+        if hasattr(self.controller, "set_integrals"):
+            self.controller.set_integrals(Y[self.n + 2], Y[self.n + 4], Y[self.n + 1])
 
     def _start(self, inst: Instance, t):
         self.instance = inst
@@ -278,11 +293,13 @@ class ReferenceEngine:
         self.fall = None
         self._muted = set()
         self.controller.reset()
+        self._hold_vx = (math.nan, 0.0)
         Y = np.concatenate([np.asarray(z0, dtype=float), np.zeros(len(EXTRAS))])
         x, y, _ = self._foot(Y)
         self.submerged = y > self.memory.surface_depth(x)
         rows_t, rows_Y, rows_F, rows_tau, rows_P, rows_I, rows_U = [t0], [Y], [], [], [], [], []
         self._record_mode_columns([Y], rows_F, rows_tau, rows_P, rows_I, rows_U)
+        self.controller.start(t0, self.plant.sensors(Y, 0.0))
         stopped_by, t, mute_until = "t_end", t0, -math.inf
         for _ in range(1_000_000):
             if t >= t_end:
@@ -297,6 +314,9 @@ class ReferenceEngine:
             seg_t, seg_Y = sol.t[1:], sol.y.T[1:]
             rows_t.extend(seg_t)
             rows_Y.extend(seg_Y)
+            if len(seg_Y) and self.controller.phase != FLIGHT and hasattr(self.controller, "y_min"):
+                # lowest body height in stance, for the paper's identification (eq. 18)
+                self.controller.y_min = min(self.controller.y_min, float(np.min(seg_Y[:, 1])))
             self._record_mode_columns(seg_Y, rows_F, rows_tau, rows_P, rows_I, rows_U)
             if sol.status == -1:
                 stopped_by, self.fall = "solver", "solver failed: %s" % sol.message

@@ -12,7 +12,7 @@ from concurrent.futures import ProcessPoolExecutor
 import numpy as np
 
 from controller.params import ControllerParams
-from controller.xmp import GaitController
+from controller.xmp import make_controller
 from robot_fmu import dynamics as rd
 from robot_fmu.params import RobotParams
 
@@ -32,7 +32,8 @@ def run_reference(spec: RunSpec, work_dir: str, progress: bool = True):
 
     p = RobotParams(**{k: v for k, v in spec.robot.items() if k in ROBOT_PHYSICAL})
     profile, _ = terrain_profile(spec)
-    ctrl = GaitController(ControllerParams(**spec.controller))
+    ctrl = make_controller(ControllerParams(**spec.controller),
+                           setpoints=lambda hop, t: tuple(setpoints_at(spec, hop, t)[k] for k in ("h_des", "vx_des")))
     engine = ReferenceEngine(RobotPlant(p), profile, ctrl)
     z0 = rd.apex_state(spec.robot.get("x0", 0.0), spec.robot.get("y0", 0.32), spec.robot.get("vx0", 1.0),
                        spec.robot.get("gamma0", 0.0), p)
@@ -71,8 +72,9 @@ def _hop_row(spec, profile, ap, x_td, ctrl):
     sp = setpoints_at(spec, ap["hop"], ap["t"])
     row = {"run": spec.name, "hop": ap["hop"], "t": ap["t"], "x": ap["x"], "apex_height": ap["y"],
            "apex_vx": ap["vx"], "h_des": sp["h_des"], "vx_des": sp["vx_des"], "gamma_td": ap["gamma_td"],
-           "tau_s": ap["tau_s"], "k_est": ctrl.p.k, "b_est": ctrl.p.b, "E_gdis": math.nan,
-           "E_dampgait": math.nan, "k_g": mat.k_g, "a": mat.a}
+           "tau_s": ap["tau_s"], "k_est": ap.get("k_est", ctrl.p.k), "b_est": ap.get("b_est", ctrl.p.b),
+           "E_gdis": ap.get("E_gdis", math.nan), "E_dampgait": ap.get("E_dampgait", math.nan),
+           "k_g": mat.k_g, "a": mat.a}
     for k in ("E_act", "E_damp", "E_impact", "E_terrain_damping", "E_terrain_plastic", "E_mech"):
         row[k] = ap[k]
     return row
