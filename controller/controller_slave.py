@@ -2,9 +2,8 @@
 
 do_step(t, h) takes the sensor inputs as the sample at t + h (in the default Gauss-Seidel
 order the robot and terrain have already stepped), lets the gait controller detect touchdown,
-liftoff and apex, and writes the torque command for the next step. Modes: 2 (open loop) now;
-0 (MP) and 1 (x-MP) plug into the same slave with the controllers issue and are refused with
-fmi2Error until then.
+liftoff and apex, and writes the torque command for the next step. Modes: 0 (MP), 1 (x-MP),
+2 (open loop).
 """
 import importlib
 import math
@@ -24,7 +23,6 @@ SENSORS = ("y", "vx", "vy", "gamma", "gamma_dot", "l", "l_dot", "foot_y", "foot_
 _SENSOR_UNITS = ("m", "m/s", "m/s", "rad", "rad/s", "m", "m/s", "m", "m/s", "m/s", "N")
 _PARAM_NAMES = ("mode", "gamma_td_fixed", "tau_s_fixed", "kp", "kd", "F_contact", "gamma_max", "tau_max",
                 "M", "m", "L", "k", "b", "g")
-AVAILABLE_MODES = (params_mod.MODE_FIXED,)
 
 # name, causality, type, unit, description, (min, max); "status" first: value reference 0
 VARIABLES = (
@@ -62,7 +60,7 @@ VARIABLES = (
 
 class ControllerSlave(Fmi2Slave):
     author = "deformable-hopper"
-    description = "Hopping controller: flight PD servo, stance torque; open loop now, MP and x-MP to come"
+    description = "Hopping controller: MP, x-MP (identified k', b' and measured losses) or open loop"
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
@@ -94,13 +92,12 @@ class ControllerSlave(Fmi2Slave):
             p = params_mod.ControllerParams(**{n: getattr(self, n) for n in _PARAM_NAMES})
         except params_mod.ControllerParameterError as exc:
             return self._fail(str(exc))
-        if p.mode not in AVAILABLE_MODES:
-            return self._fail("controller parameter mode = %r: MP (0) and x-MP (1) are not available in this "
-                              "build yet; use mode = 2 (open loop)" % (p.mode,))
         if not self._inputs_finite(0.0):
             return False
-        self.ctl = xmp.GaitController(p)
+        self.ctl = xmp.make_controller(p)
         self.status = STATUS_OK
+        self.ctl.h_des, self.ctl.vx_des = self.h_des, self.vx_des
+        self.ctl.start(0.0, self._sensors())
         self._control(0.0)
 
     def do_step(self, current_time, step_size):
@@ -123,12 +120,17 @@ class ControllerSlave(Fmi2Slave):
                 return False
         return True
 
+    def _sensors(self):
+        return xmp.Sensors(*(getattr(self, n) for n in SENSORS))
+
     def _control(self, t):
         c = self.ctl
-        self.tau = c.sample(t, xmp.Sensors(*(getattr(self, n) for n in SENSORS)))
+        c.h_des, c.vx_des = self.h_des, self.vx_des
+        self.tau = c.sample(t, self._sensors())
         self.phase, self.hop = c.phase, c.hop
         self.gamma_td, self.tau_s = c.gamma_td, c.tau_s
-        self.k_est, self.b_est = c.p.k, c.p.b
+        self.k_est, self.b_est = getattr(c, "k_est", c.p.k), getattr(c, "b_est", c.p.b)
+        self.E_gdis, self.E_dampgait = getattr(c, "E_gdis", 0.0), getattr(c, "E_dampgait", 0.0)
         self.apex_height = c.apex_height if math.isfinite(c.apex_height) else 0.0
         self.apex_vx = c.apex_vx if math.isfinite(c.apex_vx) else 0.0
 
@@ -140,8 +142,7 @@ class ControllerSlave(Fmi2Slave):
     # --- FMU state: registered variables plus the gait controller's memory -------------------
     def _get_fmu_state(self):
         state = super()._get_fmu_state()
-        state["_controller"] = None if self.ctl is None else {
-            k: v for k, v in vars(self.ctl).items() if k != "p"}
+        state["_controller"] = None if self.ctl is None else self.ctl.to_data()
         return state
 
     def _set_fmu_state(self, state):
@@ -151,5 +152,5 @@ class ControllerSlave(Fmi2Slave):
         if memory is None:
             self.ctl = None
             return
-        self.ctl = xmp.GaitController(params_mod.ControllerParams(**{n: getattr(self, n) for n in _PARAM_NAMES}))
-        vars(self.ctl).update(memory)
+        self.ctl = xmp.make_controller(params_mod.ControllerParams(**{n: getattr(self, n) for n in _PARAM_NAMES}))
+        self.ctl.load_data(memory)

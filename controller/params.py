@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import math
+import numbers
 from dataclasses import dataclass, replace
 
 MODE_MP = 0
@@ -46,7 +47,7 @@ class ControllerParams:
         non_negative = ("kd", "b", "g")
         for name in ("gamma_td_fixed", "tau_s_fixed") + positive + non_negative:
             value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+            if not _finite_number(value):
                 raise ControllerParameterError("controller parameter %s = %r: must be a finite number" % (name, value))
             if name in positive and not value > 0:
                 raise ControllerParameterError("controller parameter %s = %r: must be positive" % (name, value))
@@ -57,3 +58,14 @@ class ControllerParams:
 
     def replaced(self, **changes) -> "ControllerParams":
         return replace(self, **changes)
+
+
+def _finite_number(value) -> bool:
+    """A real number (not a bool; numpy scalars count) that is finite as a float; huge
+    integers are not."""
+    if isinstance(value, bool) or type(value).__name__ == "bool_" or not isinstance(value, numbers.Real):
+        return False
+    try:
+        return math.isfinite(float(value))
+    except OverflowError:
+        return False

@@ -114,6 +114,15 @@ class GaitController:
         """At touchdown: fix tau_s for this stance (eq. 3)."""
         self.tau_s = clamp(self.p.tau_s_fixed, self.p.tau_max)
 
+    # --- memory as plain data (FMU states) ------------------------------------------------
+    def to_data(self) -> dict:
+        """Everything the controller remembers, as JSON-safe data."""
+        return {k: _encode(v) for k, v in vars(self).items() if k not in ("p", "setpoints")}
+
+    def load_data(self, data: dict) -> None:
+        for k, v in data.items():
+            setattr(self, k, _decode(v))
+
     # --- sampled host --------------------------------------------------------------------
     def sample(self, t: float, s: Sensors) -> float:
         """Detect touchdown, liftoff and apex from this sample and the previous one, then
@@ -133,7 +142,7 @@ class GaitController:
 from scipy.optimize import brentq, minimize_scalar  # noqa: E402
 
 from .params import MODE_MP, MODE_XMP  # noqa: E402
-from .stance_model import BodyState, NominalModel, predict_apex  # noqa: E402
+from .stance_model import BodyState, NominalModel, Prediction, predict_apex  # noqa: E402
 
 IDENT_CONSISTENT = 0
 """k' <- k' (T_pred / dt_s)^2, b' = (E_gdis + E_damp) / I_pred: eqs. (16), (20) applied to the
@@ -366,6 +375,24 @@ class HoppingController(GaitController):
         return self.torque(s)
 
     _prev_sensors = None
+
+
+def _encode(v):
+    from dataclasses import asdict, is_dataclass
+    if is_dataclass(v):
+        return {"__type__": type(v).__name__, "fields": {k: _encode(x) for k, x in vars(v).items()}}
+    if isinstance(v, tuple):
+        return {"__type__": "tuple", "items": [_encode(x) for x in v]}
+    return v
+
+
+def _decode(v):
+    if isinstance(v, dict) and "__type__" in v:
+        if v["__type__"] == "tuple":
+            return tuple(_decode(x) for x in v["items"])
+        cls = {"Sensors": Sensors, "Prediction": Prediction, "BodyState": BodyState}[v["__type__"]]
+        return cls(**{k: _decode(x) for k, x in v["fields"].items()})
+    return v
 
 
 def make_controller(params: ControllerParams, ident: int = IDENT_CONSISTENT, setpoints=None) -> GaitController:

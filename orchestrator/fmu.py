@@ -104,10 +104,17 @@ class FmuSlave:
 
     def initialize(self, parameters: dict | None = None, t0: float = 0.0) -> None:
         """setupExperiment, enterInitializationMode, set parameters, exitInitializationMode."""
+        self.enter_initialization(parameters, t0)
+        self.exit_initialization()
+
+    def enter_initialization(self, parameters: dict | None = None, t0: float = 0.0) -> None:
+        """setupExperiment, enterInitializationMode and the parameters (inputs may follow)."""
         self._call("setupExperiment", None, t0)
         self._call("enterInitializationMode")
         if parameters:
             self.set_values(parameters)
+
+    def exit_initialization(self) -> None:
         self._call("exitInitializationMode")
 
     def set_values(self, values: dict) -> None:

@@ -5,8 +5,9 @@ mock with the same methods); the *algorithm* here owns connections and stepping;
 record; *events* change inputs (set points) and decide when to stop.
 
 Call order the master guarantees:
-1. every slave is initialized with its parameters (in `order`);
-2. every slave's outputs are read once, and connections are seeded from these values (not zeros);
+1. every slave enters initialization with its parameters; then in `order`, each gets the inputs
+   whose sources are already initialized, exits initialization, and its outputs are read;
+2. connections are seeded from these initialized outputs (not zeros);
 3. for step n = 0, 1, ...: t = t0 + n h (an integer step counter, never t += h);
    events.before_step(n, t) may change external inputs;
    Gauss-Seidel: for each slave in `order`: set its inputs from the latest outputs, doStep(t, h),
@@ -26,6 +27,10 @@ from dataclasses import dataclass, field
 import numpy as np
 
 STATUS_LABELS = ("ok", "warning", "discard", "error", "fatal", "pending")
+
+
+def _known(snapshot):
+    return {(src, var) for src, vals in snapshot.items() for var in vals}
 
 
 @dataclass(frozen=True)
@@ -110,14 +115,24 @@ class Master:
                 else slave.get_boolean(vrs)
             vals.update(zip(names, got))
 
-    def _inputs_for(self, name, snapshot):
+    def _inputs_for(self, name, snapshot, partial=False):
         ext = self.external.get(name, {})
-        return [snapshot[src][var] for src, var in self._feeds[name]] + list(ext.values())
+        feeds = [snapshot[src].get(var, math.nan) if partial else snapshot[src][var] for src, var in self._feeds[name]]
+        return feeds + list(ext.values())
 
-    def _push(self, name, snapshot):
+    def _push(self, name, snapshot, partial=False):
         port = self.ports[name]
-        if port.in_vrs:
-            self.slaves[name].set_real(port.in_vrs, [float(v) for v in self._inputs_for(name, snapshot)])
+        if not port.in_vrs:
+            return
+        if partial:   # during initialization: only the inputs whose sources are known yet
+            known = [(src, var) in _known(snapshot) for src, var in self._feeds[name]]
+            known += [True] * len(self.external.get(name, {}))
+            vrs = [vr for vr, k in zip(port.in_vrs, known) if k]
+            vals = [v for v, k in zip(self._inputs_for(name, snapshot, partial=True), known) if k]
+            if vrs:
+                self.slaves[name].set_real(vrs, [float(v) for v in vals])
+            return
+        self.slaves[name].set_real(port.in_vrs, [float(v) for v in self._inputs_for(name, snapshot)])
 
     def set_external(self, slave: str, var: str, value: float) -> None:
         """Change an external input (a set point); takes effect at the next step."""
@@ -134,10 +149,12 @@ class Master:
         outcome = None
         try:
             for name in self.order:
-                self.slaves[name].initialize(parameters.get(name, {}), t0)
-            for name in self.order:
+                self.slaves[name].enter_initialization(parameters.get(name, {}), t0)
+            for name in self.order:   # in order, each sees the outputs of those before it
+                self._push(name, self.values, partial=True)
+                self.slaves[name].exit_initialization()
                 self._read(name)
-            for name in self.order:   # seed inputs from the initialized outputs
+            for name in self.order:   # seed every input from the initialized outputs
                 self._push(name, self.values)
             for ob in observers:
                 ob.start(self)

@@ -39,6 +39,7 @@ from __future__ import annotations
 
 import copy
 import math
+import numbers
 import os
 from dataclasses import dataclass, field
 
@@ -161,7 +162,7 @@ def _typed(table, key, kind, where, default=None):
         return default
     value = table[key]
     if kind is float:
-        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+        if not _finite_number(value):
             raise ScenarioError("%s: %s = %r: must be a finite number" % (where, key, value))
         return float(value)
     if kind is int:
@@ -247,3 +248,14 @@ def setpoints_at(spec: RunSpec, hop: int, t: float) -> dict:
         if (ch.hop is not None and hop >= ch.hop) or (ch.t is not None and t >= ch.t):
             values.update(ch.values)
     return values
+
+
+def _finite_number(value) -> bool:
+    """A real number (not a bool; numpy scalars count) that is finite as a float; huge
+    integers are not."""
+    if isinstance(value, bool) or type(value).__name__ == "bool_" or not isinstance(value, numbers.Real):
+        return False
+    try:
+        return math.isfinite(float(value))
+    except OverflowError:
+        return False

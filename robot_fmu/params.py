@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import math
+import numbers
 from dataclasses import dataclass, replace
 
 
@@ -48,9 +49,20 @@ class RobotParams:
         }
         for name, (ok, rule) in rules.items():
             value = getattr(self, name)
-            good = isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+            good = _finite_number(value)
             if not (good and ok(value)):
                 raise RobotParameterError("robot parameter %s = %r: %s" % (name, value, rule))
 
     def replaced(self, **changes) -> "RobotParams":
         return replace(self, **changes)
+
+
+def _finite_number(value) -> bool:
+    """A real number (not a bool; numpy scalars count) that is finite as a float; huge
+    integers are not."""
+    if isinstance(value, bool) or type(value).__name__ == "bool_" or not isinstance(value, numbers.Real):
+        return False
+    try:
+        return math.isfinite(float(value))
+    except OverflowError:
+        return False

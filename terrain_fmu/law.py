@@ -128,4 +128,5 @@ def plastic_loss(compression: Spring, restitution: Spring, y_max: float) -> floa
     spring that holds less; the difference is lost. Under the exact y_e rule this equals
     F_peak (y_e^i - y_e^{i-1}) / (n + 1).
     """
-    return stored_energy(y_max, compression) - stored_energy(y_max, restitution)
+    # never negative for the admitted rules (exact, or the paper's with n >= 1); clamp rounding
+    return max(0.0, stored_energy(y_max, compression) - stored_energy(y_max, restitution))

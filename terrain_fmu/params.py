@@ -7,6 +7,7 @@ physically it carries s/m so that b_g * y_dot is commensurate with k_g.
 from __future__ import annotations
 
 import math
+import numbers
 from dataclasses import dataclass, fields, replace
 
 YE_RULE_EXACT = 0
@@ -51,9 +52,16 @@ class TerrainParams:
         _require(self, "a", lambda v: v >= 0, "must be non-negative and finite")
         _require(self, "beta", lambda v: v >= 0, "must be non-negative and finite")
         _require(self, "footprint", lambda v: v > 0, "must be positive and finite")
-        if self.ye_rule not in (YE_RULE_EXACT, YE_RULE_PAPER) or isinstance(self.ye_rule, bool):
+        if not isinstance(self.ye_rule, numbers.Integral) or isinstance(self.ye_rule, bool) \
+                or type(self.ye_rule).__name__ == "bool_" or self.ye_rule not in (YE_RULE_EXACT, YE_RULE_PAPER):
             raise TerrainParameterError(
                 "terrain parameter ye_rule = %r: must be 0 (exact) or 1 (paper eq. 10)" % (self.ye_rule,))
+        if self.ye_rule == YE_RULE_PAPER and self.n < 1.0:
+            # the paper's square-root rule hands over to a restitution spring holding more
+            # energy than the compression spring stored when n < 1: it would create energy
+            raise TerrainParameterError(
+                "terrain parameter n = %r with ye_rule = 1: the paper's eq. (10) creates energy at maximum "
+                "compression for n < 1; use ye_rule = 0" % (self.n,))
         fixed = (self.lambda_c_fixed, self.lambda_r_fixed)
         if (fixed[0] is None) != (fixed[1] is None):
             raise TerrainParameterError(
@@ -79,15 +87,20 @@ MATERIAL_KEYS = ("k_g", "c_a", "n", "a", "beta")
 
 def _require(params, name, predicate, rule):
     value = getattr(params, name)
-    ok = False
-    try:
-        ok = isinstance(value, (int, float)) and not isinstance(value, bool) \
-            and math.isfinite(value) and predicate(value)
-    except TypeError:
-        ok = False
-    if not ok:
+    if not (_finite_number(value) and predicate(value)):
         raise TerrainParameterError("terrain parameter %s = %r: %s" % (name, value, rule))
 
 
 def field_names() -> tuple[str, ...]:
     return tuple(f.name for f in fields(TerrainParams))
+
+
+def _finite_number(value) -> bool:
+    """A real number (not a bool; numpy scalars count) that is finite as a float; huge
+    integers are not."""
+    if isinstance(value, bool) or type(value).__name__ == "bool_" or not isinstance(value, numbers.Real):
+        return False
+    try:
+        return math.isfinite(float(value))
+    except OverflowError:
+        return False

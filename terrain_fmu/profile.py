@@ -32,7 +32,7 @@ try:
 except ModuleNotFoundError:  # Python < 3.11
     import tomli as tomllib
 
-from .params import MATERIAL_KEYS, TerrainParameterError, TerrainParams
+from .params import MATERIAL_KEYS, TerrainParameterError, TerrainParams, _finite_number
 
 SEGMENT_KEYS = ("name", "x_end") + MATERIAL_KEYS
 MAX_SEGMENTS = 10_000
@@ -142,6 +142,6 @@ def load_profile(path: str, base: TerrainParams) -> Profile:
 
 
 def _number(value, where, key):
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+    if not _finite_number(value):
         raise ProfileError("%s: %s = %r: must be a finite number" % (where, key, value))
     return float(value)

@@ -32,9 +32,12 @@ class MockSlave:
     def refs(self, names):
         return [self.names.index(n) for n in names]
 
-    def initialize(self, parameters, t0):
+    def enter_initialization(self, parameters, t0):
         self.calls.append(("initialize", t0))
         self.values.update(parameters)
+
+    def exit_initialization(self):
+        self.calls.append(("exit_initialization",))
 
     def set_real(self, vrs, values):
         self.calls.append(("set", tuple(values)))

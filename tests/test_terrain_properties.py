@@ -22,7 +22,8 @@ from terrain_fmu.contact import (COMPRESSION, RESTITUTION, ContactMemory, Contac
 from terrain_fmu.params import YE_RULE_EXACT, YE_RULE_PAPER, TerrainParams
 
 # --- hypothesis profiles ------------------------------------------------------------------
-# database=None: no .hypothesis/ folder is written into the shared work tree.
+# database=None: no example database is kept (failures are not replayed from disk, runs are
+# independent); hypothesis still writes its gitignored .hypothesis/ cache.
 FAST = settings(max_examples=200, deadline=None, database=None)
 SLOW = settings(max_examples=30, deadline=None, database=None,
                 suppress_health_check=[HealthCheck.too_slow, HealthCheck.filter_too_much])
