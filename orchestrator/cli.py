@@ -33,8 +33,8 @@ def _reference(args) -> int:
     return 0
 
 
-DEFAULT_SCENARIO = "open_loop.toml"
-"""The default of `hopper run` until the controllers land (then: fig7.toml, MP and x-MP)."""
+DEFAULT_SCENARIO = "fig7.toml"
+"""The default of `hopper run`: the paper's Fig. 7 comparison, runs `mp` and `xmp`."""
 
 
 def _scenario_path(name):
@@ -68,6 +68,28 @@ def _run(args) -> int:
                                                    ", ".join(os.path.basename(p) for p in plots),
                                                    time.perf_counter() - t0))
     return exit_code(results)
+
+
+def _report(args) -> int:
+    from .plots import plot_runs
+    from .report import write_report
+    from .runs import run_scenario
+    from .scenario import load_scenario
+
+    os.makedirs(args.out, exist_ok=True)
+    folders = {}
+    for name in ("fig7", "fig8"):
+        folder = os.path.join(args.out, name)
+        if args.rerun or not os.path.exists(os.path.join(folder, "hops.csv")):
+            scenario = load_scenario(_scenario_path(name))
+            print("running %s (%s)" % (name, args.engine or "cosim"), file=sys.stderr)
+            results = run_scenario(scenario, folder, engine=args.engine, jobs=args.jobs, progress=False)
+            plot_runs(results, folder)
+        folders[name] = folder
+    path = write_report(args.out, folders)
+    print(open(path, encoding="utf-8").read())
+    print("wrote %s" % path)
+    return 0
 
 
 def _compare(args) -> int:
@@ -111,6 +133,12 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--jobs", type=int, default=None, help="parallel processes for several runs")
     run.add_argument("--quiet", action="store_true", help="no progress bar")
     run.set_defaults(func=_run)
+    rep = sub.add_parser("report", help="run Figs. 7 and 8 (if not done yet) and write a Markdown report")
+    rep.add_argument("--out", default="results/report", help="output directory (default: results/report)")
+    rep.add_argument("--engine", choices=("cosim", "reference"), default=None)
+    rep.add_argument("--rerun", action="store_true", help="run again even if results exist")
+    rep.add_argument("--jobs", type=int, default=None)
+    rep.set_defaults(func=_report)
     cmp_ = sub.add_parser("compare", help="per-hop differences between two result folders")
     cmp_.add_argument("dir_a")
     cmp_.add_argument("dir_b")

@@ -84,7 +84,8 @@ class SetpointEvents:
 
     def before_step(self, master, n, t):
         hop = int(master.values["controller"].get("hop", 0))
-        for var, value in setpoints_at(self.spec, hop, t).items():
+        x = master.values["robot"].get("x", -math.inf)
+        for var, value in setpoints_at(self.spec, hop, t, x).items():
             if master.external["controller"][var] != value:
                 master.set_external("controller", var, value)
 

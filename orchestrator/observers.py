@@ -56,7 +56,8 @@ class HopsObserver:
     The apex is located between two samples where the body's vy turns from positive to not
     positive during the controller's flight phase, refined ballistically from the last rising
     sample: y_apex = y + vy^2 / (2 g). k_g and a are the terrain's values under the foot at the
-    last touchdown (from `profile`).
+    last touchdown (from `profile`); h_des and vx_des are the set points in force at the last
+    liftoff, where the controller planned this apex.
     """
 
     def __init__(self, run: str, profile, g: float = 9.81):
@@ -67,6 +68,7 @@ class HopsObserver:
         self.prev = None
         self.prev_phase = 0
         self.touchdown_x = math.nan
+        self.planned_for = {}
 
     @property
     def hops(self) -> int:
@@ -74,7 +76,7 @@ class HopsObserver:
 
     def _row(self, master, hop, t, x, y, vx):
         r, c, tr = master.values["robot"], master.values["controller"], master.values["terrain"]
-        ext = master.external.get("controller", {})
+        ext = self.planned_for or master.external.get("controller", {})
         mat = self.profile.params_at(self.touchdown_x if math.isfinite(self.touchdown_x) else x)
         return {"run": self.run, "hop": hop, "t": t, "x": x, "apex_height": y, "apex_vx": vx,
                 "h_des": ext.get("h_des", math.nan), "vx_des": ext.get("vx_des", math.nan),
@@ -96,6 +98,8 @@ class HopsObserver:
         phase = int(c.get("phase", 0))
         if phase == 1 and self.prev_phase == 0:
             self.touchdown_x = r["foot_x"]
+        if phase == 0 and self.prev_phase == 1:
+            self.planned_for = dict(master.external.get("controller", {}))
         t0, x0, y0, vx0, vy0 = self.prev
         if phase == 0 and vy0 > 0.0 >= r["vy"] and int(c.get("hop", 0)) >= 1:
             tau = vy0 / self.g

@@ -190,6 +190,7 @@ class ReferenceEngine:
     def _apply(self, name, t, Y):
         """Carry out event `name` at time t in state Y; returns the (possibly changed) Y."""
         x, y, y_dot = self._foot(Y)
+        self.current = (t, Y)     # the state at this event, for hosts' callbacks (set points)
         info = {}
         if name == "touchdown":
             surface = self.memory.surface_depth(x)
@@ -299,6 +300,7 @@ class ReferenceEngine:
         self.submerged = y > self.memory.surface_depth(x)
         rows_t, rows_Y, rows_F, rows_tau, rows_P, rows_I, rows_U = [t0], [Y], [], [], [], [], []
         self._record_mode_columns([Y], rows_F, rows_tau, rows_P, rows_I, rows_U)
+        self.current = (t0, Y)
         self.controller.start(t0, self.plant.sensors(Y, 0.0))
         stopped_by, t, mute_until = "t_end", t0, -math.inf
         for _ in range(1_000_000):

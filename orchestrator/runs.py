@@ -32,8 +32,14 @@ def run_reference(spec: RunSpec, work_dir: str, progress: bool = True):
 
     p = RobotParams(**{k: v for k, v in spec.robot.items() if k in ROBOT_PHYSICAL})
     profile, _ = terrain_profile(spec)
-    ctrl = make_controller(ControllerParams(**spec.controller),
-                           setpoints=lambda hop, t: tuple(setpoints_at(spec, hop, t)[k] for k in ("h_des", "vx_des")))
+    engine = None
+
+    def setpoints(hop, t):
+        x = engine.current[1][rd.I.X] if engine is not None else -math.inf
+        sp = setpoints_at(spec, hop, t, x)
+        return sp["h_des"], sp["vx_des"]
+
+    ctrl = make_controller(ControllerParams(**spec.controller), setpoints=setpoints)
     engine = ReferenceEngine(RobotPlant(p), profile, ctrl)
     z0 = rd.apex_state(spec.robot.get("x0", 0.0), spec.robot.get("y0", 0.32), spec.robot.get("vx0", 1.0),
                        spec.robot.get("gamma0", 0.0), p)
@@ -54,10 +60,13 @@ def run_reference(spec: RunSpec, work_dir: str, progress: bool = True):
                                      "E_act": 0.0, "E_damp": 0.0, "E_impact": 0.0, "E_terrain_damping": 0.0,
                                      "E_terrain_plastic": 0.0, "E_mech": E[0]}, math.nan, ctrl)]
     touch = [e for e in r.events if e.name == "controller_touchdown"]
+    lifts = [e for e in r.events if e.name == "controller_liftoff"]
     for ap in r.apexes:
         last_td = [e for e in touch if e.t < ap["t"]]
         x_td = r.z[np.searchsorted(r.t, last_td[-1].t), I.XF] if last_td else math.nan
-        rows.append(_hop_row(spec, profile, ap, x_td, ctrl))
+        last_lo = [e for e in lifts if e.t < ap["t"]]
+        lo = (last_lo[-1].t, r.z[np.searchsorted(r.t, last_lo[-1].t), I.X]) if last_lo else (0.0, z0[I.X])
+        rows.append(_hop_row(spec, profile, ap, x_td, ctrl, lo))
     if r.fall_reason and r.stopped_by in ("fall", "solver"):
         outcome = Outcome("fall" if r.stopped_by == "fall" else "exception", float(r.t[-1]), len(r.t),
                           who="reference engine", message=r.fall_reason)
@@ -67,9 +76,11 @@ def run_reference(spec: RunSpec, work_dir: str, progress: bool = True):
     return RunResult(spec.name, outcome, header, samples, rows)
 
 
-def _hop_row(spec, profile, ap, x_td, ctrl):
+def _hop_row(spec, profile, ap, x_td, ctrl, liftoff=None):
+    """A hops.csv row; the set points are those in force at the liftoff (t, x) that planned it."""
     mat = profile.params_at(x_td if math.isfinite(x_td) else ap["x"])
-    sp = setpoints_at(spec, ap["hop"], ap["t"])
+    t_lo, x_lo = liftoff if liftoff is not None else (ap["t"], ap["x"])
+    sp = setpoints_at(spec, ap["hop"] - 1 if liftoff is not None else ap["hop"], t_lo, x_lo)
     row = {"run": spec.name, "hop": ap["hop"], "t": ap["t"], "x": ap["x"], "apex_height": ap["y"],
            "apex_vx": ap["vx"], "h_des": sp["h_des"], "vx_des": sp["vx_des"], "gamma_td": ap["gamma_td"],
            "tau_s": ap["tau_s"], "k_est": ap.get("k_est", ctrl.p.k), "b_est": ap.get("b_est", ctrl.p.b),

@@ -25,8 +25,8 @@ Format (all values SI; every key is optional unless marked)::
     [setpoints]
     h_des = 0.32
     vx_des = 0.8
-    [[setpoints.change]]                  # set-point schedule: from this hop (or time t) on
-    hop = 10
+    [[setpoints.change]]                  # set-point schedule: from this hop (or time t, or body
+    hop = 10                              #  position x in m, as the body passes it) on
     h_des = 0.33
 
     [[runs]]                              # several runs of the scenario, run in parallel
@@ -67,11 +67,12 @@ class ScenarioError(ValueError):
 
 @dataclass(frozen=True)
 class SetpointChange:
-    """From hop `hop` (or time `t`, s) on, these set points apply."""
+    """From hop `hop` (or time `t` in s, or body position `x` in m) on, these set points apply."""
 
     hop: int | None
     t: float | None
     values: dict
+    x: float | None = None
 
 
 @dataclass
@@ -230,22 +231,24 @@ def _setpoints(table, where):
     schedule = []
     for k, ch in enumerate(changes):
         w = "%s.change[%d]" % (where, k)
-        _no_unknown(ch, {"hop", "t", "h_des", "vx_des"}, w)
-        hop, t = _typed(ch, "hop", int, w), _typed(ch, "t", float, w)
-        if (hop is None) == (t is None):
-            raise ScenarioError("%s: give exactly one of hop and t" % w)
+        _no_unknown(ch, {"hop", "t", "x", "h_des", "vx_des"}, w)
+        hop, t, x = _typed(ch, "hop", int, w), _typed(ch, "t", float, w), _typed(ch, "x", float, w)
+        if sum(v is not None for v in (hop, t, x)) != 1:
+            raise ScenarioError("%s: give exactly one of hop, t and x" % w)
         vals = {k2: _typed(ch, k2, float, w) for k2 in ("h_des", "vx_des") if k2 in ch}
         if not vals:
             raise ScenarioError("%s: no set point (h_des or vx_des) to change" % w)
-        schedule.append(SetpointChange(hop, t, vals))
+        schedule.append(SetpointChange(hop, t, vals, x))
     return values, schedule
 
 
-def setpoints_at(spec: RunSpec, hop: int, t: float) -> dict:
-    """Set points in force at hop `hop` and time t (s): the schedule applied in order."""
+def setpoints_at(spec: RunSpec, hop: int, t: float, x: float = -math.inf) -> dict:
+    """Set points in force at hop `hop`, time t (s) and body position x (m): the schedule
+    applied in order."""
     values = dict(spec.setpoints)
     for ch in spec.schedule:
-        if (ch.hop is not None and hop >= ch.hop) or (ch.t is not None and t >= ch.t):
+        if (ch.hop is not None and hop >= ch.hop) or (ch.t is not None and t >= ch.t) \
+                or (ch.x is not None and x >= ch.x):
             values.update(ch.values)
     return values
 

@@ -108,5 +108,8 @@ def test_setpoint_schedule_by_hop_and_time():
     assert setpoints_at(spec, 0, 0.0) == {"h_des": 0.32, "vx_des": 0.8}
     assert setpoints_at(spec, 3, 1.0) == {"h_des": 0.33, "vx_des": 0.8}
     assert setpoints_at(spec, 1, 2.5) == {"h_des": 0.32, "vx_des": 0.5}
-    with pytest.raises(ScenarioError, match="exactly one of hop and t"):
+    spec_x = parse_scenario({"setpoints": {"change": [{"x": 4.0, "h_des": 0.33}]}}).runs[0]
+    assert setpoints_at(spec_x, 50, 9.0, 3.9)["h_des"] == 0.32
+    assert setpoints_at(spec_x, 0, 0.0, 4.0)["h_des"] == 0.33
+    with pytest.raises(ScenarioError, match="exactly one of hop, t and x"):
         parse_scenario({"setpoints": {"change": [{"hop": 1, "t": 1.0, "h_des": 0.3}]}})
