@@ -85,6 +85,12 @@ class GaitController:
         """Foot force sensor reads a contact."""
         return s.F_g > self.p.F_contact
 
+    def liftoff_confirmed(self, s: Sensors) -> bool:
+        """A lost contact ends the stance only while the body rises: on stiff ground the foot
+        chatters at touchdown (the force dips below F_contact while the body still descends),
+        and such a dip is not a gait."""
+        return s.vy > 0.0
+
     # --- transitions (called at located crossings, or by sample) -------------------------
     def start(self, t: float, s: Sensors) -> None:
         """Called once with the initial state, before the first step."""
@@ -130,7 +136,7 @@ class GaitController:
         contact = self.in_contact(s)
         if self.phase == FLIGHT and contact:
             self.on_touchdown(t, s)
-        elif self.phase == STANCE and not contact:
+        elif self.phase == STANCE and not contact and self.liftoff_confirmed(s):
             self.on_liftoff(t, s)
         elif self.phase == FLIGHT and self.prev_vy > 0.0 >= s.vy:
             self.on_apex(t, s)
@@ -366,7 +372,7 @@ class HoppingController(GaitController):
         if self.phase == FLIGHT and contact:
             prev = self._prev_sensors
             self.on_touchdown(t, s, foot_vx_before=prev.foot_vx if prev is not None else s.foot_vx)
-        elif self.phase == STANCE and not contact:
+        elif self.phase == STANCE and not contact and self.liftoff_confirmed(s):
             self.on_liftoff(t, s)
         elif self.phase == FLIGHT and self.prev_vy > 0.0 >= s.vy:
             self.on_apex(t, s)

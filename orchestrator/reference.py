@@ -12,8 +12,10 @@ an event; between events the right-hand side is smooth. Named events:
   a kink only);
 - robot: `hold` (F_g reaches F_stick: static friction stops the foot, its horizontal kinetic
   energy is lost), `liftoff` (F_g falls below F_stick: the foot is free), `fall`;
-- controller: `controller_touchdown`, `controller_liftoff` (F_g crosses F_contact), `apex`
-  (body vy crosses 0 downward in flight).
+- controller: `controller_touchdown`, `controller_liftoff` (F_g falls below F_contact while the
+  body rises; a dip while it descends is a `controller_contact_dip`, after which the stance
+  ends when the body starts rising or goes on at `controller_recontact`), `apex` (body vy
+  crosses 0 downward in flight).
 
 Energy integrals ride along as extra states: leg damping, actuator work, work done on the
 terrain and terrain damping loss; plastic and touchdown losses are added at their events.
@@ -175,11 +177,17 @@ class ReferenceEngine:
         if inst is not None:
             force_minus = lambda level: (lambda t, Y: self._ground(Y)[0] - level)
             c = self.controller
-            specs.append(("controller_liftoff", force_minus(c.p.F_contact), -1) if c.phase != FLIGHT
-                         else ("controller_touchdown", force_minus(c.p.F_contact), 1))
+            if c.phase == FLIGHT:
+                specs.append(("controller_touchdown", force_minus(c.p.F_contact), 1))
+            elif not self.liftoff_pending:
+                specs.append(("controller_liftoff", force_minus(c.p.F_contact), -1))
+            else:   # contact lost while the body descends: wait for re-contact or for it to rise
+                specs.append(("controller_recontact", force_minus(c.p.F_contact), 1))
             if math.isfinite(self.plant.F_stick):
                 specs.append(("liftoff", force_minus(self.plant.F_stick), -1) if self.held
                              else ("hold", force_minus(self.plant.F_stick), 1))
+        if self.liftoff_pending:
+            specs.append(("controller_liftoff", lambda t, Y: self.plant.body_vy(Y), 1))
         if self.controller.phase == FLIGHT:
             specs.append(("apex", lambda t, Y: self.plant.body_vy(Y), -1))
         for k in range(self.plant.n_fall_margins):
@@ -230,11 +238,14 @@ class ReferenceEngine:
             if self.held:
                 self.events.append(Event(t, name, info))
                 name, info, self.held = "liftoff", {}, False
-            if self.controller.phase != FLIGHT:
+            if self.controller.phase != FLIGHT and self.controller.liftoff_confirmed(self.plant.sensors(Y, 0.0)):
                 self.events.append(Event(t, name, info))
                 self._controller_integrals(Y)
                 self.controller.on_liftoff(t, self.plant.sensors(Y, 0.0))
+                self.liftoff_pending = False
                 name, info = "controller_liftoff", {"hop": self.controller.hop}
+            elif self.controller.phase != FLIGHT:
+                self.liftoff_pending = True
         elif name == "hold":
             self._hold_vx = (t, self.plant.foot(Y)[2])
             z, lost = self.plant.hold(Y[: self.n])
@@ -252,9 +263,17 @@ class ReferenceEngine:
             self.controller.on_touchdown(t, self.plant.sensors(Y, F), foot_vx_before=before)
         elif name == "controller_liftoff":
             F, _ = self._ground(Y)
-            self._controller_integrals(Y)
-            self.controller.on_liftoff(t, self.plant.sensors(Y, F))
-            info = {"hop": self.controller.hop}
+            s = self.plant.sensors(Y, F)
+            if self.liftoff_pending or self.controller.liftoff_confirmed(s):
+                self._controller_integrals(Y)
+                self.controller.on_liftoff(t, s)
+                self.liftoff_pending = False
+                info = {"hop": self.controller.hop}
+            else:
+                self.liftoff_pending = True
+                name, info = "controller_contact_dip", {"vy": s.vy}
+        elif name == "controller_recontact":
+            self.liftoff_pending = False
         elif name == "apex":
             F, _ = self._ground(Y)
             self.controller.on_apex(t, self.plant.sensors(Y, F))
@@ -295,6 +314,7 @@ class ReferenceEngine:
         self._muted = set()
         self.controller.reset()
         self._hold_vx = (math.nan, 0.0)
+        self.liftoff_pending = False
         Y = np.concatenate([np.asarray(z0, dtype=float), np.zeros(len(EXTRAS))])
         x, y, _ = self._foot(Y)
         self.submerged = y > self.memory.surface_depth(x)

@@ -88,6 +88,9 @@ def test_controller_slave_open_loop_torque():
     s.F_g = 50.0
     s.do_step(1e-3, 1e-3)   # the force sensor reads a contact: stance, constant torque
     assert s.phase == 1 and s.tau == -1.0
-    s.F_g = 0.0
+    s.F_g, s.vy = 0.0, -0.5           # a dip while the body descends (foot chatter): still stance
     s.do_step(2e-3, 1e-3)
+    assert s.phase == 1 and s.hop == 0
+    s.vy = 0.3                         # contact lost while rising: liftoff
+    s.do_step(3e-3, 1e-3)
     assert s.phase == 0 and s.hop == 1
