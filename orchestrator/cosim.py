@@ -91,27 +91,29 @@ class SetpointEvents:
 
 
 class Progress:
-    """A progress line on stderr for runs longer than a second."""
+    """Progress on stderr for runs longer than a second: a bar redrawn in place, or, when
+    several runs share the terminal (`lines`), a line every few seconds per run."""
 
-    def __init__(self, label: str, t_end: float, stream=sys.stderr):
-        self.label, self.t_end, self.stream = label, t_end, stream
+    def __init__(self, label: str, t_end: float, stream=sys.stderr, lines: bool = False):
+        self.label, self.t_end, self.stream, self.lines = label, t_end, stream, lines
         self.t_start = time.perf_counter()
         self.last = self.t_start
         self.shown = False
 
     def after_step(self, master):
         now = time.perf_counter()
-        if now - self.last >= 0.5 and now - self.t_start >= 1.0:
+        if now - self.last >= (5.0 if self.lines else 0.5) and now - self.t_start >= 1.0:
             self.last = now
             self.shown = True
             frac = min(1.0, master.t / self.t_end)
-            bar = "#" * int(30 * frac)
-            self.stream.write("\r%-8s [%-30s] t = %6.2f s  %3.0f%%  rtf %.2f" % (
-                self.label, bar, master.t, 100 * frac, master.t / (now - self.t_start)))
+            hops = int(master.values.get("controller", {}).get("hop", 0))
+            text = "%-8s [%-30s] t = %6.2f s  %3.0f%%  hop %3d  rtf %.2f" % (
+                self.label, "#" * int(30 * frac), master.t, 100 * frac, hops, master.t / (now - self.t_start))
+            self.stream.write(text + "\n" if self.lines else "\r" + text)
             self.stream.flush()
 
     def finish(self, master, outcome):
-        if self.shown:
+        if self.shown and not self.lines:
             self.stream.write("\n")
 
 
@@ -124,7 +126,7 @@ class RunResult:
     hops: list
 
 
-def run_cosim(spec: RunSpec, work_dir: str, fmu_dir=None, progress: bool = True) -> RunResult:
+def run_cosim(spec: RunSpec, work_dir: str, fmu_dir=None, progress=True) -> RunResult:
     """Co-simulate one run; returns what it recorded even when it failed."""
     fmu_dir = fmu_dir or build.FMU_DIR
     build.ensure_built(fmu_dir, log=lambda msg: print(msg, file=sys.stderr))
@@ -155,7 +157,7 @@ def run_cosim(spec: RunSpec, work_dir: str, fmu_dir=None, progress: bool = True)
         hops = HopsObserver(spec.name, profile, g=spec.robot.get("g", 9.81))
         observers = [recorder, hops]
         if progress:
-            observers.append(_ProgressObserver(spec.name, spec.t_end))
+            observers.append(_ProgressObserver(spec.name, spec.t_end, lines=progress == "lines"))
         n_max = int(math.floor(spec.t_end / spec.step + 1e-9))
         stop = (lambda m: hops.hops >= spec.max_hops) if spec.max_hops else None
         params = {"robot": spec.robot, "terrain": terrain_params, "controller": spec.controller}
@@ -167,8 +169,8 @@ def run_cosim(spec: RunSpec, work_dir: str, fmu_dir=None, progress: bool = True)
 
 
 class _ProgressObserver:
-    def __init__(self, label, t_end):
-        self.p = Progress(label, t_end)
+    def __init__(self, label, t_end, lines=False):
+        self.p = Progress(label, t_end, lines=lines)
 
     def start(self, master):
         pass

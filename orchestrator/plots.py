@@ -93,26 +93,30 @@ def _regions(rows):
 
 
 def plot_hops(results, path: str) -> None:
-    """Apex height and forward speed per hop against the set points, terrain regions shaded."""
-    fig, (ax, bx) = plt.subplots(2, 1, figsize=(9, 6.5), sharex=True)
+    """Apex height, forward speed and stance torque per hop against the set points, terrain
+    regions (of the first run) shaded."""
+    fig, (ax, bx, cx) = plt.subplots(3, 1, figsize=(9, 8.5), sharex=True,
+                                     gridspec_kw={"height_ratios": [3, 3, 2]})
     shades = ("#f2f2f2", "#dde8f5", "#f7e6d5", "#e3f2e1", "#efe0f3", "#f5f0d0")
     first = results[0].hops if results and results[0].hops else []
     for k, (a, b, label) in enumerate(_regions(first)):
-        for axis in (ax, bx):
+        for axis in (ax, bx, cx):
             axis.axvspan(a - 0.5, b + 0.5, color=shades[k % len(shades)], zorder=0)
         ax.text((a + b) / 2, 1.0, label, transform=ax.get_xaxis_transform(), ha="center", va="bottom", fontsize=7)
     for res in results:
         hops = [r["hop"] for r in res.hops]
         ax.plot(hops, [r["apex_height"] for r in res.hops], "o-", ms=3, label=res.name)
         bx.plot(hops, [r["apex_vx"] for r in res.hops], "o-", ms=3, label=res.name)
+        cx.plot(hops[1:], [r["tau_s"] for r in res.hops[1:]], "o-", ms=3, label=res.name)
     if first:
         hops = [r["hop"] for r in first]
         ax.step(hops, [r["h_des"] for r in first], "k--", where="mid", lw=1, label="h_des")
         bx.step(hops, [r["vx_des"] for r in first], "k--", where="mid", lw=1, label="vx_des")
     ax.set_ylabel("apex height [m]")
     bx.set_ylabel("forward speed at apex [m/s]")
-    bx.set_xlabel("hop")
-    for axis in (ax, bx):
+    cx.set_ylabel("stance torque [N m]")
+    cx.set_xlabel("hop")
+    for axis in (ax, bx, cx):
         axis.grid(alpha=0.3)
         axis.legend(fontsize=8)
     fig.tight_layout()

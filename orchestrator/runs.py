@@ -110,7 +110,8 @@ def run_scenario(scenario: Scenario, out_dir: str, engine: str | None = None, jo
                  progress: bool = True) -> list:
     """Run every run of the scenario (several in parallel processes); write results; return them."""
     os.makedirs(out_dir, exist_ok=True)
-    tasks = [(spec, out_dir, engine or spec.engine, progress and len(scenario.runs) == 1) for spec in scenario.runs]
+    show = (progress if len(scenario.runs) == 1 else "lines") if progress else False
+    tasks = [(spec, out_dir, engine or spec.engine, show) for spec in scenario.runs]
     if len(tasks) > 1 and (jobs or os.cpu_count() or 1) > 1:
         with ProcessPoolExecutor(max_workers=min(len(tasks), jobs or os.cpu_count() or 1)) as pool:
             results = list(pool.map(_execute, tasks))
@@ -184,3 +185,20 @@ def compare(dir_a: str, dir_b: str) -> str:
             lines.append("%-8s %4d   only in %s" % (run, hop, dir_a if hop in ra else dir_b))
     lines.append("max |d_apex| = %.4f mm, max |d_vx| = %.5f m/s" % (worst["apex"], worst["vx"]))
     return "\n".join(lines)
+
+
+def load_results(folder: str) -> list:
+    """Results written by write_results, read back (for plots and reports of finished runs)."""
+    from .cosim import RunResult
+    hops = read_hops(os.path.join(folder, "hops.csv"))
+    out = []
+    for name in dict.fromkeys(r["run"] for r in hops):
+        with open(os.path.join(folder, "%s.csv" % name), newline="") as f:
+            reader = csv.reader(f)
+            header = next(reader)
+            samples = np.array([[float(v) for v in row] for row in reader]) if header else np.zeros((0, 1))
+        text = open(os.path.join(folder, "%s.outcome.txt" % name)).read().strip()
+        reason = text.split(":")[0] if not text.startswith("finished") else "t_end"
+        out.append(RunResult(name, Outcome(reason, float(samples[-1, 0]) if len(samples) else 0.0, len(samples),
+                                           message=text), header, samples, [r for r in hops if r["run"] == name]))
+    return out

@@ -39,9 +39,10 @@ from __future__ import annotations
 
 import copy
 import math
-import numbers
 import os
 from dataclasses import dataclass, field
+
+from terrain_fmu.params import _finite_number
 
 try:
     import tomllib
@@ -252,13 +253,3 @@ def setpoints_at(spec: RunSpec, hop: int, t: float, x: float = -math.inf) -> dic
             values.update(ch.values)
     return values
 
-
-def _finite_number(value) -> bool:
-    """A real number (not a bool; numpy scalars count) that is finite as a float; huge
-    integers are not."""
-    if isinstance(value, bool) or type(value).__name__ == "bool_" or not isinstance(value, numbers.Real):
-        return False
-    try:
-        return math.isfinite(float(value))
-    except OverflowError:
-        return False
