@@ -19,7 +19,10 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from .params import MODE_FIXED, ControllerParams
+from scipy.optimize import brentq, minimize_scalar
+
+from .params import MODE_FIXED, MODE_XMP, ControllerParams
+from .stance_model import BodyState, NominalModel, Prediction, predict_apex
 
 FLIGHT = 0
 STANCE = 1
@@ -69,6 +72,7 @@ class GaitController:
         self.apex_vx = math.nan
         self.n_apex = 0
         self.prev_vy = math.nan
+        self.prev_sensors = None
         self.gamma_td = clamp(self.p.gamma_td_fixed, self.p.gamma_max)
         self.tau_s = clamp(self.p.tau_s_fixed, self.p.tau_max)
 
@@ -132,23 +136,26 @@ class GaitController:
     # --- sampled host --------------------------------------------------------------------
     def sample(self, t: float, s: Sensors) -> float:
         """Detect touchdown, liftoff and apex from this sample and the previous one, then
-        return the torque command for the coming step."""
+        return the torque command for the coming step. The foot's horizontal velocity before
+        touchdown is taken from the previous sample (the robot may have stopped it already)."""
+        self.integrate(t, s)
+        prev = self.prev_sensors
         contact = self.in_contact(s)
         if self.phase == FLIGHT and contact:
-            self.on_touchdown(t, s)
+            self.on_touchdown(t, s, foot_vx_before=prev.foot_vx if prev is not None else s.foot_vx)
         elif self.phase == STANCE and not contact and self.liftoff_confirmed(s):
             self.on_liftoff(t, s)
         elif self.phase == FLIGHT and self.prev_vy > 0.0 >= s.vy:
             self.on_apex(t, s)
         self.prev_vy = s.vy
+        self.prev_sensors = s
         return self.torque(s)
+
+    def integrate(self, t: float, s: Sensors) -> None:
+        """Sampled hosts: update gait integrals from this sample (nothing to sum in open loop)."""
 
 
 # --- MP and x-MP (PHYSICS.md section 4) --------------------------------------------------------
-from scipy.optimize import brentq, minimize_scalar  # noqa: E402
-
-from .params import MODE_MP, MODE_XMP  # noqa: E402
-from .stance_model import BodyState, NominalModel, Prediction, predict_apex  # noqa: E402
 
 IDENT_CONSISTENT = 0
 """k' <- k' (T_pred / dt_s)^2, b' = (E_gdis + E_damp) / I_pred: eqs. (16), (20) applied to the
@@ -366,25 +373,9 @@ class HoppingController(GaitController):
             self.h_des, self.vx_des = self.setpoints(0, t)
         self.plan_flight(t, s)
 
-    def sample(self, t, s):
-        self.integrate(t, s)
-        contact = self.in_contact(s)
-        if self.phase == FLIGHT and contact:
-            prev = self._prev_sensors
-            self.on_touchdown(t, s, foot_vx_before=prev.foot_vx if prev is not None else s.foot_vx)
-        elif self.phase == STANCE and not contact and self.liftoff_confirmed(s):
-            self.on_liftoff(t, s)
-        elif self.phase == FLIGHT and self.prev_vy > 0.0 >= s.vy:
-            self.on_apex(t, s)
-        self.prev_vy = s.vy
-        self._prev_sensors = s
-        return self.torque(s)
-
-    _prev_sensors = None
-
 
 def _encode(v):
-    from dataclasses import asdict, is_dataclass
+    from dataclasses import is_dataclass
     if is_dataclass(v):
         return {"__type__": type(v).__name__, "fields": {k: _encode(x) for k, x in vars(v).items()}}
     if isinstance(v, tuple):
