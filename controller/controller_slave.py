@@ -22,7 +22,7 @@ _P = params_mod.ControllerParams()
 SENSORS = ("y", "vx", "vy", "gamma", "gamma_dot", "l", "l_dot", "foot_y", "foot_vx", "foot_vy", "F_g")
 _SENSOR_UNITS = ("m", "m/s", "m/s", "rad", "rad/s", "m", "m/s", "m", "m/s", "m/s", "N")
 _PARAM_NAMES = ("mode", "gamma_td_fixed", "tau_s_fixed", "kp", "kd", "F_contact", "gamma_max", "tau_max",
-                "M", "m", "L", "k", "b", "g")
+                "M", "m", "L", "k", "b", "g", "ident")
 
 # name, causality, type, unit, description, (min, max); "status" first: value reference 0
 VARIABLES = (
@@ -55,6 +55,8 @@ VARIABLES = (
     ("k", "parameter", "Real", "N/m", "nominal leg stiffness", (0.0, None)),
     ("b", "parameter", "Real", "N.s/m", "nominal leg damping", (0.0, None)),
     ("g", "parameter", "Real", "m/s2", "gravitational acceleration", (0.0, None)),
+    ("ident", "parameter", "Integer", "", "x-MP identification: 0 = consistent with the stance model, 1 = the paper's "
+                                          "closed forms (eqs. 16, 18-20)", (0, 1)),
 )
 
 

@@ -22,6 +22,8 @@ class ControllerParams:
     F_contact: stance detection threshold on the foot force sensor, N (5).
     gamma_max: touchdown angle command limit, rad (15 deg). tau_max: torque command limit, N m.
     M, m, L, k, b, g: the controller's nominal robot model (kg, kg, m, N/m, N s/m, m/s^2).
+    ident: x-MP identification of k', b': 0 = consistent with the controller's own stance model
+    (default), 1 = the paper's closed forms of eqs. (16), (18)-(20).
     """
 
     mode: int = MODE_XMP
@@ -38,8 +40,12 @@ class ControllerParams:
     k: float = 12000.0
     b: float = 3.0
     g: float = 9.81
+    ident: int = 0
 
     def __post_init__(self):
+        if self.ident not in (0, 1) or isinstance(self.ident, bool) or not isinstance(self.ident, numbers.Integral):
+            raise ControllerParameterError(
+                "controller parameter ident = %r: must be 0 (consistent) or 1 (paper's closed forms)" % (self.ident,))
         if self.mode not in (MODE_MP, MODE_XMP, MODE_FIXED) or isinstance(self.mode, bool):
             raise ControllerParameterError(
                 "controller parameter mode = %r: must be 0 (MP), 1 (x-MP) or 2 (fixed)" % (self.mode,))

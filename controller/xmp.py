@@ -202,8 +202,8 @@ class HoppingController(GaitController):
     gamma_td^j solves predict_apex(...) = h_des within +-gamma_max (eq. 1) with the planned
     tau_s^j of eqs. (23)-(26) inside the prediction (eq. 3)."""
 
-    def __init__(self, params: ControllerParams, ident: int = IDENT_CONSISTENT, setpoints=None):
-        self.ident = ident
+    def __init__(self, params: ControllerParams, ident: int | None = None, setpoints=None):
+        self.ident = params.ident if ident is None else ident
         self.setpoints = setpoints          # optional callable (hop, t) -> (h_des, vx_des)
         super().__init__(params)
 
@@ -392,7 +392,7 @@ def _decode(v):
     return v
 
 
-def make_controller(params: ControllerParams, ident: int = IDENT_CONSISTENT, setpoints=None) -> GaitController:
+def make_controller(params: ControllerParams, ident: int | None = None, setpoints=None) -> GaitController:
     """The controller of `params.mode`: open loop, MP or x-MP."""
     if params.mode == MODE_FIXED:
         return GaitController(params)

@@ -57,8 +57,8 @@ ROBOT_KEYS = ("M", "m", "L", "k", "b", "g", "tau_max", "F_stick", "y_fall", "gam
 TERRAIN_KEYS = ("k_g", "c_a", "n", "a", "beta", "ye_rule", "footprint", "profile", "segment", "lambda_c_fixed",
                 "lambda_r_fixed", "memory_capacity")
 CONTROLLER_KEYS = ("mode", "gamma_td_fixed", "tau_s_fixed", "kp", "kd", "F_contact", "gamma_max", "tau_max",
-                   "M", "m", "L", "k", "b", "g")
-INTEGER_PARAMS = {"ye_rule", "memory_capacity", "mode"}
+                   "M", "m", "L", "k", "b", "g", "ident")
+INTEGER_PARAMS = {"ye_rule", "memory_capacity", "mode", "ident"}
 MAX_FILE_BYTES = 1_000_000
 
 

@@ -259,7 +259,7 @@ INVALID = [
     ("robot", "max_substep", 0.0), ("robot", "y0", 0.05),
     ("controller", "mode", 7), ("controller", "kp", 0.0), ("controller", "kd", -1.0), ("controller", "F_contact", 0.0),
     ("controller", "gamma_max", -0.1), ("controller", "tau_max", math.nan), ("controller", "M", 0.0),
-    ("controller", "k", -1.0), ("controller", "b", -1.0),
+    ("controller", "k", -1.0), ("controller", "b", -1.0), ("controller", "ident", 2),
 ]
 
 
