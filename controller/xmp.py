@@ -225,6 +225,7 @@ class HoppingController(GaitController):
         self.planned_tau_s = 0.0
         self.prev_sample = None
         self.planned = False
+        self.start_pending = False    # first plan waits for real sensor signals
         self.E_lo_last = math.nan     # eq. (24) at the last liftoff, J
         self.due_prediction = None    # the prediction the coming apex answers
         self.apex_bias = 0.0          # measured minus predicted apex height of the last gait, m
@@ -234,7 +235,7 @@ class HoppingController(GaitController):
         return NominalModel(self.p.M, self.p.L, self.k_est, self.b_est, self.p.g)
 
     # --- measurements ------------------------------------------------------------------------
-    def integrate(self, t: float, s: Sensors) -> None:
+    def _integrate(self, t: float, s: Sensors) -> None:
         """Trapezoidal sums of the gait integrals from consecutive samples (sampled hosts)."""
         if self.prev_sample is not None:
             t0, s0 = self.prev_sample
@@ -368,10 +369,21 @@ class HoppingController(GaitController):
         self.planned = True
 
     def start(self, t, s):
-        """Plan the first flight from the initial (apex) state."""
+        """Plan the first flight from the initial (apex) state. A host that has not set the
+        sensor inputs yet (all zero, as SSP engines start their connectors: leg length 0)
+        gets the plan at the first sample with real signals instead."""
+        if not s.l > 0.0:
+            self.start_pending = True
+            return
+        self.start_pending = False
         if self.setpoints is not None:
             self.h_des, self.vx_des = self.setpoints(0, t)
         self.plan_flight(t, s)
+
+    def integrate(self, t, s):
+        if self.start_pending and s.l > 0.0 and self.phase == FLIGHT and self.hop == 0:
+            self.start(t, s)
+        self._integrate(t, s)
 
 
 def _encode(v):

@@ -92,6 +92,24 @@ def _report(args) -> int:
     return 0
 
 
+def _export_ssp(args) -> int:
+    from .scenario import ScenarioError, load_scenario
+    from .ssp import export_ssp
+
+    try:
+        scenario = load_scenario(_scenario_path(args.scenario))
+    except (ScenarioError, ValueError) as exc:
+        print("error: %s" % exc, file=sys.stderr)
+        return 2
+    runs = {r.name: r for r in scenario.runs}
+    name = args.run or scenario.runs[0].name
+    if name not in runs:
+        print("error: --run %r: the scenario has runs %s" % (name, ", ".join(runs)), file=sys.stderr)
+        return 2
+    print(export_ssp(runs[name], args.output))
+    return 0
+
+
 def _compare(args) -> int:
     from .runs import compare
 
@@ -128,8 +146,9 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("scenario", nargs="?", default=None,
                      help="scenario file or name in scenarios/ (default: %s)" % DEFAULT_SCENARIO)
     run.add_argument("--out", default=None, help="output directory (default: results/<scenario name>)")
-    run.add_argument("--engine", choices=("cosim", "reference"), default=None,
-                     help="cosim: the FMUs through our master (default); reference: the monolithic engine")
+    run.add_argument("--engine", "--master", dest="engine", choices=("cosim", "reference", "ecos", "fmpy-ssp"),
+                     default=None, help="cosim: the FMUs through our master (default); reference: the monolithic "
+                     "engine; ecos, fmpy-ssp: the scenario exported as SSP and run in that engine")
     run.add_argument("--jobs", type=int, default=None, help="parallel processes for several runs")
     run.add_argument("--quiet", action="store_true", help="no progress bar")
     run.set_defaults(func=_run)
@@ -139,6 +158,11 @@ def build_parser() -> argparse.ArgumentParser:
     rep.add_argument("--rerun", action="store_true", help="run again even if results exist")
     rep.add_argument("--jobs", type=int, default=None)
     rep.set_defaults(func=_report)
+    exp = sub.add_parser("export-ssp", help="export one run of a scenario as an SSP 1.0 archive")
+    exp.add_argument("scenario")
+    exp.add_argument("-o", "--output", required=True, help="the .ssp file to write")
+    exp.add_argument("--run", default=None, help="which [[runs]] entry (default: the first)")
+    exp.set_defaults(func=_export_ssp)
     cmp_ = sub.add_parser("compare", help="per-hop differences between two result folders")
     cmp_.add_argument("dir_a")
     cmp_.add_argument("dir_b")

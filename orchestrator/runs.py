@@ -97,6 +97,9 @@ def _execute(args):
     try:
         if engine == "reference":
             return run_reference(spec, out_dir, progress)
+        if engine in ("ecos", "fmpy-ssp"):
+            from .ssp import run_ecos, run_fmpy_ssp
+            return (run_ecos if engine == "ecos" else run_fmpy_ssp)(spec, out_dir)
         return run_cosim(spec, out_dir, progress=progress)
     except KeyboardInterrupt:
         raise

@@ -6,7 +6,9 @@ Format (all values SI; every key is optional unless marked)::
     description = "..."
 
     [run]
-    engine = "cosim"                      # "cosim" (FMUs through our master) or "reference"
+    engine = "cosim"                      # "cosim" (FMUs through our master), "reference" (the
+                                          #  monolithic engine), "ecos" or "fmpy-ssp" (the exported
+                                          #  SSP in ecos or in fmpy's simulate_ssp)
     step = 1e-4                           # communication step, s
     algorithm = "gauss-seidel"            # or "jacobi"
     coupling = "jacobian"                 # "jacobian": the robot integrates the contact with the
@@ -60,6 +62,7 @@ CONTROLLER_KEYS = ("mode", "gamma_td_fixed", "tau_s_fixed", "kp", "kd", "F_conta
                    "M", "m", "L", "k", "b", "g", "ident")
 INTEGER_PARAMS = {"ye_rule", "memory_capacity", "mode", "ident"}
 MAX_FILE_BYTES = 1_000_000
+ENGINES = ("cosim", "reference", "ecos", "fmpy-ssp")
 
 
 class ScenarioError(ValueError):
@@ -206,7 +209,7 @@ def _run_options(table, where):
         if key in table:
             opts[key] = _typed(table, key, kind, where)
     checks = {
-        "engine": (lambda v: v in ("cosim", "reference"), "must be 'cosim' or 'reference'"),
+        "engine": (lambda v: v in ENGINES, "must be one of %s" % ", ".join(ENGINES)),
         "algorithm": (lambda v: v in ("gauss-seidel", "jacobi"), "must be 'gauss-seidel' or 'jacobi'"),
         "coupling": (lambda v: v in ("jacobian", "zoh"), "must be 'jacobian' or 'zoh'"),
         "step": (lambda v: 1e-7 <= v <= 0.1, "must be in [1e-7, 0.1] s"),

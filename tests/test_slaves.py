@@ -94,3 +94,17 @@ def test_controller_slave_open_loop_torque():
     s.vy = 0.3                         # contact lost while rising: liftoff
     s.do_step(3e-3, 1e-3)
     assert s.phase == 0 and s.hop == 1
+
+
+def test_controller_plans_its_first_flight_from_real_inputs_not_zeros():
+    """SSP engines start every connector at zero: an all-zero first input must not poison the
+    first plan; it waits for the first sample with real sensor signals."""
+    real = dict(y=0.32, vx=1.0, l=0.3, foot_y=0.02, foot_vx=1.0)
+    direct = make(ControllerSlave, mode=1, **real)
+    late = make(ControllerSlave, mode=1)                # initialized with all-zero sensors
+    assert late.ctl.start_pending
+    for k, v in real.items():
+        setattr(late, k, v)
+    assert late.do_step(0.0, 1e-4)
+    assert late.gamma_td == pytest.approx(direct.gamma_td, abs=1e-12)
+    assert not late.ctl.start_pending
