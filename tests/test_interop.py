@@ -60,3 +60,19 @@ def test_terrain_fmu_runs_under_ecos(terrain_fmu, tmp_path):
     header = [h.strip() for h in rows[0]]
     assert any("F_g" in h for h in header)
     assert len(rows) > 40
+
+
+@pytest.mark.slow
+def test_example_puts_the_terrain_under_a_user_ball_fmu_through_an_ssp(terrain_fmu, tmp_path):
+    sys.path.insert(0, str(ROOT / "examples"))
+    try:
+        import ball_on_terrain_ssp
+    finally:
+        sys.path.pop(0)
+    png = tmp_path / "ball.png"
+    res = ball_on_terrain_ssp.main(["--terrain", str(terrain_fmu), "--out", str(png)])
+    assert png.stat().st_size > 10_000
+    F = res["terrain.F_g"]
+    assert (F >= 0).all() and F.max() > 100.0
+    # Hunt-Crossley (a = 0): the ball leaves the ground again and rises
+    assert res["ball.foot_y"][-1] > 0.0 and res["ball.foot_vy"][F.argmax():].max() > 0.5

@@ -1,0 +1,56 @@
+"""Wall time of the same system in three engines, side by side: our master (Jacobi, as the
+other two couple), ecos (C++, via ecospy) and fmpy's simulate_ssp, on the Fig. 7 x-MP run
+exported as SSP. Medians over repeated runs; the per-hop apex agreement is printed too.
+
+    python benchmarks/bench_engines.py [--hops 3] [--repeat 3]
+"""
+import argparse
+import copy
+import os
+import statistics
+import tempfile
+import time
+from pathlib import Path
+
+from orchestrator import ssp
+from orchestrator.cosim import run_cosim
+from orchestrator.scenario import load_scenario
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--hops", type=int, default=3)
+    ap.add_argument("--t-end", type=float, default=0.9)
+    ap.add_argument("--repeat", type=int, default=3)
+    args = ap.parse_args()
+    spec = copy.deepcopy(next(r for r in load_scenario(str(ROOT / "scenarios" / "fig7.toml")).runs if r.name == "xmp"))
+    spec.max_hops, spec.t_end, spec.algorithm = args.hops, args.t_end, "jacobi"
+    walls = {"ours (jacobi)": [], "ecos": [], "fmpy simulate_ssp": []}
+    hops = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        path = ssp.export_ssp(spec, os.path.join(tmp, "fig7.ssp"))
+        for _ in range(args.repeat):
+            for name, fn in (("ours (jacobi)", lambda: run_cosim(spec, tmp, progress=False)),
+                             ("ecos", lambda: ssp.run_ecos(spec, tmp, ssp_path=path)),
+                             ("fmpy simulate_ssp", lambda: ssp.run_fmpy_ssp(spec, tmp, ssp_path=path))):
+                t0 = time.perf_counter()
+                res = fn()
+                walls[name].append(time.perf_counter() - t0)
+                hops[name] = res.hops
+    steps = spec.t_end / spec.step
+    print("Fig. 7 x-MP, %g s simulated at step %g s (%d steps), median of %d:" % (spec.t_end, spec.step, steps,
+                                                                                 args.repeat))
+    base = statistics.median(walls["ours (jacobi)"])
+    for name, w in walls.items():
+        m = statistics.median(w)
+        print("  %-18s wall %6.2f s  %6.1f us/step  ratio to ours %.2f" % (name, m, 1e6 * m / steps, m / base))
+    ref = hops["ours (jacobi)"]
+    for name, rows in hops.items():
+        worst = max(abs(a["apex_height"] - b["apex_height"]) for a, b in zip(ref, rows))
+        print("  %-18s max apex difference to ours %.4f mm over %d apexes" % (name, 1e3 * worst, len(rows)))
+
+
+if __name__ == "__main__":
+    main()
