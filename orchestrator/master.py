@@ -24,7 +24,6 @@ import math
 import time
 from dataclasses import dataclass, field
 
-import numpy as np
 
 STATUS_LABELS = ("ok", "warning", "discard", "error", "fatal", "pending")
 

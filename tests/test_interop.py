@@ -2,7 +2,6 @@
 non-Python C++ engine ecos with libpython preloaded, as the README shows."""
 import csv
 import os
-import shutil
 import subprocess
 import sys
 import sysconfig

@@ -1,6 +1,5 @@
 """End to end: `hopper run` on short scenarios, failures, scenario validation, compare."""
 import csv
-import os
 
 import pytest
 

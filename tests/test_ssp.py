@@ -2,7 +2,6 @@
 simulate_ssp. Both couple by Jacobi from zero-initialized connectors; the Fig. 7 x-MP run must
 agree with our master in Jacobi mode, hop by hop."""
 import copy
-import os
 import zipfile
 from pathlib import Path
 
