@@ -54,12 +54,33 @@ def ground_force(z, z0, g: GroundInput) -> float:
     return F if F > 0.0 else 0.0
 
 
-def _augmented(z, tau, z0, ground, held, p):
-    """State derivative plus the energy rates (damping, actuator, ground work)."""
-    F = ground_force(z, z0, ground)
-    dz = rd.derivatives(z, tau, F, held, p)
-    lg = rd.leg(z)
-    return dz, p.b * lg.l_dot ** 2, tau * lg.gamma_dot, F * z[I.VYF]
+def _rates(z, tau, yf0, vyf0, ground, held, p):
+    """dz/dt of eqs. (11)-(15) on plain floats (the hot loop), plus the energy rates: leg
+    damping b l_dot^2, actuator tau gamma_dot, ground work F vy_ft."""
+    x, y, vx, vy, xf, yf, vxf, vyf = z
+    dx, dy, dvx, dvy = xf - x, yf - y, vxf - vx, vyf - vy
+    l2 = dx * dx + dy * dy
+    l = math.sqrt(l2)
+    s, c = dx / l, -dy / l
+    l_dot = (dx * dvx + dy * dvy) / l
+    gamma_dot = (-dy * dvx + dx * dvy) / l2
+    F_s = p.k * (p.L - l) - p.b * l_dot
+    t_l = tau / l
+    fx = F_s * s + t_l * c          # leg force on the foot, horizontal
+    fy = -F_s * c + t_l * s
+    F = ground.F_g + ground.dF_dy * (yf - yf0) + ground.dF_dvy * (vyf - vyf0)
+    if F < 0.0:
+        F = 0.0
+    if held:
+        dxf, axf = 0.0, 0.0
+    else:
+        dxf, axf = vxf, fx / p.m
+    rates = (vx, vy, -fx / p.M, -fy / p.M - p.g, dxf, vyf, axf, (fy + F) / p.m - p.g)
+    return rates, p.b * l_dot * l_dot, tau * gamma_dot, F * vyf
+
+
+def _axpy(z, a, k):
+    return tuple(zi + a * ki for zi, ki in zip(z, k))
 
 
 def advance(state: RobotState, tau_command: float, ground: GroundInput, h: float,
@@ -75,22 +96,28 @@ def advance(state: RobotState, tau_command: float, ground: GroundInput, h: float
     tau = rd.saturate(tau_command, p)
     n_sub = max(1, int(math.ceil(h / max_substep - 1e-9)))
     dt = h / n_sub
-    z0 = s.z.copy()
+    yf0, vyf0 = float(s.z[I.YF]), float(s.z[I.VYF])
+    z = tuple(float(v) for v in s.z)
+    held = s.held
     for _ in range(n_sub):
-        F_now = ground_force(s.z, z0, ground)
-        s.z, s.held, lost = rd.update_hold(s.z, s.held, F_now, p)
-        s.E_impact += lost
-        z = s.z
-        k1, d1, a1, w1 = _augmented(z, tau, z0, ground, s.held, p)
-        k2, d2, a2, w2 = _augmented(z + 0.5 * dt * k1, tau, z0, ground, s.held, p)
-        k3, d3, a3, w3 = _augmented(z + 0.5 * dt * k2, tau, z0, ground, s.held, p)
-        k4, d4, a4, w4 = _augmented(z + dt * k3, tau, z0, ground, s.held, p)
-        s.z = z + dt / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
+        F_now = ground_force(z, (0, 0, 0, 0, 0, yf0, 0, vyf0), ground)
+        if not held and F_now >= p.F_stick:     # static friction rule, rd.update_hold
+            s.E_impact += 0.5 * p.m * z[I.VXF] ** 2
+            z = z[:I.VXF] + (0.0,) + z[I.VXF + 1:]
+            held = True
+        elif held and F_now < p.F_stick:
+            held = False
+        k1, d1, a1, w1 = _rates(z, tau, yf0, vyf0, ground, held, p)
+        k2, d2, a2, w2 = _rates(_axpy(z, 0.5 * dt, k1), tau, yf0, vyf0, ground, held, p)
+        k3, d3, a3, w3 = _rates(_axpy(z, 0.5 * dt, k2), tau, yf0, vyf0, ground, held, p)
+        k4, d4, a4, w4 = _rates(_axpy(z, dt, k3), tau, yf0, vyf0, ground, held, p)
+        z = tuple(zi + dt / 6.0 * (a + 2 * b + 2 * c + d) for zi, a, b, c, d in zip(z, k1, k2, k3, k4))
         s.E_damp += dt / 6.0 * (d1 + 2 * d2 + 2 * d3 + d4)
         s.E_act += dt / 6.0 * (a1 + 2 * a2 + 2 * a3 + a4)
         s.W_ground += dt / 6.0 * (w1 + 2 * w2 + 2 * w3 + w4)
-        reason = rd.fall_reason(s.z, p)
+        reason = rd.fall_reason(z, p)
         if reason:
             s.fallen = reason
             break
+    s.z, s.held = np.array(z), held
     return s
