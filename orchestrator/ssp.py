@@ -179,10 +179,6 @@ def _until_max_hops(rows, max_hops):
     return [r for r in rows if not max_hops or r["hop"] <= max_hops]
 
 
-def _t_stop(spec: RunSpec) -> float:
-    return spec.t_end
-
-
 def run_ecos(spec: RunSpec, work_dir: str, fmu_dir=None, ssp_path: str | None = None) -> RunResult:
     """Run the exported system in ecos (ecospy) and read its CSV back."""
     from ecospy import EcosSimulation
@@ -201,7 +197,7 @@ def run_ecos(spec: RunSpec, work_dir: str, fmu_dir=None, ssp_path: str | None = 
         with EcosSimulation(ssp_path=ssp_path, step_size=spec.step) as sim:
             sim.add_csv_writer(csv_path, identifiers=["%s::%s" % cv for cv in wanted])
             sim.init(parameter_set="scenario")
-            sim.step_until(_t_stop(spec))
+            sim.step_until(spec.t_end)
             sim.terminate()
     finally:
         os.chdir(cwd)
@@ -234,7 +230,7 @@ def run_fmpy_ssp(spec: RunSpec, work_dir: str, fmu_dir=None, ssp_path: str | Non
     params = read_ssv(ssp_path, resource=SSV_PATH)
     params.parameters = [p for p in params.parameters if p.type != "String"]
     t0 = time.perf_counter()
-    res = simulate_ssp(ssp_path, stop_time=_t_stop(spec), step_size=spec.step, parameter_set=params)
+    res = simulate_ssp(ssp_path, stop_time=spec.t_end, step_size=spec.step, parameter_set=params)
     wall = time.perf_counter() - t0
     # fmpy records each row before advancing time: values after the step from t belong to t + h
     times = res["time"] + spec.step
