@@ -11,8 +11,29 @@ import numpy as np
 
 HOPS_COLUMNS = ("run", "hop", "t", "x", "apex_height", "apex_vx", "h_des", "vx_des", "gamma_td", "tau_s",
                 "k_est", "b_est", "E_gdis", "E_dampgait", "k_g", "a",
-                "E_act", "E_damp", "E_impact", "E_terrain_damping", "E_terrain_plastic", "E_mech")
-"""hops.csv: the columns of INTERFACES.md, then cumulative energies at the apex (J)."""
+                "E_act", "E_damp", "E_impact", "E_terrain_damping", "E_terrain_plastic", "E_mech", "E_residual")
+"""hops.csv: the columns of INTERFACES.md, then cumulative energies at the apex (J), then the
+energy residual of the hop (J, see energy_residual)."""
+
+
+def energy_residual(prev: dict, row: dict) -> float:
+    """Coupling-error monitor of one hop, J: the change of robot energy plus its losses minus
+    the actuator work (= the work the ground did on the foot, by the robot's bookkeeping) plus
+    what the terrain absorbed (by its own bookkeeping). Exactly zero for a monolithic solution;
+    in co-simulation it measures the energy the coupling created or lost."""
+    robot = (row["E_mech"] - prev["E_mech"]) + (row["E_damp"] - prev["E_damp"]) \
+        + (row["E_impact"] - prev["E_impact"]) - (row["E_act"] - prev["E_act"])
+    terrain = (row["E_terrain_damping"] - prev["E_terrain_damping"]) \
+        + (row["E_terrain_plastic"] - prev["E_terrain_plastic"])
+    return robot + terrain
+
+
+def add_residuals(rows: list) -> list:
+    for prev, row in zip(rows, rows[1:]):
+        row["E_residual"] = energy_residual(prev, row)
+    if rows:
+        rows[0]["E_residual"] = 0.0
+    return rows
 
 
 class Recorder:

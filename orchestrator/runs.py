@@ -17,7 +17,7 @@ from robot_fmu import dynamics as rd
 from robot_fmu.params import RobotParams
 
 from .master import Outcome
-from .observers import HOPS_COLUMNS
+from .observers import HOPS_COLUMNS, add_residuals
 from .plants import RobotPlant
 from .reference import ReferenceEngine, stop_after_hops
 from .scenario import RunSpec, Scenario, setpoints_at
@@ -126,6 +126,7 @@ def run_scenario(scenario: Scenario, out_dir: str, engine: str | None = None, jo
 
 def write_results(results, out_dir: str) -> None:
     for res in results:
+        add_residuals(res.hops)
         with open(os.path.join(out_dir, "%s.csv" % res.name), "w", newline="") as f:
             w = csv.writer(f)
             w.writerow(res.header)
@@ -151,15 +152,17 @@ def read_hops(path: str) -> list[dict]:
 
 
 def summary_table(results) -> str:
-    lines = ["%-10s %-34s %5s %9s %9s %9s %7s" % ("run", "outcome", "hops", "apex [m]", "vx [m/s]",
-                                                 "t_sim [s]", "rtf")]
+    lines = ["%-10s %-34s %5s %9s %9s %9s %7s %14s" % ("run", "outcome", "hops", "apex [m]", "vx [m/s]",
+                                                       "t_sim [s]", "rtf", "max resid. [J]")]
     for res in results:
         last = res.hops[-1] if res.hops else None
         rtf = res.outcome.t / res.outcome.wall if res.outcome.wall > 0 else math.nan
-        lines.append("%-10s %-34s %5d %9.4f %9.4f %9.3f %7.2f" % (
+        add_residuals(res.hops)
+        resid = max((abs(r["E_residual"]) for r in res.hops), default=math.nan)
+        lines.append("%-10s %-34s %5d %9.4f %9.4f %9.3f %7.2f %14.2e" % (
             res.name, (res.outcome.reason + (" (%s)" % res.outcome.who if res.outcome.who else ""))[:34],
             last["hop"] if last else 0, last["apex_height"] if last else math.nan,
-            last["apex_vx"] if last else math.nan, res.outcome.t, rtf))
+            last["apex_vx"] if last else math.nan, res.outcome.t, rtf, resid))
     for res in results:
         if not res.outcome.ok:
             lines.append("%s: %s" % (res.name, res.outcome.describe()))

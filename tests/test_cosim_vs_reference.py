@@ -60,3 +60,22 @@ def test_fig5_drop_cosimulated_matches_the_reference(tmp_path):
     # the co-simulated terrain saw the recompressions too
     idx = co.header.index("terrain.impact_index")
     assert co.samples[:, idx].max() >= 4
+
+
+def test_energy_residual_monitors_the_coupling_error(tmp_path):
+    """Per hop, the ground's work on the robot and the terrain's absorbed energy cancel exactly
+    in the monolithic solution; in co-simulation the residual is the coupling error, and it
+    grows when the coupling gets coarser."""
+    from orchestrator.observers import add_residuals
+    data = {"run": {"t_end": 2.0, "max_hops": 3}, "robot": {"vx0": 1.0}, "terrain": {"k_g": 4e5, "a": 0.5},
+            "controller": {"mode": 2, "gamma_td_fixed": 0.14, "tau_s_fixed": -1.0}}
+    fine = parse_scenario(data).runs[0]
+    coarse = parse_scenario(dict(data, run={"t_end": 2.0, "max_hops": 3, "step": 5e-4, "coupling": "zoh"})).runs[0]
+    ref = run_reference(fine, str(tmp_path))
+    co_fine, co_coarse = (run_cosim(s, str(tmp_path), progress=False) for s in (fine, coarse))
+    worst = {k: max(abs(r["E_residual"]) for r in add_residuals(res.hops)) for k, res in
+             (("ref", ref), ("fine", co_fine), ("coarse", co_coarse))}
+    work = ref.hops[-1]["E_act"] / 3
+    assert worst["ref"] < 1e-8 * work
+    assert worst["fine"] < 1e-3 * work
+    assert worst["coarse"] > 5 * worst["fine"]
