@@ -49,15 +49,23 @@ def _scenario_path(name):
     return name
 
 
-def _run(args) -> int:
-    from .plots import plot_runs
-    from .runs import exit_code, run_scenario, summary_table
+def _load(name):
+    """The scenario by file or name, or None after printing why it cannot run."""
     from .scenario import ScenarioError, load_scenario
 
     try:
-        scenario = load_scenario(_scenario_path(args.scenario))
+        return load_scenario(_scenario_path(name))
     except (ScenarioError, ValueError) as exc:
         print("error: %s" % exc, file=sys.stderr)
+        return None
+
+
+def _run(args) -> int:
+    from .plots import plot_runs
+    from .runs import exit_code, run_scenario, summary_table
+
+    scenario = _load(args.scenario)
+    if scenario is None:
         return 2
     out = args.out or os.path.join("results", scenario.name)
     t0 = time.perf_counter()
@@ -93,13 +101,10 @@ def _report(args) -> int:
 
 
 def _export_ssp(args) -> int:
-    from .scenario import ScenarioError, load_scenario
     from .ssp import export_ssp
 
-    try:
-        scenario = load_scenario(_scenario_path(args.scenario))
-    except (ScenarioError, ValueError) as exc:
-        print("error: %s" % exc, file=sys.stderr)
+    scenario = _load(args.scenario)
+    if scenario is None:
         return 2
     runs = {r.name: r for r in scenario.runs}
     name = args.run or scenario.runs[0].name

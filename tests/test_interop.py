@@ -20,12 +20,17 @@ def terrain_fmu(tmp_path_factory):
     return build.build_fmu(build.SPECS[0], out)
 
 
-def test_example_drives_the_terrain_fmu_alone(terrain_fmu, tmp_path):
+def import_example(name):
+    import importlib
     sys.path.insert(0, str(ROOT / "examples"))
     try:
-        import terrain_alone
+        return importlib.import_module(name)
     finally:
         sys.path.pop(0)
+
+
+def test_example_drives_the_terrain_fmu_alone(terrain_fmu, tmp_path):
+    terrain_alone = import_example("terrain_alone")
     png = tmp_path / "t.png"
     result = terrain_alone.main([str(terrain_fmu), "--out", str(png)])
     assert png.stat().st_size > 10_000
@@ -63,11 +68,7 @@ def test_terrain_fmu_runs_under_ecos(terrain_fmu, tmp_path):
 
 @pytest.mark.slow
 def test_example_puts_the_terrain_under_a_user_ball_fmu_through_an_ssp(terrain_fmu, tmp_path):
-    sys.path.insert(0, str(ROOT / "examples"))
-    try:
-        import ball_on_terrain_ssp
-    finally:
-        sys.path.pop(0)
+    ball_on_terrain_ssp = import_example("ball_on_terrain_ssp")
     png = tmp_path / "ball.png"
     res = ball_on_terrain_ssp.main(["--terrain", str(terrain_fmu), "--out", str(png)])
     assert png.stat().st_size > 10_000
