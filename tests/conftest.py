@@ -7,3 +7,27 @@ from hypothesis import settings
 settings.register_profile("ci", derandomize=True, print_blob=True)
 if os.environ.get("CI"):
     settings.load_profile("ci")
+
+
+def ecos_missing() -> str | None:
+    """Why the C++ engine ecos cannot run here (None when it can): it needs the PyPI package
+    ecospy and Debian's libtbb12 (both installed by .ci/run)."""
+    import ctypes
+    import importlib.util
+    if importlib.util.find_spec("ecospy") is None:
+        return "ecospy is not installed (pip install -e '.[test]')"
+    try:
+        ctypes.CDLL("libtbb.so.12")
+    except OSError:
+        return "Debian's libtbb12 is missing (apt-get install libtbb12)"
+    return None
+
+
+def require_ecos():
+    """Skip a test that needs ecos where it is missing; in CI a missing ecos is a failure."""
+    import pytest
+    why = ecos_missing()
+    if why:
+        if os.environ.get("CI"):
+            pytest.fail("ecos cannot run in CI: %s; .ci/run installs it" % why)
+        pytest.skip(why)

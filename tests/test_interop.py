@@ -39,21 +39,11 @@ def test_example_drives_the_terrain_fmu_alone(terrain_fmu, tmp_path):
     assert (result["F_g"] >= 0).all()
 
 
-def _ecos():
-    try:
-        import ecospy
-    except ImportError:
-        return None
-    exe = Path(ecospy.__file__).parent / "binaries" / "ecos"
-    return exe if exe.exists() else None
-
-
 def test_terrain_fmu_runs_under_ecos(terrain_fmu, tmp_path):
-    exe = _ecos()
-    if exe is None:
-        if os.environ.get("CI"):
-            pytest.fail("ecospy is not installed: .ci/run installs it")
-        pytest.skip("ecospy not installed")
+    from conftest import require_ecos
+    require_ecos()
+    import ecospy
+    exe = Path(ecospy.__file__).parent / "binaries" / "ecos"
     os.chmod(exe, 0o755)
     lib = os.path.join(sysconfig.get_config_var("LIBDIR"), sysconfig.get_config_var("LDLIBRARY"))
     env = dict(os.environ, LD_PRELOAD=lib)

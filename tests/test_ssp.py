@@ -44,6 +44,8 @@ def test_exported_ssp_validates_against_the_ssp_schemas(tmp_path):
 
 @pytest.fixture(scope="module")
 def engines(tmp_path_factory):
+    from conftest import require_ecos
+    require_ecos()
     work = tmp_path_factory.mktemp("engines")
     spec = fig7_xmp()
     path = ssp.export_ssp(spec, str(work / "fig7.ssp"))
@@ -67,6 +69,8 @@ def test_fig7_xmp_in_other_engines_agrees_with_our_jacobi_master(engines, engine
 
 @pytest.mark.slow
 def test_hopper_run_with_the_ecos_master_writes_the_usual_results(tmp_path, capsys):
+    from conftest import require_ecos
+    require_ecos()
     text = (ROOT / "scenarios" / "fig5.toml").read_text().replace("t_end = 0.4", "t_end = 0.2")
     scen = tmp_path / "drop.toml"
     scen.write_text(text)
