@@ -116,24 +116,23 @@ def actuator_power(z, tau: float) -> float:
     return tau * leg(z).gamma_dot
 
 
-def hold(z, p: RobotParams) -> tuple[np.ndarray, float]:
+def hold(z, p: RobotParams):
     """Stance begins: static friction stops the foot horizontally.
-    Returns the new state and the kinetic energy lost, 1/2 m vx_ft^2, J (E_impact)."""
-    z = np.array(z, dtype=float)
+    Returns the new state (a numpy array for an array, else a tuple) and the kinetic energy
+    lost, 1/2 m vx_ft^2, J (E_impact)."""
     lost = 0.5 * p.m * z[I.VXF] ** 2
-    z[I.VXF] = 0.0
-    return z, lost
+    out = list(z)
+    out[I.VXF] = 0.0
+    return (np.array(out, dtype=float) if isinstance(z, np.ndarray) else tuple(out)), lost
 
 
-def update_hold(z, held: bool, F_g: float, p: RobotParams) -> tuple[np.ndarray, bool, float]:
+def update_hold(z, held: bool, F_g: float, p: RobotParams):
     """Static friction rule (PHYSICS.md section 3): the foot is held while F_g >= F_stick.
     Returns (state, held, touchdown loss in J); holding starts by zeroing vx_ft."""
     if not held and F_g >= p.F_stick:
         z, lost = hold(z, p)
         return z, True, lost
-    if held and F_g < p.F_stick:
-        return np.asarray(z, dtype=float), False, 0.0
-    return np.asarray(z, dtype=float), held, 0.0
+    return z, held and F_g >= p.F_stick, 0.0
 
 
 def apex_state(x0: float, y0: float, vx0: float, gamma0: float, p: RobotParams) -> np.ndarray:

@@ -48,10 +48,16 @@ class RobotState:
                           self.W_ground, self.fallen)
 
 
-def ground_force(z, z0, g: GroundInput) -> float:
-    """The ground force model over the step, N, clamped at zero."""
-    F = g.F_g + g.dF_dy * (z[I.YF] - z0[I.YF]) + g.dF_dvy * (z[I.VYF] - z0[I.VYF])
+def linear_force(yf: float, vyf: float, yf0: float, vyf0: float, g: GroundInput) -> float:
+    """The ground force model over the step at foot height yf and velocity vyf, N, clamped at
+    zero; (yf0, vyf0) is the foot state the terrain's outputs belong to."""
+    F = g.F_g + g.dF_dy * (yf - yf0) + g.dF_dvy * (vyf - vyf0)
     return F if F > 0.0 else 0.0
+
+
+def ground_force(z, z0, g: GroundInput) -> float:
+    """linear_force for state vectors z (now) and z0 (at the start of the step)."""
+    return linear_force(z[I.YF], z[I.VYF], z0[I.YF], z0[I.VYF], g)
 
 
 def _rates(z, tau, yf0, vyf0, ground, held, p):
@@ -68,9 +74,7 @@ def _rates(z, tau, yf0, vyf0, ground, held, p):
     t_l = tau / l
     fx = F_s * s + t_l * c          # leg force on the foot, horizontal
     fy = -F_s * c + t_l * s
-    F = ground.F_g + ground.dF_dy * (yf - yf0) + ground.dF_dvy * (vyf - vyf0)
-    if F < 0.0:
-        F = 0.0
+    F = linear_force(yf, vyf, yf0, vyf0, ground)
     if held:
         dxf, axf = 0.0, 0.0
     else:
@@ -100,13 +104,8 @@ def advance(state: RobotState, tau_command: float, ground: GroundInput, h: float
     z = tuple(float(v) for v in s.z)
     held = s.held
     for _ in range(n_sub):
-        F_now = ground_force(z, (0, 0, 0, 0, 0, yf0, 0, vyf0), ground)
-        if not held and F_now >= p.F_stick:     # static friction rule, rd.update_hold
-            s.E_impact += 0.5 * p.m * z[I.VXF] ** 2
-            z = z[:I.VXF] + (0.0,) + z[I.VXF + 1:]
-            held = True
-        elif held and F_now < p.F_stick:
-            held = False
+        z, held, lost = rd.update_hold(z, held, linear_force(z[I.YF], z[I.VYF], yf0, vyf0, ground), p)
+        s.E_impact += lost
         k1, d1, a1, w1 = _rates(z, tau, yf0, vyf0, ground, held, p)
         k2, d2, a2, w2 = _rates(_axpy(z, 0.5 * dt, k1), tau, yf0, vyf0, ground, held, p)
         k3, d3, a3, w3 = _rates(_axpy(z, 0.5 * dt, k2), tau, yf0, vyf0, ground, held, p)
