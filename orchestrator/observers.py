@@ -16,6 +16,22 @@ HOPS_COLUMNS = ("run", "hop", "t", "x", "apex_height", "apex_vx", "h_des", "vx_d
 energy residual of the hop (J, see energy_residual)."""
 
 
+CONTROLLER_FIELDS = ("gamma_td", "tau_s", "k_est", "b_est", "E_gdis", "E_dampgait")
+ENERGY_FIELDS = ("E_act", "E_damp", "E_impact", "E_terrain_damping", "E_terrain_plastic", "E_mech")
+
+
+def hop_row(run, hop, t, x, y, vx, setpoints: dict, controller: dict, material, energies: dict) -> dict:
+    """One hops.csv row (E_residual is added per run by add_residuals): the apex (t in s; x, y
+    in m; vx in m/s), the set points it was planned for, the controller's CONTROLLER_FIELDS,
+    the terrain material under the last touchdown, and the cumulative ENERGY_FIELDS (J)."""
+    row = {"run": run, "hop": hop, "t": t, "x": x, "apex_height": y, "apex_vx": vx,
+           "h_des": setpoints.get("h_des", math.nan), "vx_des": setpoints.get("vx_des", math.nan)}
+    row.update({k: controller.get(k, math.nan) for k in CONTROLLER_FIELDS})
+    row.update({"k_g": material.k_g, "a": material.a})
+    row.update({k: energies.get(k, math.nan) for k in ENERGY_FIELDS})
+    return row
+
+
 def energy_residual(prev: dict, row: dict) -> float:
     """Coupling-error monitor of one hop, J: the change of robot energy plus its losses minus
     the actuator work (= the work the ground did on the foot, by the robot's bookkeeping) plus
@@ -96,18 +112,14 @@ class HopsObserver:
         return self.rows[-1]["hop"] if self.rows else 0
 
     def _row(self, master, hop, t, x, y, vx):
-        r, c, tr = master.values["robot"], master.values["controller"], master.values["terrain"]
-        ext = self.planned_for or master.external.get("controller", {})
+        r, tr = master.values["robot"], master.values["terrain"]
         mat = self.profile.params_at(self.touchdown_x if math.isfinite(self.touchdown_x) else x)
-        return {"run": self.run, "hop": hop, "t": t, "x": x, "apex_height": y, "apex_vx": vx,
-                "h_des": ext.get("h_des", math.nan), "vx_des": ext.get("vx_des", math.nan),
-                "gamma_td": c.get("gamma_td", math.nan), "tau_s": c.get("tau_s", math.nan),
-                "k_est": c.get("k_est", math.nan), "b_est": c.get("b_est", math.nan),
-                "E_gdis": c.get("E_gdis", math.nan), "E_dampgait": c.get("E_dampgait", math.nan),
-                "k_g": mat.k_g, "a": mat.a,
-                "E_act": r.get("E_act", math.nan), "E_damp": r.get("E_damp", math.nan),
-                "E_impact": r.get("E_impact", math.nan), "E_terrain_damping": tr.get("E_damping", math.nan),
-                "E_terrain_plastic": tr.get("E_plastic", math.nan), "E_mech": r.get("E_mech", math.nan)}
+        energies = {"E_act": r.get("E_act", math.nan), "E_damp": r.get("E_damp", math.nan),
+                    "E_impact": r.get("E_impact", math.nan), "E_mech": r.get("E_mech", math.nan),
+                    "E_terrain_damping": tr.get("E_damping", math.nan),
+                    "E_terrain_plastic": tr.get("E_plastic", math.nan)}
+        return hop_row(self.run, hop, t, x, y, vx, self.planned_for or master.external.get("controller", {}),
+                       master.values["controller"], mat, energies)
 
     def start(self, master):
         r = master.values["robot"]

@@ -17,7 +17,7 @@ from robot_fmu import dynamics as rd
 from robot_fmu.params import RobotParams
 
 from .master import Outcome
-from .observers import HOPS_COLUMNS, add_residuals
+from .observers import HOPS_COLUMNS, add_residuals, hop_row
 from .plants import RobotPlant
 from .reference import ReferenceEngine, stop_after_hops
 from .scenario import RunSpec, Scenario, setpoints_at
@@ -77,18 +77,15 @@ def run_reference(spec: RunSpec, work_dir: str, progress: bool = True):
 
 
 def _hop_row(spec, profile, ap, x_td, ctrl, liftoff=None):
-    """A hops.csv row; the set points are those in force at the liftoff (t, x) that planned it."""
+    """A hops.csv row from a reference-engine apex; the set points are those in force at the
+    liftoff (t, x) that planned it."""
     mat = profile.params_at(x_td if math.isfinite(x_td) else ap["x"])
     t_lo, x_lo = liftoff if liftoff is not None else (ap["t"], ap["x"])
     sp = setpoints_at(spec, ap["hop"] - 1 if liftoff is not None else ap["hop"], t_lo, x_lo)
-    row = {"run": spec.name, "hop": ap["hop"], "t": ap["t"], "x": ap["x"], "apex_height": ap["y"],
-           "apex_vx": ap["vx"], "h_des": sp["h_des"], "vx_des": sp["vx_des"], "gamma_td": ap["gamma_td"],
-           "tau_s": ap["tau_s"], "k_est": ap.get("k_est", ctrl.p.k), "b_est": ap.get("b_est", ctrl.p.b),
-           "E_gdis": ap.get("E_gdis", math.nan), "E_dampgait": ap.get("E_dampgait", math.nan),
-           "k_g": mat.k_g, "a": mat.a}
-    for k in ("E_act", "E_damp", "E_impact", "E_terrain_damping", "E_terrain_plastic", "E_mech"):
-        row[k] = ap[k]
-    return row
+    controller = dict(ap)
+    controller.setdefault("k_est", ctrl.p.k)
+    controller.setdefault("b_est", ctrl.p.b)
+    return hop_row(spec.name, ap["hop"], ap["t"], ap["x"], ap["y"], ap["vx"], sp, controller, mat, ap)
 
 
 def _execute(args):
