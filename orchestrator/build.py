@@ -260,9 +260,18 @@ def build_fmu(spec: FmuSpec, out_dir: Path = FMU_DIR) -> Path:
             info.compress_type = zipfile.ZIP_DEFLATED
             info.external_attr = 0o644 << 16
             zf.writestr(info, entries[name])
-    tmp_target = target.with_suffix(".fmu.tmp")
-    tmp_target.write_bytes(buffer.getvalue())
-    os.replace(tmp_target, target)
+    # a temporary file of this writer's own, then an atomic rename: concurrent builders (two
+    # `hopper run` at once) never write into each other's file, and readers see whole FMUs
+    fd, tmp_name = tempfile.mkstemp(prefix=".%s." % spec.identifier, suffix=".fmu.tmp", dir=out_dir)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(buffer.getvalue())
+        os.chmod(tmp_name, 0o644)
+        os.replace(tmp_name, target)
+    except BaseException:
+        if os.path.exists(tmp_name):
+            os.unlink(tmp_name)
+        raise
     return target
 
 

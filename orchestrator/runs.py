@@ -6,6 +6,7 @@ from __future__ import annotations
 import csv
 import math
 import os
+import sys
 import time
 from concurrent.futures import ProcessPoolExecutor
 
@@ -110,6 +111,9 @@ def run_scenario(scenario: Scenario, out_dir: str, engine: str | None = None, jo
                  progress: bool = True) -> list:
     """Run every run of the scenario (several in parallel processes); write results; return them."""
     os.makedirs(out_dir, exist_ok=True)
+    if any((engine or spec.engine) != "reference" for spec in scenario.runs):
+        from . import build
+        build.ensure_built(log=lambda msg: print(msg, file=sys.stderr))   # once, before any worker starts
     show = (progress if len(scenario.runs) == 1 else "lines") if progress else False
     tasks = [(spec, out_dir, engine or spec.engine, show) for spec in scenario.runs]
     if len(tasks) > 1 and (jobs or os.cpu_count() or 1) > 1:

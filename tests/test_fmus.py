@@ -394,3 +394,23 @@ def test_ensure_built_rebuilds_only_what_is_stale(tmp_path):
     assert logged == ["building %s" % (tmp_path / "robot.fmu")]
     assert (tmp_path / "terrain.fmu").stat().st_mtime_ns == stamps["terrain.fmu"]
     assert build.is_fresh(build.SPECS[1], tmp_path)
+
+
+def _build_robot_repeatedly(out_dir, times=15):
+    for _ in range(times):
+        build.build_fmu(build.SPECS[1], out_dir)
+    return True
+
+
+def test_concurrent_builds_into_one_folder_leave_whole_fmus(tmp_path):
+    """Several processes building the same FMU at once (two `hopper run` after a source
+    change) must not write into each other's temporary file: every build succeeds and the FMU
+    comes out whole and identical to a lone build."""
+    from concurrent.futures import ProcessPoolExecutor
+    with ProcessPoolExecutor(max_workers=4) as pool:
+        assert all(pool.map(_build_robot_repeatedly, [str(tmp_path)] * 4))
+    alone = tmp_path / "alone"
+    build.build_fmu(build.SPECS[1], alone)
+    assert (tmp_path / "robot.fmu").read_bytes() == (alone / "robot.fmu").read_bytes()
+    assert validate_fmu(str(tmp_path / "robot.fmu")) == []
+    assert not [p for p in os.listdir(tmp_path) if p.endswith(".tmp")]
