@@ -16,6 +16,10 @@ Call order the master guarantees:
    outputs read after doStep(t, h) are stamped t + h; observers.after_step(n + 1, t + h);
 4. a slave that returns discard or error stops the run: the outcome names who, when and why;
 5. `finally`: every slave is freed, whatever happened.
+Resuming (orchestrator/checkpoint.py): run(start=...) initializes as in 1., then calls
+start(master) instead of seeding and observers' start; start restores the slaves' FMU states
+and the master's state (restore: t, step_index, values, external, algorithm_state), and the
+loop continues with step n = step_index from the restored t.
 Per slave and step: one set for its Real inputs, one get per type of its outputs.
 """
 from __future__ import annotations
@@ -105,6 +109,9 @@ class Master:
         self.values = {name: {} for name in slaves}   # latest outputs, by variable name
         self.t = 0.0
         self.step_index = 0
+        self.algorithm_state: dict = {}
+        """What a stepping algorithm or policy keeps between steps, as plain (JSON-safe) data;
+        snapshot/restore carry it. Empty for the fixed step."""
 
     # --- value exchange ------------------------------------------------------------------
     def _read(self, name):
@@ -139,11 +146,55 @@ class Master:
             raise KeyError("%s has no external input %s" % (slave, var))
         self.external[slave][var] = value
 
+    # --- state between two steps (for checkpoints) -------------------------------------------
+    def snapshot(self) -> dict:
+        """The master's own state between two steps as plain data: time `t` (s, the float
+        itself), `step_index`, `algorithm`, the latest outputs `values` and the `external`
+        inputs (by slave and variable) and `algorithm_state`. FMU states are apart
+        (slave_states)."""
+        return {"t": self.t, "step_index": self.step_index, "algorithm": self.algorithm,
+                "values": {name: dict(v) for name, v in self.values.items()},
+                "external": {name: dict(v) for name, v in self.external.items()},
+                "algorithm_state": dict(self.algorithm_state)}
+
+    def restore(self, data: dict) -> None:
+        """Take back a snapshot (already validated by the caller: orchestrator.checkpoint)."""
+        if data["algorithm"] != self.algorithm:
+            raise ValueError("snapshot algorithm = %r: this master runs %r" % (data["algorithm"], self.algorithm))
+        self.t, self.step_index = data["t"], data["step_index"]
+        self.values = {name: dict(data["values"][name]) for name in self.slaves}
+        self.external = {name: dict(v) for name, v in data["external"].items()}
+        self.algorithm_state = dict(data["algorithm_state"])
+
+    def slave_states(self) -> dict:
+        """Every slave's serialized FMU state (bytes), by name."""
+        out = {}
+        for name in self.order:
+            slave = self.slaves[name]
+            state = slave.get_state()
+            try:
+                out[name] = slave.serialize(state)
+            finally:
+                slave.free_state(state)
+        return out
+
+    def restore_slave_states(self, blobs: dict) -> None:
+        """Set every slave to its serialized FMU state (bytes, by name)."""
+        for name in self.order:
+            slave = self.slaves[name]
+            state = slave.deserialize(blobs[name])
+            try:
+                slave.set_state(state)
+            finally:
+                slave.free_state(state)
+
     # --- the run ---------------------------------------------------------------------------
     def run(self, parameters: dict, t0: float, h: float, n_max: int, observers=(), events=None,
-            stop=None) -> Outcome:
-        """Initialize, then step until n_max steps, `stop(master)` is true, or a slave fails."""
-        start = time.perf_counter()
+            stop=None, start=None) -> Outcome:
+        """Initialize, then step until n_max steps, `stop(master)` is true, or a slave fails.
+        With `start` (a callable), resume: start(master) restores a saved state after
+        initialization (observers then are not started: they carry their restored data)."""
+        wall = time.perf_counter()
         self.t, self.step_index = t0, 0
         outcome = None
         try:
@@ -153,12 +204,17 @@ class Master:
                 self._push(name, self.values, partial=True)
                 self.slaves[name].exit_initialization()
                 self._read(name)
-            for name in self.order:   # seed every input from the initialized outputs
-                self._push(name, self.values)
-            for ob in observers:
-                ob.start(self)
-            for n in range(n_max):
-                t = t0 + n * h
+            if start is None:
+                for name in self.order:   # seed every input from the initialized outputs
+                    self._push(name, self.values)
+                for ob in observers:
+                    ob.start(self)
+            else:
+                start(self)
+                if stop is not None and stop(self):   # saved at the step that met the stop rule
+                    outcome = Outcome("stop", self.t, self.step_index)
+            for n in range(self.step_index, n_max if outcome is None else self.step_index):
+                t = self.t   # = t0 + n h: set below from the step counter, or restored as saved
                 if events is not None:
                     events.before_step(self, n, t)
                 failure = self._gauss_seidel(t, h) if self.algorithm == "gauss-seidel" else self._jacobi(t, h)
@@ -183,7 +239,7 @@ class Master:
         finally:
             for name in self.order:
                 self.slaves[name].free()
-        outcome.wall = time.perf_counter() - start
+        outcome.wall = time.perf_counter() - wall
         for ob in observers:
             ob.finish(self, outcome)
         return outcome
