@@ -1,13 +1,17 @@
 """Observers of a co-simulation run: an in-memory recorder with decimation and the hops table.
 
 An observer has start(master), after_step(master) and finish(master, outcome); the master calls
-them in that order (after_step once per completed step, with outputs stamped master.t).
+them in that order (after_step once per completed step, with outputs stamped master.t). One
+that keeps data across steps has to_data() (plain JSON-safe data) and load_data(data), which
+validates what it takes back (a checkpoint file is not trusted) and replaces start() on resume.
 """
 from __future__ import annotations
 
 import math
 
 import numpy as np
+
+from . import plaindata as pd
 
 HOPS_COLUMNS = ("run", "hop", "t", "x", "apex_height", "apex_vx", "h_des", "vx_des", "gamma_td", "tau_s",
                 "k_est", "b_est", "E_gdis", "E_dampgait", "k_g", "a",
@@ -86,6 +90,26 @@ class Recorder:
     def array(self) -> np.ndarray:
         return np.column_stack([np.array(self.times), np.array(self.rows)]) if self.rows else np.zeros((0, 1))
 
+    def to_data(self) -> dict:
+        return {"columns": ["%s.%s" % c for c in self.columns], "decimation": self.decimation,
+                "times": list(self.times), "rows": [list(r) for r in self.rows], "last_step": self._last_step}
+
+    def load_data(self, data: dict, where: str = "recorder") -> None:
+        pd.table(data, where, keys=("columns", "decimation", "times", "rows", "last_step"))
+        if data["columns"] != ["%s.%s" % c for c in self.columns]:
+            raise pd.DataError("%s.columns: %s, but this run records %s" % (
+                where, ", ".join(map(str, pd.array(data["columns"], where + ".columns"))), self.header[1:]))
+        if data["decimation"] != self.decimation:
+            raise pd.DataError("%s.decimation = %r: this run records every %d-th step" % (
+                where, data["decimation"], self.decimation))
+        times = [pd.real(t, "%s.times[%d]" % (where, i)) for i, t in enumerate(pd.array(data["times"], where + ".times"))]
+        rows = pd.array(data["rows"], where + ".rows", len(times))
+        for i, row in enumerate(rows):
+            for j, v in enumerate(pd.array(row, "%s.rows[%d]" % (where, i), len(self.columns))):
+                pd.real(v, "%s.rows[%d][%d]" % (where, i, j))
+        self.times, self.rows = list(times), [list(r) for r in rows]
+        self._last_step = pd.integer(data["last_step"], where + ".last_step", minimum=-1)
+
 
 class HopsObserver:
     """One row per apex of the body in flight (and hop 0 at the start).
@@ -142,3 +166,31 @@ class HopsObserver:
 
     def finish(self, master, outcome):
         pass
+
+    def to_data(self) -> dict:
+        return {"rows": [dict(r) for r in self.rows], "prev": None if self.prev is None else list(self.prev),
+                "prev_phase": self.prev_phase, "touchdown_x": self.touchdown_x, "planned_for": dict(self.planned_for)}
+
+    def load_data(self, data: dict, where: str = "hops") -> None:
+        pd.table(data, where, keys=("rows", "prev", "prev_phase", "touchdown_x", "planned_for"))
+        keys = [k for k in HOPS_COLUMNS if k != "E_residual"]   # E_residual is added when written
+        rows = []
+        for i, row in enumerate(pd.array(data["rows"], where + ".rows")):
+            w = "%s.rows[%d]" % (where, i)
+            pd.table(row, w, keys=keys)
+            if row["run"] != self.run:
+                raise pd.DataError("%s.run = %r: this is run %r" % (w, row["run"], self.run))
+            pd.integer(row["hop"], w + ".hop", minimum=0)
+            for k in keys[2:]:
+                pd.real(row[k], "%s.%s" % (w, k))
+            rows.append(dict(row))
+        prev = data["prev"]
+        if prev is not None:
+            prev = tuple(pd.real(v, "%s.prev[%d]" % (where, i)) for i, v in enumerate(pd.array(prev, where + ".prev", 5)))
+        planned = pd.table(data["planned_for"], where + ".planned_for")
+        for k, v in planned.items():
+            pd.real(v, "%s.planned_for.%s" % (where, k))
+        self.rows, self.prev = rows, prev
+        self.prev_phase = pd.integer(data["prev_phase"], where + ".prev_phase")
+        self.touchdown_x = pd.real(data["touchdown_x"], where + ".touchdown_x")
+        self.planned_for = dict(planned)
