@@ -256,3 +256,30 @@ def setpoints_at(spec: RunSpec, hop: int, t: float, x: float = -math.inf) -> dic
             values.update(ch.values)
     return values
 
+
+
+def run_spec_data(spec: RunSpec) -> dict:
+    """One run as a scenario table (plain data, JSON-safe) that parse_scenario reads back into
+    an equal RunSpec: how checkpoints store what they continue, validated like a scenario file
+    when read back. A `profile` path is stored as it was resolved (absolute)."""
+    change = []
+    for ch in spec.schedule:
+        entry = {k: v for k, v in (("hop", ch.hop), ("t", ch.t), ("x", ch.x)) if v is not None}
+        entry.update(ch.values)
+        change.append(entry)
+    return {"name": spec.name,
+            "run": {k: copy.deepcopy(getattr(spec, k)) for k in RUN_KEYS},
+            "robot": copy.deepcopy(spec.robot), "terrain": copy.deepcopy(spec.terrain),
+            "controller": copy.deepcopy(spec.controller),
+            "setpoints": dict(spec.setpoints, change=change),
+            "runs": [{"name": spec.name}]}
+
+
+def run_spec_from_data(data, where: str = "run spec") -> RunSpec:
+    """The RunSpec of run_spec_data's table, with the checks of a scenario file."""
+    scenario = parse_scenario(data, None) if isinstance(data, dict) else None
+    if scenario is None:
+        raise ScenarioError("%s: expected a table, got %r" % (where, type(data).__name__))
+    if len(scenario.runs) != 1:
+        raise ScenarioError("%s: holds %d runs, expected one" % (where, len(scenario.runs)))
+    return scenario.runs[0]
