@@ -61,21 +61,49 @@ def _load(name):
 
 
 def _run(args) -> int:
-    from .plots import plot_runs
-    from .runs import exit_code, run_scenario, summary_table
+    from .runs import run_scenario
 
     scenario = _load(args.scenario)
     if scenario is None:
         return 2
     out = args.out or os.path.join("results", scenario.name)
+    if args.checkpoint_every < 0:
+        print("error: --checkpoint-every = %d: must be >= 0 (communication steps)" % args.checkpoint_every,
+              file=sys.stderr)
+        return 2
     t0 = time.perf_counter()
-    results = run_scenario(scenario, out, engine=args.engine, jobs=args.jobs, progress=not args.quiet)
+    try:
+        results = run_scenario(scenario, out, engine=args.engine, jobs=args.jobs, progress=not args.quiet,
+                               checkpoint_every=args.checkpoint_every)
+    except ValueError as exc:
+        print("error: %s" % exc, file=sys.stderr)
+        return 2
+    return _finish(results, out, t0)
+
+
+def _finish(results, out, t0) -> int:
+    from .plots import plot_runs
+    from .runs import exit_code, summary_table
+
     plots = plot_runs(results, out)
     print(summary_table(results))
     print("wrote %s: %s, hops.csv, %s (%.1f s)" % (out, ", ".join("%s.csv" % r.name for r in results),
                                                    ", ".join(os.path.basename(p) for p in plots),
                                                    time.perf_counter() - t0))
     return exit_code(results)
+
+
+def _resume(args) -> int:
+    from .checkpoint import CheckpointError, describe, resume_dir
+
+    t0 = time.perf_counter()
+    try:
+        print(describe(args.dir), file=sys.stderr)
+        results = resume_dir(args.dir, jobs=args.jobs, progress=not args.quiet)
+    except CheckpointError as exc:
+        print("error: %s" % exc, file=sys.stderr)
+        return 2
+    return _finish(results, args.dir, t0)
 
 
 def _report(args) -> int:
@@ -156,7 +184,16 @@ def build_parser() -> argparse.ArgumentParser:
                      "engine; ecos, fmpy-ssp: the scenario exported as SSP and run in that engine")
     run.add_argument("--jobs", type=int, default=None, help="parallel processes for several runs")
     run.add_argument("--quiet", action="store_true", help="no progress bar")
+    run.add_argument("--checkpoint-every", type=int, default=0, metavar="N",
+                     help="keep a checkpoint of each run in DIR/checkpoint/<run>.json, written after "
+                     "initialization and every N communication steps (0: none, the default); "
+                     "`hopper resume DIR` continues from it")
     run.set_defaults(func=_run)
+    res = sub.add_parser("resume", help="continue the checkpointed runs of a result folder to their end")
+    res.add_argument("dir", help="the --out DIR of `hopper run --checkpoint-every N`")
+    res.add_argument("--jobs", type=int, default=None, help="parallel processes for several runs")
+    res.add_argument("--quiet", action="store_true", help="no progress bar")
+    res.set_defaults(func=_resume)
     rep = sub.add_parser("report", help="run Figs. 7 and 8 (if not done yet) and write a Markdown report")
     rep.add_argument("--out", default="results/report", help="output directory (default: results/report)")
     rep.add_argument("--engine", choices=("cosim", "reference"), default=None)

@@ -126,8 +126,10 @@ class RunResult:
     hops: list
 
 
-def run_cosim(spec: RunSpec, work_dir: str, fmu_dir=None, progress=True) -> RunResult:
-    """Co-simulate one run; returns what it recorded even when it failed."""
+def run_cosim(spec: RunSpec, work_dir: str, fmu_dir=None, progress=True, plan=None) -> RunResult:
+    """Co-simulate one run; returns what it recorded even when it failed. `plan` (optional, e.g.
+    checkpoint.Plan) has attach(master, observers, spec): it may add observers and returns
+    None or the `start` of Master.run (to resume from a saved state)."""
     fmu_dir = fmu_dir or build.FMU_DIR
     build.ensure_built(fmu_dir, log=lambda msg: print(msg, file=sys.stderr))
     profile, terrain_params = terrain_profile(spec)
@@ -161,7 +163,8 @@ def run_cosim(spec: RunSpec, work_dir: str, fmu_dir=None, progress=True) -> RunR
         n_max = int(math.floor(spec.t_end / spec.step + 1e-9))
         stop = (lambda m: hops.hops >= spec.max_hops) if spec.max_hops else None
         params = {"robot": spec.robot, "terrain": terrain_params, "controller": spec.controller}
-        outcome = master.run(params, 0.0, spec.step, n_max, observers, SetpointEvents(spec), stop)
+        start = plan.attach(master, observers, spec) if plan is not None else None
+        outcome = master.run(params, 0.0, spec.step, n_max, observers, SetpointEvents(spec), stop, start=start)
         return RunResult(spec.name, outcome, recorder.header, recorder.array(), hops.rows)
     finally:
         for f in fmus.values():

@@ -90,7 +90,7 @@ def _hop_row(spec, profile, ap, x_td, ctrl, liftoff=None):
 
 
 def _execute(args):
-    spec, out_dir, engine, progress = args
+    spec, out_dir, engine, progress, plan = (tuple(args) + (None,))[:5]   # plan: optional
     from .cosim import run_cosim
     try:
         if engine == "reference":
@@ -98,7 +98,7 @@ def _execute(args):
         if engine in ("ecos", "fmpy-ssp"):
             from .ssp import run_ecos, run_fmpy_ssp
             return (run_ecos if engine == "ecos" else run_fmpy_ssp)(spec, out_dir)
-        return run_cosim(spec, out_dir, progress=progress)
+        return run_cosim(spec, out_dir, progress=progress, plan=plan)
     except KeyboardInterrupt:
         raise
     except Exception as exc:  # setup failures: report them as the run's outcome
@@ -108,21 +108,39 @@ def _execute(args):
 
 
 def run_scenario(scenario: Scenario, out_dir: str, engine: str | None = None, jobs: int | None = None,
-                 progress: bool = True) -> list:
-    """Run every run of the scenario (several in parallel processes); write results; return them."""
+                 progress: bool = True, checkpoint_every: int = 0) -> list:
+    """Run every run of the scenario (several in parallel processes); write results; return them.
+    With checkpoint_every = N > 0, each run keeps a checkpoint in out_dir/checkpoint/ (written
+    every N communication steps) that `hopper resume` continues from (orchestrator.checkpoint);
+    checkpoints of an earlier run in out_dir are removed either way."""
+    from . import checkpoint
+
+    if checkpoint_every:
+        plain = [spec.name for spec in scenario.runs if (engine or spec.engine) != "cosim"]
+        if plain:
+            raise ValueError("--checkpoint-every: run %s does not use the cosim engine (only co-simulation "
+                             "runs are checkpointed)" % ", ".join(plain))
     os.makedirs(out_dir, exist_ok=True)
+    checkpoint.clear(out_dir)
     if any((engine or spec.engine) != "reference" for spec in scenario.runs):
         from . import build
         build.ensure_built(log=lambda msg: print(msg, file=sys.stderr))   # once, before any worker starts
     show = (progress if len(scenario.runs) == 1 else "lines") if progress else False
-    tasks = [(spec, out_dir, engine or spec.engine, show) for spec in scenario.runs]
-    if len(tasks) > 1 and (jobs or os.cpu_count() or 1) > 1:
-        with ProcessPoolExecutor(max_workers=min(len(tasks), jobs or os.cpu_count() or 1)) as pool:
-            results = list(pool.map(_execute, tasks))
-    else:
-        results = [_execute(t) for t in tasks]
+    names = [spec.name for spec in scenario.runs]
+    tasks = [(spec, out_dir, engine or spec.engine, show,
+              checkpoint.Plan(checkpoint.path_for(out_dir, spec.name), checkpoint_every, scenario.name, names)
+              if checkpoint_every else None) for spec in scenario.runs]
+    results = run_tasks(tasks, jobs)
     write_results(results, out_dir)
     return results
+
+
+def run_tasks(tasks, jobs: int | None = None) -> list:
+    """_execute each (spec, out_dir, engine, progress, plan), in parallel processes if several."""
+    if len(tasks) > 1 and (jobs or os.cpu_count() or 1) > 1:
+        with ProcessPoolExecutor(max_workers=min(len(tasks), jobs or os.cpu_count() or 1)) as pool:
+            return list(pool.map(_execute, tasks))
+    return [_execute(t) for t in tasks]
 
 
 def write_results(results, out_dir: str) -> None:

@@ -1,0 +1,381 @@
+"""Checkpoints of co-simulation runs: write one every N communication steps, resume in a new
+process, continue bit for bit.
+
+`hopper run SCENARIO --checkpoint-every N` keeps, for each run, `DIR/checkpoint/<run>.json`
+(written after initialization and then after every N-th communication step, each time
+replaced atomically: a temporary file in the same folder, then os.replace). `hopper resume DIR`
+continues every unfinished run from its file to its end and writes the outputs an uninterrupted
+run writes (DIR/<run>.csv, DIR/hops.csv, outcome files and plots), byte for byte the same.
+
+One file holds, as JSON (format "hopper-checkpoint", version 1):
+  run, runs, scenario   this run's name, every run of the scenario in order (hops.csv holds them
+                        in that order), the scenario's name;
+  every                 the checkpoint interval, communication steps;
+  spec                  the run as a scenario table (scenario.run_spec_data), read back through
+                        the scenario checks;
+  master                Master.snapshot(): t (s, the float itself, never recomputed from a step
+                        count), step_index, algorithm, latest outputs, set points, algorithm_state;
+  observers             [{type, data}] of the observers that keep data (Recorder, HopsObserver);
+  fmu_states            {slave: FMU state}, null once the run has finished;
+  finished              null while the run can go on; at a final outcome (t_end, stop, fall,
+                        fmu_error) the outcome, with the observers' data up to the end. An
+                        interrupted run (Ctrl-C) or one stopped by an exception stays unfinished
+                        and resumes from its last checkpoint.
+
+Untrusted input: a checkpoint file is data, never code. It is parsed with json (no pickle,
+no eval, nothing imported or called by name), and every field is checked, with an error that
+names the field and its value, before it reaches the master, an observer or an FMU.
+FMU states: pythonfmu 0.7 serializes a slave's state with json.dumps of a dict of its
+variables plus the slave's own plain-data memory (terrain craters, robot integrator state,
+controller estimator), and deserializes with json.loads, so the bytes are already plain data;
+the checkpoint stores them decoded, as JSON objects, so they can be checked. They are checked
+against the state of the freshly initialized instance they are about to be loaded into (same
+keys at every level, numbers, integers, booleans and strings where that state has them), then
+encoded again and handed to fmi2DeSerializeFMUstate. This matters beyond code: pythonfmu turns a
+Python exception inside a slave's state loader into fmi2Fatal, and bytes that json cannot parse
+crash the process in fmpy, so no byte of the file goes to an FMU unchecked.
+
+Cost: each checkpoint rewrites the recorded samples so far (keep `decimation` large or N large
+for long runs).
+"""
+from __future__ import annotations
+
+import glob
+import json
+import os
+import sys
+import tempfile
+
+from . import plaindata as pd
+from .fmu import FmuCallError
+from .master import Outcome
+from .observers import Recorder
+from .scenario import ScenarioError, run_spec_data, run_spec_from_data
+
+FORMAT = "hopper-checkpoint"
+VERSION = 1
+FOLDER = "checkpoint"
+MAX_BYTES = 1 << 30
+"""Larger files are refused before they are read (1 GiB)."""
+FINAL = ("t_end", "stop", "fall", "fmu_error")
+"""Outcomes that end a run for good: resuming would only repeat them."""
+FIELDS = ("format", "version", "run", "runs", "scenario", "every", "spec", "master", "observers", "fmu_states",
+          "finished")
+SLAVES = ("robot", "terrain", "controller")
+OUTCOME_FIELDS = ("reason", "t", "steps", "who", "status", "message", "wall")
+
+
+class CheckpointError(ValueError):
+    """A checkpoint that cannot be resumed; the message names the file and the field."""
+
+
+def folder(out_dir: str) -> str:
+    return os.path.join(out_dir, FOLDER)
+
+
+def path_for(out_dir: str, run: str) -> str:
+    return os.path.join(folder(out_dir), "%s.json" % run)
+
+
+def clear(out_dir: str) -> None:
+    """Remove the checkpoints of an earlier run in out_dir (a new run makes them stale)."""
+    for path in glob.glob(os.path.join(folder(out_dir), "*.json")):
+        os.remove(path)
+
+
+def write_atomic(path: str, data: dict) -> None:
+    """Write JSON to path through a temporary file in the same folder and os.replace: a reader
+    (or a crash) sees the old file or the new one, never half of one."""
+    os.makedirs(os.path.dirname(path) or ".", exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=".%s." % os.path.basename(path), suffix=".tmp", dir=os.path.dirname(path) or ".")
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8") as f:
+            json.dump(data, f, separators=(",", ":"))
+            f.flush()
+            os.fsync(f.fileno())
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o666 & ~umask)   # as an ordinary file (mkstemp makes it private)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.remove(tmp)
+        raise
+
+
+# --- reading -----------------------------------------------------------------------------------
+def load(path: str) -> dict:
+    """Read and check a checkpoint file (everything but the FMU states' inner shape, which is
+    checked against the live FMU instances on resume); raise CheckpointError naming the field."""
+    try:
+        size = os.path.getsize(path)
+        if size > MAX_BYTES:
+            raise CheckpointError("checkpoint %s: %d bytes, more than the %d accepted" % (path, size, MAX_BYTES))
+        with open(path, "rb") as f:
+            raw = f.read()
+    except OSError as exc:
+        raise CheckpointError("checkpoint %s: cannot read: %s" % (path, exc)) from None
+    try:
+        data = json.loads(raw.decode("utf-8"))
+    except UnicodeDecodeError as exc:
+        raise CheckpointError("checkpoint %s: not UTF-8 text: %s" % (path, exc)) from None
+    except (ValueError, RecursionError) as exc:
+        raise CheckpointError("checkpoint %s: not valid JSON (truncated or damaged?): %s" % (path, exc)) from None
+    try:
+        check(data)
+    except (pd.DataError, ScenarioError) as exc:
+        raise CheckpointError("checkpoint %s: %s" % (path, exc)) from None
+    return data
+
+
+def check(data) -> None:
+    """The checks of `load` on parsed data (raises DataError or ScenarioError)."""
+    pd.table(data, "checkpoint")
+    if data.get("format") != FORMAT:
+        raise pd.DataError("format = %r: not a hopper checkpoint (expected %r)" % (data.get("format"), FORMAT))
+    if data.get("version") != VERSION:
+        raise pd.DataError("version = %r: this hopper reads version %d" % (data.get("version"), VERSION))
+    pd.table(data, "checkpoint", keys=FIELDS)
+    run = pd.string(data["run"], "run")
+    runs = [pd.string(r, "runs[%d]" % i) for i, r in enumerate(pd.array(data["runs"], "runs"))]
+    if run not in runs:
+        raise pd.DataError("run = %r is not among runs = %r" % (run, runs))
+    pd.string(data["scenario"], "scenario")
+    pd.integer(data["every"], "every", minimum=1)
+    spec = run_spec_from_data(data["spec"], "spec")
+    if spec.name != run:
+        raise pd.DataError("spec.name = %r: the checkpoint is of run %r" % (spec.name, run))
+    if spec.engine != "cosim":
+        raise pd.DataError("spec.run.engine = %r: only co-simulation runs resume" % spec.engine)
+    _check_master(data["master"], spec)
+    for i, ob in enumerate(pd.array(data["observers"], "observers")):
+        pd.table(ob, "observers[%d]" % i, keys=("type", "data"))
+        pd.string(ob["type"], "observers[%d].type" % i)
+        pd.table(ob["data"], "observers[%d].data" % i)
+    finished = data["finished"]
+    if finished is None:
+        states = pd.table(data["fmu_states"], "fmu_states", keys=SLAVES)
+        for name in SLAVES:
+            pd.table(states[name], "fmu_states.%s" % name)
+    else:
+        _outcome(finished)
+        if data["fmu_states"] is not None:
+            raise pd.DataError("fmu_states: must be null in a finished checkpoint")
+
+
+def _check_master(m, spec) -> None:
+    pd.table(m, "master", keys=("t", "step_index", "algorithm", "values", "external", "algorithm_state"))
+    pd.number(m["t"], "master.t", finite=True)
+    pd.real(m["t"], "master.t")
+    pd.integer(m["step_index"], "master.step_index", minimum=0)
+    if m["algorithm"] != spec.algorithm:
+        raise pd.DataError("master.algorithm = %r: the run uses %r" % (m["algorithm"], spec.algorithm))
+    values = pd.table(m["values"], "master.values", keys=SLAVES)
+    for name in SLAVES:
+        for var, v in pd.table(values[name], "master.values.%s" % name).items():
+            if not (pd.is_number(v) or isinstance(v, bool)):
+                raise pd.DataError("master.values.%s.%s = %r: must be a number or a boolean" % (name, var, v))
+    for name, inputs in pd.table(m["external"], "master.external").items():
+        for var, v in pd.table(inputs, "master.external.%s" % name).items():
+            pd.real(v, "master.external.%s.%s" % (name, var))
+    pd.table(m["algorithm_state"], "master.algorithm_state")
+
+
+def _outcome(d) -> Outcome:
+    pd.table(d, "finished", keys=OUTCOME_FIELDS)
+    reason = pd.string(d["reason"], "finished.reason")
+    if reason not in FINAL:
+        raise pd.DataError("finished.reason = %r: must be one of %s" % (reason, ", ".join(FINAL)))
+    who = d["who"] if d["who"] is None else pd.string(d["who"], "finished.who")
+    status = d["status"] if d["status"] is None else pd.integer(d["status"], "finished.status")
+    return Outcome(reason, pd.number(d["t"], "finished.t"), pd.integer(d["steps"], "finished.steps", minimum=0),
+                   who=who, status=status, message=pd.string(d["message"], "finished.message"),
+                   wall=pd.number(d["wall"], "finished.wall"))
+
+
+# --- writing and resuming: the hook of cosim.run_cosim ------------------------------------------
+class Plan:
+    """What run_cosim does about checkpoints: write one to `path` after initialization and every
+    `every` communication steps (0: never), and/or resume from the checkpoint file `resume`.
+    `scenario` and `runs` (the scenario's run names, in order) go into the file for resume."""
+
+    def __init__(self, path: str, every: int = 0, scenario: str = "", runs=(), resume: str | None = None):
+        if isinstance(every, bool) or not isinstance(every, int) or every < 0:
+            raise ValueError("checkpoint every = %r: must be an integer >= 0 (communication steps)" % (every,))
+        self.path, self.every, self.scenario, self.runs, self.resume = path, every, scenario, list(runs), resume
+
+    def attach(self, master, observers: list, spec):
+        """Called by run_cosim before the run: add the writer to `observers` (last, so it sees
+        this step's data) and, when resuming, load the observers' data and return the `start`
+        of Master.run (None otherwise)."""
+        data = load(self.resume) if self.resume else None
+        keepers = [ob for ob in observers if hasattr(ob, "to_data")]
+        if data is not None:
+            if data["finished"] is not None:
+                raise CheckpointError("checkpoint %s: run %r has finished (%s)" % (
+                    self.resume, data["run"], data["finished"]["reason"]))
+            if run_spec_from_data(data["spec"]) != spec:
+                raise CheckpointError("checkpoint %s: spec differs from the run it is loaded into" % self.resume)
+            self.every, self.scenario, self.runs = data["every"], data["scenario"], data["runs"]
+            _load_observers(data["observers"], keepers, self.resume)
+        if self.every:
+            header = {"format": FORMAT, "version": VERSION, "run": spec.name, "runs": self.runs or [spec.name],
+                      "scenario": self.scenario, "every": self.every, "spec": run_spec_data(spec)}
+            observers.append(CheckpointWriter(self.path, self.every, header, keepers))
+        if data is None:
+            return None
+        return lambda m: restore(m, data, self.resume)
+
+
+def _load_observers(saved, keepers, path) -> None:
+    if [ob["type"] for ob in saved] != [type(k).__name__ for k in keepers]:
+        raise CheckpointError("checkpoint %s: observers are %s, this run has %s" % (
+            path, [ob["type"] for ob in saved], [type(k).__name__ for k in keepers]))
+    for i, (ob, keeper) in enumerate(zip(saved, keepers)):
+        try:
+            keeper.load_data(ob["data"], "observers[%d].data" % i)
+        except pd.DataError as exc:
+            raise CheckpointError("checkpoint %s: %s" % (path, exc)) from None
+
+
+def restore(master, data: dict, path: str = "checkpoint") -> None:
+    """The `start` of Master.run on resume: check the saved master state against this master's
+    ports and the saved FMU states against the states of the freshly initialized slaves, then
+    load both. Raises CheckpointError naming the field (the master reports it as the outcome)."""
+    saved = data["master"]
+    try:
+        for name in master.order:
+            want = {var: vtype for vtype, (names, _) in master.ports[name].out.items() for var in names}
+            vals = pd.table(saved["values"][name], "master.values.%s" % name, keys=want)
+            for var, vtype in want.items():
+                pd.of_type(vals[var], vtype, "master.values.%s.%s" % (name, var))
+        pd.table(saved["external"], "master.external", keys=master.external)
+        for name, inputs in master.external.items():
+            pd.table(saved["external"][name], "master.external.%s" % name, keys=inputs)
+        fresh = master.slave_states()
+        for name in master.order:
+            pd.same_shape(data["fmu_states"][name], json.loads(fresh[name].decode("utf-8")), "fmu_states.%s" % name,
+                          depth=8)
+    except pd.DataError as exc:
+        raise CheckpointError("checkpoint %s: %s" % (path, exc)) from None
+    blobs = {name: json.dumps(data["fmu_states"][name]).encode("utf-8") for name in master.order}
+    try:
+        master.restore_slave_states(blobs)
+    except FmuCallError as exc:
+        raise CheckpointError("checkpoint %s: fmu_states.%s: the FMU refused the state: %s" % (
+            path, exc.fmu, exc)) from None
+    master.restore(saved)
+
+
+class CheckpointWriter:
+    """Observer: writes the run's checkpoint after initialization, after every `every`-th step,
+    and at a final outcome (then with the observers' data to the end, without FMU states).
+    A checkpoint that cannot be written stops the run like any exception (the run still writes
+    what it had); at the end, a failure to mark it finished is only reported."""
+
+    def __init__(self, path: str, every: int, header: dict, keepers):
+        self.path, self.every, self.header, self.keepers = path, every, header, list(keepers)
+
+    def _data(self, master, states: bool, finished=None) -> dict:
+        data = dict(self.header)
+        data["master"] = master.snapshot()
+        data["observers"] = [{"type": type(k).__name__, "data": k.to_data()} for k in self.keepers]
+        data["fmu_states"] = {name: json.loads(blob.decode("utf-8")) for name, blob in master.slave_states().items()} \
+            if states else None
+        data["finished"] = finished
+        return data
+
+    def write(self, master) -> None:
+        write_atomic(self.path, self._data(master, states=True))
+
+    def start(self, master):
+        self.write(master)
+
+    def after_step(self, master):
+        if master.step_index % self.every == 0:
+            self.write(master)
+
+    def finish(self, master, outcome):
+        if outcome.reason not in FINAL:
+            return   # interrupted or broken: the last checkpoint stays, to resume from
+        finished = {k: getattr(outcome, k) for k in OUTCOME_FIELDS}
+        try:
+            write_atomic(self.path, self._data(master, states=False, finished=finished))
+        except OSError as exc:
+            print("warning: checkpoint %s: cannot mark the run finished: %s" % (self.path, exc), file=sys.stderr)
+
+
+# --- hopper resume DIR -----------------------------------------------------------------------------
+def finished_result(data: dict):
+    """The RunResult of a finished checkpoint (what the run recorded to its end)."""
+    from .cosim import RunResult
+    from .observers import HopsObserver
+
+    saved = {ob["type"]: ob["data"] for ob in data["observers"]}
+    if set(saved) != {"Recorder", "HopsObserver"}:
+        raise pd.DataError("observers: %s, expected Recorder and HopsObserver" % sorted(saved))
+    columns = [str(c).split(".", 1) for c in pd.array(saved["Recorder"].get("columns"), "observers.Recorder.columns")]
+    if any(len(c) != 2 for c in columns):
+        raise pd.DataError("observers.Recorder.columns: each must be 'component.variable'")
+    recorder = Recorder([tuple(c) for c in columns],
+                        pd.integer(saved["Recorder"].get("decimation"), "observers.Recorder.decimation", 1))
+    recorder.load_data(saved["Recorder"], "observers.Recorder")
+    hops = HopsObserver(data["run"], None)
+    hops.load_data(saved["HopsObserver"], "observers.HopsObserver")
+    return RunResult(data["run"], _outcome(data["finished"]), recorder.header, recorder.array(), hops.rows)
+
+
+def resume_dir(out_dir: str, jobs: int | None = None, progress=True) -> list:
+    """Continue every unfinished run checkpointed in out_dir to its end; write the results of
+    every run of the scenario (as run_scenario does) and return them in the scenario's order."""
+    from .runs import run_tasks, write_results
+
+    paths = sorted(glob.glob(os.path.join(folder(out_dir), "*.json")))
+    if not paths:
+        raise CheckpointError("%s: no checkpoint to resume (hopper run --checkpoint-every N writes them)"
+                              % folder(out_dir))
+    loaded = {}
+    for path in paths:
+        data = load(path)
+        if os.path.basename(path) != "%s.json" % data["run"]:
+            raise CheckpointError("checkpoint %s: holds run %r (expected in %s.json)" % (path, data["run"], data["run"]))
+        loaded[data["run"]] = (path, data)
+    first = next(iter(loaded.values()))[1]
+    for path, data in loaded.values():
+        if (data["scenario"], data["runs"]) != (first["scenario"], first["runs"]):
+            raise CheckpointError("checkpoint %s: belongs to scenario %r with runs %s, not %r with %s" % (
+                path, data["scenario"], data["runs"], first["scenario"], first["runs"]))
+    missing = [r for r in first["runs"] if r not in loaded]
+    if missing:
+        raise CheckpointError("%s: no checkpoint of run %s of scenario %r" % (folder(out_dir), ", ".join(missing),
+                                                                              first["scenario"]))
+    todo = [(run_spec_from_data(data["spec"]), out_dir, "cosim", progress, Plan(path, resume=path))
+            for path, data in loaded.values() if data["finished"] is None]
+    if any(spec.engine != "cosim" for spec, *_ in todo):
+        raise CheckpointError("only co-simulation runs resume")
+    if todo:
+        from . import build
+        build.ensure_built(log=lambda msg: print(msg, file=sys.stderr))
+    done = {res.name: res for res in run_tasks(todo, jobs)}
+    results = []
+    for name in first["runs"]:
+        if name in done:
+            results.append(done[name])
+            continue
+        try:
+            results.append(finished_result(loaded[name][1]))
+        except pd.DataError as exc:
+            raise CheckpointError("checkpoint %s: %s" % (loaded[name][0], exc)) from None
+    write_results(results, out_dir)
+    return results
+
+
+def describe(out_dir: str) -> str:
+    """One line per checkpoint in out_dir: run, step, t, finished or not."""
+    lines = []
+    for path in sorted(glob.glob(os.path.join(folder(out_dir), "*.json"))):
+        data = load(path)
+        m = data["master"]
+        state = "finished (%s)" % data["finished"]["reason"] if data["finished"] else "to resume"
+        lines.append("%-10s step %8d  t = %9.4f s  %s" % (data["run"], m["step_index"], m["t"], state))
+    return "\n".join(lines)
