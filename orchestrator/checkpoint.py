@@ -152,6 +152,7 @@ def check(data) -> None:
         pd.table(ob, "observers[%d]" % i, keys=("type", "data"))
         pd.string(ob["type"], "observers[%d].type" % i)
         pd.table(ob["data"], "observers[%d].data" % i)
+    saved_observers(data)
     finished = data["finished"]
     if finished is None:
         states = pd.table(data["fmu_states"], "fmu_states", keys=SLAVES)
@@ -306,22 +307,31 @@ class CheckpointWriter:
 
 
 # --- hopper resume DIR -----------------------------------------------------------------------------
-def finished_result(data: dict):
-    """The RunResult of a finished checkpoint (what the run recorded to its end)."""
-    from .cosim import RunResult
+def saved_observers(data: dict):
+    """The Recorder and HopsObserver of a checkpoint, rebuilt from its data (validated)."""
     from .observers import HopsObserver
 
     saved = {ob["type"]: ob["data"] for ob in data["observers"]}
-    if set(saved) != {"Recorder", "HopsObserver"}:
-        raise pd.DataError("observers: %s, expected Recorder and HopsObserver" % sorted(saved))
-    columns = [str(c).split(".", 1) for c in pd.array(saved["Recorder"].get("columns"), "observers.Recorder.columns")]
-    if any(len(c) != 2 for c in columns):
-        raise pd.DataError("observers.Recorder.columns: each must be 'component.variable'")
-    recorder = Recorder([tuple(c) for c in columns],
-                        pd.integer(saved["Recorder"].get("decimation"), "observers.Recorder.decimation", 1))
-    recorder.load_data(saved["Recorder"], "observers.Recorder")
+    if [ob["type"] for ob in data["observers"]] != ["Recorder", "HopsObserver"]:
+        raise pd.DataError("observers: %s, expected Recorder and HopsObserver" % [ob["type"] for ob in data["observers"]])
+    rec = saved["Recorder"]
+    columns = pd.array(rec.get("columns"), "observers[0].data.columns")
+    for i, c in enumerate(columns):
+        if not (isinstance(c, str) and c.count(".") == 1):
+            raise pd.DataError("observers[0].data.columns[%d] = %r: must be 'component.variable'" % (i, c))
+    recorder = Recorder([tuple(c.split(".")) for c in columns],
+                        pd.integer(rec.get("decimation"), "observers[0].data.decimation", 1))
+    recorder.load_data(rec, "observers[0].data")
     hops = HopsObserver(data["run"], None)
-    hops.load_data(saved["HopsObserver"], "observers.HopsObserver")
+    hops.load_data(saved["HopsObserver"], "observers[1].data")
+    return recorder, hops
+
+
+def finished_result(data: dict):
+    """The RunResult of a finished checkpoint (what the run recorded to its end)."""
+    from .cosim import RunResult
+
+    recorder, hops = saved_observers(data)
     return RunResult(data["run"], _outcome(data["finished"]), recorder.header, recorder.array(), hops.rows)
 
 
@@ -362,10 +372,7 @@ def resume_dir(out_dir: str, jobs: int | None = None, progress=True) -> list:
         if name in done:
             results.append(done[name])
             continue
-        try:
-            results.append(finished_result(loaded[name][1]))
-        except pd.DataError as exc:
-            raise CheckpointError("checkpoint %s: %s" % (loaded[name][0], exc)) from None
+        results.append(finished_result(loaded[name][1]))   # checked by load
     write_results(results, out_dir)
     return results
 

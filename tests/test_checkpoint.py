@@ -1,0 +1,347 @@
+"""Checkpoints: a run interrupted mid-stance and resumed in a new process writes files byte for
+byte equal to the uninterrupted run's; bad checkpoint files give errors naming the field and
+run nothing they hold; the master resumes from a snapshot (mock slaves)."""
+import copy
+import json
+import os
+import pickle
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from orchestrator import checkpoint, cli, runs
+from orchestrator.checkpoint import CheckpointError
+from orchestrator.cosim import run_cosim
+from orchestrator.master import Connection, Master
+from orchestrator.observers import Recorder
+from orchestrator.scenario import load_scenario, parse_scenario, run_spec_data, run_spec_from_data
+
+ROOT = Path(__file__).resolve().parent.parent
+
+# x-MP on soft ground with permanent deformation (a = 1): the terrain keeps a crater, the
+# controller its estimates; 3 hops, every 4th step recorded
+SOFT = """
+name = "soft"
+[run]
+step = 2e-4
+t_end = 1.5
+max_hops = 3
+decimation = 4
+[robot]
+max_substep = 4e-5
+y0 = 0.33
+vx0 = 0.8
+[terrain]
+k_g = 8e4
+a = 1.0
+[setpoints]
+h_des = 0.32
+vx_des = 0.8
+[[setpoints.change]]
+hop = 2
+h_des = 0.33
+[[runs]]
+name = "xmp"
+controller = { mode = 1 }
+"""
+FILES = ("xmp.csv", "hops.csv", "xmp.outcome.txt")
+
+
+def mid_stance_step(csv_path, step):
+    """The communication step in the middle of the second stance, from the controller's phase
+    as recorded by the uninterrupted run."""
+    import csv
+    with open(csv_path, newline="") as f:
+        rows = list(csv.DictReader(f))
+    phase = [int(float(r["controller.phase"])) for r in rows]
+    stances, k = [], 0
+    while k < len(phase):
+        if phase[k] == 1:
+            j = k
+            while j < len(phase) and phase[j] == 1:
+                j += 1
+            stances.append((k, j))
+            k = j
+        k += 1
+    assert len(stances) >= 2, "the run has two stances"
+    a, b = stances[1]
+    return round(float(rows[(a + b) // 2]["time"]) / step)
+
+
+class Interrupt(KeyboardInterrupt):
+    pass
+
+
+@pytest.fixture(scope="module")
+def runs_done(tmp_path_factory):
+    """The uninterrupted run (A) and the same run interrupted right after its checkpoint at a
+    step mid-stance (B), as Ctrl-C would have stopped it."""
+    tmp = tmp_path_factory.mktemp("ckpt")
+    path = tmp / "soft.toml"
+    path.write_text(SOFT)
+    a, b = tmp / "A", tmp / "B"
+    assert cli.main(["run", str(path), "--out", str(a), "--quiet"]) == 0
+    k = mid_stance_step(a / "xmp.csv", 2e-4)
+    original = checkpoint.CheckpointWriter.after_step
+
+    def after_step(self, master):
+        original(self, master)
+        if master.step_index == k:
+            raise Interrupt()
+
+    checkpoint.CheckpointWriter.after_step = after_step
+    try:
+        res = runs.run_scenario(load_scenario(str(path)), str(b), progress=False, checkpoint_every=k)
+    finally:
+        checkpoint.CheckpointWriter.after_step = original
+    unfinished = json.loads((b / "checkpoint" / "xmp.json").read_text())
+    return {"A": a, "B": b, "k": k, "result": res[0], "unfinished": unfinished}
+
+
+def test_interrupted_run_keeps_what_it_had_and_a_checkpoint_mid_stance(runs_done):
+    b, k, res = runs_done["B"], runs_done["k"], runs_done["result"]
+    assert res.outcome.reason == "interrupted" and res.outcome.steps == k
+    assert (b / "xmp.outcome.txt").read_text().startswith("interrupted")
+    assert (b / "xmp.csv").stat().st_size > 0 and (b / "hops.csv").exists()
+    data = checkpoint.load(str(b / "checkpoint" / "xmp.json"))
+    assert data["finished"] is None and data["master"]["step_index"] == k
+    assert data["master"]["t"] == pytest.approx(k * 2e-4, abs=1e-12)
+    values = data["master"]["values"]
+    assert values["controller"]["phase"] == 1 and values["terrain"]["F_g"] > 5.0, "saved mid-stance"
+    assert values["controller"]["hop"] == 1
+    assert json.loads(data["fmu_states"]["terrain"]["_terrain"])["instance"] is not None, "inside an impact"
+
+
+def test_resumed_in_a_new_process_the_outputs_are_byte_identical(runs_done):
+    a, b = runs_done["A"], runs_done["B"]
+    proc = subprocess.run([sys.executable, "-m", "orchestrator.cli", "resume", str(b), "--quiet"], cwd=ROOT,
+                          capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    for name in FILES:
+        assert (b / name).read_bytes() == (a / name).read_bytes(), name
+    data = checkpoint.load(str(b / "checkpoint" / "xmp.json"))
+    assert data["finished"]["reason"] == "stop" and data["fmu_states"] is None
+    assert "finished (stop)" in checkpoint.describe(str(b))
+
+
+def test_resume_of_finished_runs_rewrites_the_same_files(runs_done, tmp_path):
+    # the finished checkpoint alone (no run outputs) gives the uninterrupted run's files back
+    src = runs_done["B"] / "checkpoint" / "xmp.json"
+    if checkpoint.load(str(src))["finished"] is None:
+        pytest.skip("needs the resumed run of the previous test")
+    (tmp_path / "checkpoint").mkdir()
+    (tmp_path / "checkpoint" / "xmp.json").write_bytes(src.read_bytes())
+    results = checkpoint.resume_dir(str(tmp_path), progress=False)
+    assert [r.name for r in results] == ["xmp"]
+    for name in FILES:
+        assert (tmp_path / name).read_bytes() == (runs_done["A"] / name).read_bytes(), name
+
+
+# --- bad files ---------------------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def good(runs_done):
+    """The checkpoint of the interrupted run, as written (unfinished, mid-stance)."""
+    return runs_done["unfinished"]
+
+
+def write(tmp_path, data, name="xmp.json"):
+    folder = tmp_path / "checkpoint"
+    folder.mkdir(exist_ok=True)
+    path = folder / name
+    path.write_text(data if isinstance(data, str) else json.dumps(data))
+    return str(path)
+
+
+def tampered(good, where, value):
+    data = copy.deepcopy(good)
+    node = data
+    for key in where[:-1]:
+        node = node[key]
+    node[where[-1]] = value
+    return data
+
+
+@pytest.mark.parametrize("where, value, words", [
+    (("version",), 2, "version = 2"),
+    (("format",), "pickle", "format = 'pickle'"),
+    (("master", "t"), "0.5", "master.t = '0.5'"),
+    (("master", "step_index"), 1.5, "master.step_index = 1.5"),
+    (("master", "values", "robot", "x"), [1], "master.values.robot.x = [1]"),
+    (("master", "algorithm"), "jacobi", "master.algorithm = 'jacobi'"),
+    (("every",), 0, "every = 0"),
+    (("spec", "run", "step"), "fast", "step = 'fast'"),
+    (("spec", "terrain", "k_g"), True, "k_g = True"),
+    (("observers", 0, "data", "rows", 3, 2), "x", "observers[0].data.rows[3][2] = 'x'"),
+    (("observers", 1, "data", "rows", 1, "hop"), -1, "observers[1].data.rows[1].hop = -1"),
+    (("fmu_states", "robot"), [], "fmu_states.robot = []"),
+])
+def test_tampered_fields_are_named(good, tmp_path, where, value, words):
+    path = write(tmp_path, tampered(good, where, value))
+    with pytest.raises(CheckpointError) as err:
+        checkpoint.load(path)
+    assert words in str(err.value) and path in str(err.value)
+
+
+def test_truncated_missing_field_and_unknown_field(good, tmp_path):
+    text = json.dumps(good)
+    with pytest.raises(CheckpointError, match="not valid JSON"):
+        checkpoint.load(write(tmp_path, text[: len(text) // 2]))
+    data = copy.deepcopy(good)
+    del data["master"]["values"]
+    with pytest.raises(CheckpointError, match="master: missing field 'values'"):
+        checkpoint.load(write(tmp_path, data))
+    data = tampered(good, ("master", "evil"), 1)
+    with pytest.raises(CheckpointError, match="master: unknown field 'evil'"):
+        checkpoint.load(write(tmp_path, data))
+
+
+class _Payload:
+    """Unpickling this would create the marker file: a pickle-based loader would run it."""
+
+    def __init__(self, marker):
+        self.marker = marker
+
+    def __reduce__(self):
+        return (open, (self.marker, "w"))
+
+
+def test_a_pickle_or_code_in_strings_is_data_never_run(good, tmp_path):
+    marker = tmp_path / "PWNED"
+    path = tmp_path / "checkpoint" / "xmp.json"
+    path.parent.mkdir()
+    path.write_bytes(pickle.dumps(_Payload(str(marker))))
+    with pytest.raises(CheckpointError, match="not (valid JSON|UTF-8)"):
+        checkpoint.load(str(path))
+    code = "__import__('os').system('touch %s')" % marker
+    data = tampered(good, ("master", "values", "controller", "hop"), code)
+    with pytest.raises(CheckpointError, match="must be a number"):
+        checkpoint.load(write(tmp_path, data))
+    assert cli.main(["resume", str(tmp_path)]) == 2
+    assert not marker.exists()
+
+
+def test_resume_errors_name_the_missing_run_and_a_bad_folder(good, tmp_path, capsys):
+    assert cli.main(["resume", str(tmp_path)]) == 2
+    assert "no checkpoint to resume" in capsys.readouterr().err
+    write(tmp_path, tampered(good, ("runs",), ["xmp", "other"]))
+    assert cli.main(["resume", str(tmp_path)]) == 2
+    assert "no checkpoint of run other" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("where, value, words", [
+    (("fmu_states", "robot", "_robot", "z", 2), "evil", "fmu_states.robot._robot.z[2] = 'evil'"),
+    (("fmu_states", "controller", "_controller", "__dict__"), {}, "fmu_states.controller._controller: unknown field"),
+    (("fmu_states", "terrain", "k_g"), "8e4", "fmu_states.terrain.k_g = '8e4'"),
+    (("master", "values", "robot", "stance"), 2, "master.values.robot.stance = 2"),
+])
+def test_fmu_states_are_checked_against_the_fresh_instances_before_loading(good, tmp_path, where, value, words):
+    """Checked against the live slaves on resume: the run stops before its first step, with
+    the field named as the outcome, and no byte of the bad state reaches an FMU."""
+    path = write(tmp_path, tampered(good, where, value))
+    data = checkpoint.load(path)
+    spec = run_spec_from_data(data["spec"])
+    res = run_cosim(spec, str(tmp_path), progress=False, plan=checkpoint.Plan(path, resume=path))
+    assert res.outcome.reason == "exception" and res.outcome.steps == 0
+    assert words in res.outcome.message
+
+
+# --- the parts ----------------------------------------------------------------------------------
+@pytest.mark.parametrize("name", ["fig7", "fig8", "open_loop", "fig5"])
+def test_run_specs_round_trip_through_plain_data(name):
+    for spec in load_scenario(str(ROOT / "scenarios" / ("%s.toml" % name))).runs:
+        assert run_spec_from_data(json.loads(json.dumps(run_spec_data(spec)))) == spec
+
+
+def test_checkpoints_need_the_cosim_engine(tmp_path, capsys):
+    path = tmp_path / "s.toml"
+    path.write_text(SOFT)
+    assert cli.main(["run", str(path), "--out", str(tmp_path / "o"), "--engine", "reference",
+                     "--checkpoint-every", "10", "--quiet"]) == 2
+    assert "does not use the cosim engine" in capsys.readouterr().err
+
+
+class StateSlave:
+    """A mock slave with a counter and FMU states as JSON bytes."""
+
+    def __init__(self, y=0.0):
+        self.values = {"y": y, "u": 0.0}
+        self.names = ["y", "u"]
+        self.steps = []
+
+    def refs(self, names):
+        return [self.names.index(n) for n in names]
+
+    def enter_initialization(self, parameters, t0):
+        pass
+
+    def exit_initialization(self):
+        pass
+
+    def set_real(self, vrs, values):
+        for vr, v in zip(vrs, values):
+            self.values[self.names[vr]] = v
+
+    def get_real(self, vrs):
+        return [self.values[self.names[vr]] for vr in vrs]
+
+    def do_step(self, t, h):
+        self.steps.append(t)
+        self.values["y"] = 0.5 * self.values["y"] + self.values["u"] + t
+        return 0
+
+    def get_state(self):
+        return dict(self.values)
+
+    def serialize(self, state):
+        return json.dumps(state).encode()
+
+    def deserialize(self, blob):
+        return json.loads(blob)
+
+    def set_state(self, state):
+        self.values = dict(state)
+
+    def free_state(self, state):
+        pass
+
+    def free(self):
+        pass
+
+
+def test_master_resumes_from_a_snapshot_as_if_never_stopped():
+    def master():
+        a, b = StateSlave(1.0), StateSlave(2.0)
+        conns = [Connection("a", "y", "b", "u"), Connection("b", "y", "a", "u")]
+        return Master({"a": a, "b": b}, conns, ["a", "b"], outputs={"a": {"y": "Real"}, "b": {"y": "Real"}})
+
+    h = 0.1
+    whole, rec = master(), Recorder([("a", "y"), ("b", "y")])
+    whole.run({}, 0.0, h, 20, observers=[rec])
+    first, rec1 = master(), Recorder([("a", "y"), ("b", "y")])
+    saved = {}
+
+    def keep(m):
+        if m.step_index == 7:
+            saved.update(master=json.loads(json.dumps(m.snapshot())), states=m.slave_states(),
+                         rec=json.loads(json.dumps(rec1.to_data())))
+        return m.step_index == 7
+
+    first.run({}, 0.0, h, 20, observers=[rec1], stop=keep)
+    second, rec2 = master(), Recorder([("a", "y"), ("b", "y")])
+    rec2.load_data(saved["rec"])
+
+    def start(m):
+        m.restore_slave_states(saved["states"])
+        m.restore(saved["master"])
+
+    out = second.run({}, 0.0, h, 20, observers=[rec2], start=start)
+    assert out.reason == "t_end" and out.steps == 20
+    assert rec2.array().tolist() == rec.array().tolist()
+    assert second.slaves["a"].steps[0] == saved["master"]["t"] == 7 * h, "continues at the saved t"
+    # the saved time is used as saved, not recomputed from the step count
+    saved["master"]["t"] = 0.75
+    third = master()
+    third.run({}, 0.0, h, 8, start=start)
+    assert third.slaves["a"].steps == [0.75]
