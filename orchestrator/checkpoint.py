@@ -32,8 +32,10 @@ the checkpoint stores them decoded, as JSON objects, so they can be checked. The
 against the state of the freshly initialized instance they are about to be loaded into (same
 keys at every level, numbers, integers, booleans and strings where that state has them), then
 encoded again and handed to fmi2DeSerializeFMUstate. This matters beyond code: pythonfmu turns a
-Python exception inside a slave's state loader into fmi2Fatal, and bytes that json cannot parse
-crash the process in fmpy, so no byte of the file goes to an FMU unchecked.
+Python exception inside a slave's state loader into fmi2Fatal (the instance is lost), some
+loaders take unknown keys as attributes, and in a probe bytes that json could not parse left
+the controller instance crashing the process (segfault); so no byte of the file goes to an FMU
+unchecked.
 
 Cost: each checkpoint rewrites the recorded samples so far (keep `decimation` large or N large
 for long runs).

@@ -345,3 +345,13 @@ def test_master_resumes_from_a_snapshot_as_if_never_stopped():
     third = master()
     third.run({}, 0.0, h, 8, start=start)
     assert third.slaves["a"].steps == [0.75]
+
+
+def test_a_checkpoint_that_cannot_be_written_ends_the_run_as_an_outcome(tmp_path):
+    """Checkpointing keeps the rule that a failed run still returns what it had."""
+    (tmp_path / "file").write_text("not a folder")
+    path = str(tmp_path / "file" / "xmp.json")
+    spec = parse_scenario({"run": {"t_end": 0.05, "decimation": 10}, "controller": {"mode": 2}}).runs[0]
+    res = run_cosim(spec, str(tmp_path), progress=False, plan=checkpoint.Plan(path, every=100))
+    assert res.outcome.reason == "exception" and "file" in res.outcome.message
+    assert len(res.samples) >= 1 and res.hops, "what was recorded is kept"
