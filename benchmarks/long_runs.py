@@ -1,6 +1,7 @@
-"""Long runs: the x-MP hopping in place on soft ground with permanent deformation (vx_des = 0:
-the foot reloads the same crater, which compacts hop after hop) and running across regions of
-different ground (the Fig. 8 regions repeated). For each: peak resident memory at hop 100 and at
+"""Long runs: the x-MP asked to hop in place on soft ground with permanent deformation
+(vx_des = 0, meant to reload one crater hop after hop; it settles running backwards at about
+-0.27 m/s instead, see README) and running across regions of different ground (the Fig. 8
+regions repeated). For each: peak resident memory at hop 100 and at
 the last hop, the energy balance over the whole run relative to the actuator work, the first
 NaN or infinity among the outputs the master read at any step, and the terrain's contact memory
 against its capacity.
@@ -31,7 +32,7 @@ FIG8_GROUND = ((4e5, 0.0), (8e4, 1.0), (8e4, 2.0), (2e5, 1.0), (2e5, 2.0))
 
 
 def in_place(hops: int, step: float, decimation: int) -> dict:
-    """The x-MP hopping in place (vx0 = vx_des = 0) on soft ground, k_g = 8e4, a = 1."""
+    """The x-MP asked to hop in place (vx0 = vx_des = 0) on soft ground, k_g = 8e4, a = 1."""
     return {"name": "inplace",
             "run": {"step": step, "t_end": 0.4 * hops + 5.0, "max_hops": hops, "decimation": decimation},
             "robot": {"max_substep": min(4e-5, step), "y0": 0.32, "vx0": 0.0},
