@@ -21,6 +21,7 @@ STATUS_OK, STATUS_DISCARD, STATUS_ERROR = 0, 2, 3
 _P = params_mod.ControllerParams()
 SENSORS = ("y", "vx", "vy", "gamma", "gamma_dot", "l", "l_dot", "foot_y", "foot_vx", "foot_vy", "F_g")
 _SENSOR_UNITS = ("m", "m/s", "m/s", "rad", "rad/s", "m", "m/s", "m", "m/s", "m/s", "N")
+_METERS = ("E_act", "W_ground", "L2")
 _PARAM_NAMES = ("mode", "gamma_td_fixed", "tau_s_fixed", "kp", "kd", "F_contact", "gamma_max", "tau_max",
                 "M", "m", "L", "k", "b", "g", "ident")
 
@@ -28,9 +29,18 @@ _PARAM_NAMES = ("mode", "gamma_td_fixed", "tau_s_fixed", "kp", "kd", "F_contact"
 VARIABLES = (
     ("status", "local", "Integer", "", "0 ok, 2 discard, 3 error: the last call's outcome (read by the status shim)", None),
 ) + tuple((n, "input", "Real", u, "sensor signal: %s" % n, None) for n, u in zip(SENSORS, _SENSOR_UNITS)) + (
+    ("E_act", "input", "Real", "J", "energy meter (with meters = 1): cumulative work of the hip torque", None),
+    ("W_ground", "input", "Real", "J", "energy meter (with meters = 1): cumulative work of the ground force on the foot", None),
+    ("L2", "input", "Real", "m2/s", "energy meter (with meters = 1): cumulative integral of l_dot^2", None),
     ("h_des", "input", "Real", "m", "set point: apex height", None),
     ("vx_des", "input", "Real", "m/s", "set point: forward speed", None),
     ("tau", "output", "Real", "N.m", "hip torque command", None),
+    ("tau_law", "output", "Real", "N.m", "the torque law before the command limit tau_max (tau = tau_law limited)", None),
+    ("dtau_dgamma", "output", "Real", "N.m/rad", "Jacobian of the torque law dtau_law/dgamma (-kp in flight, 0 in stance): "
+                                                 "a host integrating over its step applies tau_law + dtau_dgamma (gamma - "
+                                                 "gamma_0) + ..., then the limit", None),
+    ("dtau_dgamma_dot", "output", "Real", "N.m.s/rad", "Jacobian of the torque law dtau_law/dgamma_dot (-kd in flight, 0 in "
+                                                       "stance)", None),
     ("phase", "output", "Integer", "", "0 flight, 1 stance", None),
     ("hop", "output", "Integer", "", "number of completed gaits (liftoffs)", None),
     ("gamma_td", "output", "Real", "rad", "touchdown angle planned for the current flight", None),
@@ -57,6 +67,8 @@ VARIABLES = (
     ("g", "parameter", "Real", "m/s2", "gravitational acceleration", (0.0, None)),
     ("ident", "parameter", "Integer", "", "x-MP identification: 0 = consistent with the stance model, 1 = the paper's "
                                           "closed forms (eqs. 16, 18-20)", (0, 1)),
+    ("meters", "parameter", "Integer", "", "gait integrals: 0 = trapezoidal sums of the sensor samples (default), 1 = the "
+                                           "energy-meter inputs E_act, W_ground, L2 (exact at any step)", (0, 1)),
 )
 
 
@@ -70,6 +82,9 @@ class ControllerSlave(Fmi2Slave):
         self.status = STATUS_OK
         for name in SENSORS:
             setattr(self, name, 0.0)
+        self.E_act = self.W_ground = self.L2 = 0.0
+        self.meters = 0
+        self.tau_law = self.dtau_dgamma = self.dtau_dgamma_dot = 0.0
         self.h_des, self.vx_des = 0.32, 0.8
         self.tau = self.gamma_td = self.tau_s = self.E_gdis = self.E_dampgait = 0.0
         self.phase = self.hop = 0
@@ -94,6 +109,9 @@ class ControllerSlave(Fmi2Slave):
             p = params_mod.ControllerParams(**{n: getattr(self, n) for n in _PARAM_NAMES})
         except params_mod.ControllerParameterError as exc:
             return self._fail(str(exc))
+        if self.meters not in (0, 1) or isinstance(self.meters, bool):
+            return self._fail("controller parameter meters = %r: must be 0 (sums of samples) or 1 (meter inputs)"
+                              % (self.meters,))
         if not self._inputs_finite(0.0):
             return False
         self.ctl = xmp.make_controller(p)
@@ -115,7 +133,7 @@ class ControllerSlave(Fmi2Slave):
         return True
 
     def _inputs_finite(self, t):
-        for name in SENSORS + ("h_des", "vx_des"):
+        for name in SENSORS + ("h_des", "vx_des") + (_METERS if self.meters == 1 else ()):
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and math.isfinite(value)):
                 self._fail("controller input %s = %r at t = %r: must be finite" % (name, value, t))
@@ -128,7 +146,12 @@ class ControllerSlave(Fmi2Slave):
     def _control(self, t):
         c = self.ctl
         c.h_des, c.vx_des = self.h_des, self.vx_des
-        self.tau = c.sample(t, self._sensors())
+        if self.meters == 1 and hasattr(c, "set_integrals"):
+            c.set_integrals(self.W_ground, self.L2, self.E_act)
+        sensors = self._sensors()
+        self.tau = c.sample(t, sensors)
+        self.tau_law = c.torque_law(sensors)
+        self.dtau_dgamma, self.dtau_dgamma_dot = c.torque_jacobian(sensors)
         self.phase, self.hop = c.phase, c.hop
         self.gamma_td, self.tau_s = c.gamma_td, c.tau_s
         self.k_est, self.b_est = getattr(c, "k_est", c.p.k), getattr(c, "b_est", c.p.b)

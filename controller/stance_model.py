@@ -14,7 +14,6 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from scipy.integrate import solve_ivp
 
 
 @dataclass(frozen=True)
@@ -56,16 +55,20 @@ class Prediction:
     liftoff: BodyState | None = None
 
 
-def stance_rhs(t, s, tau, m: NominalModel):
-    """Body relative to the foot pivot: s = (px, py, vx, vy, integral of l_dot^2)."""
-    px, py, vx, vy, _ = s
-    l = math.hypot(px, py)
+def _accel(px, py, vx, vy, tau, m: NominalModel):
+    """Body acceleration (m/s^2) in stance and l_dot^2 (m^2/s^2), body at (px, py) from the pivot."""
+    l = math.sqrt(px * px + py * py)
     sg, cg = -px / l, py / l
     l_dot = (px * vx + py * vy) / l
     F_s = m.k * (m.L - l) - m.b * l_dot
-    ax = (-F_s * sg - tau * cg / l) / m.M
-    ay = (F_s * cg - tau * sg / l) / m.M - m.g
-    return [vx, vy, ax, ay, l_dot * l_dot]
+    return (-F_s * sg - tau * cg / l) / m.M, (F_s * cg - tau * sg / l) / m.M - m.g, l_dot * l_dot
+
+
+def stance_rhs(t, s, tau, m: NominalModel):
+    """Body relative to the foot pivot: s = (px, py, vx, vy, integral of l_dot^2)."""
+    px, py, vx, vy, _ = s
+    ax, ay, q = _accel(px, py, vx, vy, tau, m)
+    return [vx, vy, ax, ay, q]
 
 
 def ground_reaction(s, tau, m: NominalModel) -> float:
@@ -89,25 +92,69 @@ def touchdown_state(lo: BodyState, gamma_td: float, m: NominalModel) -> BodyStat
     return BodyState(y_td, lo.vx, -math.sqrt(max(vy2, 0.0)))
 
 
-def simulate_stance(td: BodyState, gamma_td: float, tau: float, m: NominalModel, rtol: float = 1e-10):
-    """Integrate the nominal stance from touchdown; returns (ok, T, l_dot_sq, gamma_lo, liftoff)."""
-    s0 = [-m.L * math.sin(gamma_td), m.L * math.cos(gamma_td), td.vx, td.vy, 0.0]
+STANCE_DT = 2e-3
+"""RK4 step of the stance prediction, s: omega dt = sqrt(k / M) dt ~ 0.1 on the nominal robot;
+liftoff state within 1e-7 m and 1e-6 m/s of a tight DOP853 solution (tests) at a sixth of its
+cost (the controller makes some twenty predictions at every liftoff)."""
 
-    def lift(t, s, *_):
-        return ground_reaction(s, tau, m)
-    lift.terminal, lift.direction = True, -1
 
-    def collapse(t, s, *_):
-        return s[1] - 0.2 * m.L
-    collapse.terminal, collapse.direction = True, -1
+def _rk4(s, dt, tau, m):
+    """One classical RK4 step of stance_rhs, on plain floats (the controller's hot loop)."""
+    px, py, vx, vy, q = s
+    h2 = 0.5 * dt
+    a1x, a1y, q1 = _accel(px, py, vx, vy, tau, m)
+    v2x, v2y = vx + h2 * a1x, vy + h2 * a1y
+    a2x, a2y, q2 = _accel(px + h2 * vx, py + h2 * vy, v2x, v2y, tau, m)
+    v3x, v3y = vx + h2 * a2x, vy + h2 * a2y
+    a3x, a3y, q3 = _accel(px + h2 * v2x, py + h2 * v2y, v3x, v3y, tau, m)
+    v4x, v4y = vx + dt * a3x, vy + dt * a3y
+    a4x, a4y, q4 = _accel(px + dt * v3x, py + dt * v3y, v4x, v4y, tau, m)
+    w = dt / 6.0
+    return (px + w * (vx + 2 * v2x + 2 * v3x + v4x), py + w * (vy + 2 * v2y + 2 * v3y + v4y),
+            vx + w * (a1x + 2 * a2x + 2 * a3x + a4x), vy + w * (a1y + 2 * a2y + 2 * a3y + a4y),
+            q + w * (q1 + 2 * q2 + 2 * q3 + q4))
 
-    sol = solve_ivp(stance_rhs, (0.0, 2.0), s0, args=(tau, m), events=[lift, collapse], rtol=rtol,
-                    atol=1e-12, method="DOP853", max_step=5e-3)
-    if sol.status != 1 or not len(sol.t_events[0]):
-        return False, math.nan, math.nan, math.nan, None
-    T = sol.t_events[0][0]
-    px, py, vx, vy, ldsq = sol.y_events[0][0]
-    return True, T, ldsq, math.atan2(-px, py), BodyState(py, vx, vy)
+
+def _locate(s, dt, f, tau, m, f0, f1):
+    """The root of f(state) inside the RK4 step of length dt from s (f0 = f(s) > 0 >= f1 at its
+    end): secant/bisection on the length of a single RK4 step from s, fourth-order accurate.
+    Returns (theta dt, state there)."""
+    lo, hi, flo, fhi = 0.0, dt, f0, f1
+    theta, state = dt, None
+    for _ in range(40):
+        theta = hi - fhi * (hi - lo) / (fhi - flo) if fhi != flo else 0.5 * (lo + hi)
+        if not lo < theta < hi:
+            theta = 0.5 * (lo + hi)
+        state = _rk4(s, theta, tau, m)
+        ft = f(state)
+        if abs(ft) < 1e-11 or hi - lo < 1e-13:
+            break
+        if ft > 0:
+            lo, flo = theta, ft
+        else:
+            hi, fhi = theta, ft
+    return theta, state
+
+
+def simulate_stance(td: BodyState, gamma_td: float, tau: float, m: NominalModel, dt: float = STANCE_DT):
+    """Integrate the nominal stance from touchdown (RK4, step dt; the liftoff located inside its
+    step); returns (ok, T, l_dot_sq, gamma_lo, liftoff). Not ok if the leg collapses below
+    0.2 L or no liftoff comes within 2 s."""
+    s = (-m.L * math.sin(gamma_td), m.L * math.cos(gamma_td), td.vx, td.vy, 0.0)
+    lift = lambda st: ground_reaction(st, tau, m)
+    f0 = lift(s)
+    t = 0.0
+    while t < 2.0:
+        nxt = _rk4(s, dt, tau, m)
+        if nxt[1] < 0.2 * m.L or not all(math.isfinite(v) for v in nxt):
+            return False, math.nan, math.nan, math.nan, None
+        f1 = lift(nxt)
+        if f0 > 0.0 >= f1:
+            theta, out = _locate(s, dt, lift, tau, m, f0, f1)
+            px, py, vx, vy, ldsq = out
+            return True, t + theta, ldsq, math.atan2(-px, py), BodyState(py, vx, vy)
+        s, f0, t = nxt, f1, t + dt
+    return False, math.nan, math.nan, math.nan, None
 
 
 def predict_apex(lo: BodyState, gamma_td: float, tau_s: float, m: NominalModel) -> Prediction:

@@ -52,8 +52,50 @@ def flight_pd_torque(gamma_td: float, gamma: float, gamma_dot: float, kp: float,
     return kp * (gamma_td - gamma) - kd * gamma_dot
 
 
+def apex_height(s: Sensors, g: float) -> float:
+    """Body apex height from a flight sample near it, m: y + vy^2 / (2 g), ballistic."""
+    return s.y + s.vy * s.vy / (2.0 * g)
+
+
 def clamp(value: float, limit: float) -> float:
     return min(max(value, -limit), limit)
+
+
+def solve_touchdown_angle(miss, gmax: float, ref: float, fallback: float, cells: int = 8) -> float:
+    """The root of miss(gamma) (predicted minus aimed apex height, m) in [-gmax, gmax] nearest
+    to ref (ties: the larger angle), from sign changes on a grid of `cells` cells refined by
+    Brent; without a sign change, the minimum of |miss| near the best grid point; `fallback`
+    when nothing is predictable. Grid cells are searched outward from ref and the search stops
+    once no farther cell can hold a nearer root, so a typical plan costs a few predictions."""
+    grid = [-gmax + 2 * gmax * k / cells for k in range(cells + 1)]
+    vals: dict = {}
+
+    def val(i):
+        if i not in vals:
+            vals[i] = miss(grid[i])
+        return vals[i]
+
+    def distance(c):
+        return 0.0 if grid[c] <= ref <= grid[c + 1] else min(abs(grid[c] - ref), abs(grid[c + 1] - ref))
+
+    best = None
+    for c in sorted(range(cells), key=distance):
+        if best is not None and distance(c) > abs(best - ref):
+            break
+        v0, v1 = val(c), val(c + 1)
+        if math.isfinite(v0) and math.isfinite(v1) and v0 * v1 <= 0:
+            root = brentq(miss, grid[c], grid[c + 1], xtol=1e-12, rtol=1e-12) if v0 != v1 else grid[c]
+            if best is None or (abs(root - ref), -root) < (abs(best - ref), -best):
+                best = root
+    if best is not None:
+        return best
+    finite = [(abs(val(i)), grid[i]) for i in range(cells + 1) if math.isfinite(val(i))]
+    if not finite:
+        return fallback
+    g_best = min(finite)[1]
+    res = minimize_scalar(lambda g: abs(miss(g)), bounds=(max(-gmax, g_best - gmax / 4), min(gmax, g_best + gmax / 4)),
+                          method="bounded", options={"xatol": 1e-10})
+    return float(res.x)
 
 
 class GaitController:
@@ -78,12 +120,24 @@ class GaitController:
 
     # --- control law -------------------------------------------------------------------
     def torque(self, s: Sensors) -> float:
-        """Hip torque command, N m: the flight PD in flight, constant tau_s in stance."""
+        """Hip torque command, N m: the law, limited to +-tau_max."""
+        return clamp(self.torque_law(s), self.p.tau_max)
+
+    def torque_law(self, s: Sensors) -> float:
+        """The torque law before the command limit, N m: the flight PD in flight, constant
+        tau_s in stance."""
         if self.phase == STANCE:
-            tau = self.tau_s
-        else:
-            tau = flight_pd_torque(self.gamma_td, s.gamma, s.gamma_dot, self.p.kp, self.p.kd)
-        return clamp(tau, self.p.tau_max)
+            return self.tau_s
+        return flight_pd_torque(self.gamma_td, s.gamma, s.gamma_dot, self.p.kp, self.p.kd)
+
+    def torque_jacobian(self, s: Sensors) -> tuple[float, float]:
+        """Partial derivatives of torque_law(s) with respect to gamma (N m/rad) and gamma_dot
+        (N m s/rad): the flight PD's -kp, -kd; zero in stance. A host that integrates the
+        plant between samples can apply the law continuously, limiting it itself:
+        sat(torque_law + dtau_dgamma (gamma - gamma_0) + dtau_dgamma_dot (...))."""
+        if self.phase == STANCE:
+            return 0.0, 0.0
+        return -self.p.kp, -self.p.kd
 
     def in_contact(self, s: Sensors) -> bool:
         """Foot force sensor reads a contact."""
@@ -111,7 +165,9 @@ class GaitController:
         self.plan_flight(t, s)
 
     def on_apex(self, t: float, s: Sensors) -> None:
-        self.apex_height = s.y
+        """At the apex, or at the first sample past it: the height is refined ballistically,
+        y + vy^2 / (2 g) (exact at the apex itself, where vy = 0)."""
+        self.apex_height = apex_height(s, self.p.g)
         self.apex_vx = s.vx
         self.n_apex += 1
 
@@ -212,6 +268,7 @@ class HoppingController(GaitController):
         p = self.p
         self.h_des, self.vx_des = 0.32, 0.8
         self.k_est, self.b_est = p.k, p.b
+        self.metered = False          # integrals handed by the host (set_integrals)
         self.W = 0.0                  # cumulative work of the foot on the ground, J
         self.L2 = 0.0                 # cumulative integral of l_dot^2, m^2/s
         self.A = 0.0                  # cumulative work of the hip torque (tau gamma_dot), J
@@ -236,8 +293,9 @@ class HoppingController(GaitController):
 
     # --- measurements ------------------------------------------------------------------------
     def _integrate(self, t: float, s: Sensors) -> None:
-        """Trapezoidal sums of the gait integrals from consecutive samples (sampled hosts)."""
-        if self.prev_sample is not None:
+        """Trapezoidal sums of the gait integrals from consecutive samples (sampled hosts),
+        unless a host hands the exact integrals (set_integrals: metered)."""
+        if self.prev_sample is not None and not self.metered:
             t0, s0 = self.prev_sample
             dt = t - t0
             if dt > 0:
@@ -250,8 +308,11 @@ class HoppingController(GaitController):
         self.prev_sample = (t, s)
 
     def set_integrals(self, W: float, L2: float, A: float) -> None:
-        """Exact cumulative integrals from a continuous-time host (the reference engine)."""
+        """Exact cumulative integrals (the reference engine, or a robot's energy meters): the
+        work of the foot on the ground W (J, either sign), the integral of l_dot^2 L2 (m^2/s)
+        and the hip torque's work A (J). From the first call on, samples are not summed."""
         self.W, self.L2, self.A = W, L2, A
+        self.metered = True
 
     # --- transitions -----------------------------------------------------------------------------
     def on_touchdown(self, t, s, foot_vx_before=None):
@@ -269,12 +330,13 @@ class HoppingController(GaitController):
         super().on_apex(t, s)
         due = self.due_prediction
         if self.p.mode == MODE_XMP and due is not None and due.ok:
-            self.apex_bias = s.y - due.apex_height
+            self.apex_bias = self.apex_height - due.apex_height
         if self.p.mode == MODE_XMP and math.isfinite(self.E_lo_last):
             p = self.p
             # the apex energy in the terms of eq. (23): leg at L and angle gamma, the foot moving
             # with the body; residual leg oscillation raises neither height nor speed
-            useful = 0.5 * (p.M + p.m) * s.vx ** 2 + p.M * p.g * s.y + p.m * p.g * (s.y - p.L * math.cos(s.gamma))
+            y = self.apex_height
+            useful = 0.5 * (p.M + p.m) * s.vx ** 2 + p.M * p.g * y + p.m * p.g * (y - p.L * math.cos(s.gamma))
             self.flight_loss = self.E_lo_last - useful
 
     def on_liftoff(self, t, s):
@@ -341,26 +403,8 @@ class HoppingController(GaitController):
             pred, _ = plan(gamma)
             return math.inf if pred is None or not pred.ok else pred.apex_height - h_aim
 
-        gmax = p.gamma_max
-        grid = [-gmax + 2 * gmax * k / 8 for k in range(9)]
-        vals = [miss(g) for g in grid]
-        roots = []
-        for (g0, v0), (g1, v1) in zip(zip(grid, vals), zip(grid[1:], vals[1:])):
-            if math.isfinite(v0) and math.isfinite(v1) and v0 * v1 <= 0:
-                roots.append(brentq(miss, g0, g1, xtol=1e-12, rtol=1e-12) if v0 != v1 else g0)
-        if roots:
-            ref = self.gamma_td if self.planned else 0.0
-            gamma = min(roots, key=lambda g: (abs(g - ref), -g))
-        else:
-            finite = [(abs(v), g) for g, v in zip(grid, vals) if math.isfinite(v)]
-            if not finite:
-                gamma = clamp(self.gamma_td, gmax)
-            else:
-                g_best = min(finite)[1]
-                res = minimize_scalar(lambda g: abs(miss(g)), bounds=(max(-gmax, g_best - gmax / 4),
-                                                                     min(gmax, g_best + gmax / 4)),
-                                      method="bounded", options={"xatol": 1e-10})
-                gamma = float(res.x)
+        gamma = solve_touchdown_angle(miss, p.gamma_max, self.gamma_td if self.planned else 0.0,
+                                      fallback=clamp(self.gamma_td, p.gamma_max))
         pred, tau = plan(gamma)
         self.gamma_td = gamma
         self.planned_tau_s = tau

@@ -4,7 +4,10 @@ The data flow of one step (Gauss-Seidel, order robot -> terrain -> controller): 
 with the torque and ground force of the previous step; the terrain gets the new foot state and
 returns the force (and, with coupling "jacobian", its partial derivatives, which the robot uses
 to integrate the contact implicitly over its next step); the controller gets the new sensor
-signals and returns the torque for the next step.
+signals and the robot's energy meters, and returns the torque for the next step (with
+"jacobian", also the torque law's partials, so that the robot applies the flight servo
+continuously over its step). With step_flight, steps are longer while the foot is clear of
+the ground (orchestrator.stepping).
 """
 from __future__ import annotations
 
@@ -22,11 +25,21 @@ from terrain_fmu.profile import load_profile, parse_profile, uniform
 from . import build
 from .fmu import Fmu
 from .master import Connection, Master, Outcome
+from .stepping import ContactAdaptiveStep
 from .observers import HopsObserver, Recorder
 from .scenario import RunSpec, setpoints_at
 
 ORDER = ("robot", "terrain", "controller")
 SENSORS = ("y", "vx", "vy", "gamma", "gamma_dot", "l", "l_dot", "foot_y", "foot_vx", "foot_vy")
+METERS = ("E_act", "W_ground", "L2")
+"""The robot's energy meters the controller reads (its gait integrals, exact at any step)."""
+
+WATCH = {"robot": {"x": "Real", "y": "Real", "vx": "Real", "vy": "Real", "foot_x": "Real", "foot_y": "Real",
+                   "foot_vy": "Real"},
+         "terrain": {"F_g": "Real", "surface_y": "Real"},
+         "controller": {"phase": "Integer", "hop": "Integer"}}
+"""Outputs read after every step: what the set-point events, the hops observer, the step
+policy and the progress line look at (the rest of the record is read when recorded)."""
 
 DEFAULT_RECORD = {
     "robot": {"x": "Real", "y": "Real", "vx": "Real", "vy": "Real", "foot_x": "Real", "foot_y": "Real",
@@ -41,15 +54,46 @@ DEFAULT_RECORD = {
 }
 
 
-def connections(coupling: str) -> list[Connection]:
+TERRAIN_PARTIALS = {"jacobian": ("dF_dy", "dF_dvy")}
+
+
+def connections(coupling: str, meters: bool = True) -> list[Connection]:
+    """The wiring of the three FMUs for a coupling scheme ("jacobian", "zoh", "extrapolation");
+    "jacobian" also passes the controller's torque law and its partials."""
     out = [Connection("robot", v, "terrain", v) for v in ("foot_x", "foot_y", "foot_vy")]
     out.append(Connection("terrain", "F_g", "robot", "F_g"))
-    if coupling == "jacobian":
-        out += [Connection("terrain", v, "robot", v) for v in ("dF_dy", "dF_dvy")]
+    out += [Connection("terrain", v, "robot", v) for v in TERRAIN_PARTIALS.get(coupling, ())]
     out += [Connection("robot", v, "controller", v) for v in SENSORS]
+    if meters:
+        out += [Connection("robot", v, "controller", v) for v in METERS]
     out.append(Connection("terrain", "F_g", "controller", "F_g"))
-    out.append(Connection("controller", "tau", "robot", "tau"))
+    if coupling in TERRAIN_PARTIALS:   # the law itself: the robot applies it over its step, then the limit
+        out.append(Connection("controller", "tau_law", "robot", "tau"))
+        out += [Connection("controller", v, "robot", v) for v in ("dtau_dgamma", "dtau_dgamma_dot")]
+    else:
+        out.append(Connection("controller", "tau", "robot", "tau"))
     return out
+
+
+def check_torque_limits(spec: RunSpec) -> None:
+    """With coupling "jacobian" the robot limits the torque law itself (at its tau_max), so the
+    controller's limit must not be the tighter one."""
+    from controller.params import ControllerParams
+    from robot_fmu.params import RobotParams
+    ctrl = spec.controller.get("tau_max", ControllerParams.tau_max)
+    robot = spec.robot.get("tau_max", RobotParams.tau_max)
+    if spec.coupling in TERRAIN_PARTIALS and ctrl < robot:
+        raise ValueError("run %s: controller tau_max = %r is below robot tau_max = %r; with coupling 'jacobian' "
+                         "the robot applies the limit, so give them equal or use coupling 'zoh'" % (spec.name, ctrl, robot))
+
+
+def step_policy(spec: RunSpec):
+    """The step policy of a run: fixed, or contact-adaptive with step_flight / step_stance."""
+    k_flight = int(round(spec.step_flight / spec.step)) if spec.step_flight else 1
+    k_stance = int(round(spec.step_stance / spec.step)) if spec.step_stance else 1
+    if k_flight == 1 and k_stance == 1:
+        return None
+    return ContactAdaptiveStep(k_flight, k_stance, g=spec.robot.get("g", 9.81))
 
 
 def terrain_profile(spec: RunSpec):
@@ -124,11 +168,13 @@ class RunResult:
     header: list
     samples: np.ndarray
     hops: list
+    late_contacts: int = 0      # long steps that ended in contact (orchestrator.stepping)
 
 
 def run_cosim(spec: RunSpec, work_dir: str, fmu_dir=None, progress=True) -> RunResult:
     """Co-simulate one run; returns what it recorded even when it failed."""
     fmu_dir = fmu_dir or build.FMU_DIR
+    check_torque_limits(spec)
     build.ensure_built(fmu_dir, log=lambda msg: print(msg, file=sys.stderr))
     profile, terrain_params = terrain_profile(spec)
     if "segment" in spec.terrain:
@@ -152,7 +198,8 @@ def run_cosim(spec: RunSpec, work_dir: str, fmu_dir=None, progress=True) -> RunR
                 raise KeyError("record: %s has no variable %r" % (comp, var))
             record[comp][var] = fmus[comp].variables[var].type
         master = Master(slaves, connections(spec.coupling), ORDER, spec.algorithm, outputs=record,
-                        external_inputs={"controller": setpoints_at(spec, 0, 0.0)})
+                        external_inputs={"controller": setpoints_at(spec, 0, 0.0)}, watch=WATCH,
+                        extrapolate=spec.coupling == "extrapolation")
         recorder = Recorder([(c, v) for c in ORDER for v in record[c]], spec.decimation)
         hops = HopsObserver(spec.name, profile, g=spec.robot.get("g", 9.81))
         observers = [recorder, hops]
@@ -160,9 +207,11 @@ def run_cosim(spec: RunSpec, work_dir: str, fmu_dir=None, progress=True) -> RunR
             observers.append(_ProgressObserver(spec.name, spec.t_end, lines=progress == "lines"))
         n_max = int(math.floor(spec.t_end / spec.step + 1e-9))
         stop = (lambda m: hops.hops >= spec.max_hops) if spec.max_hops else None
-        params = {"robot": spec.robot, "terrain": terrain_params, "controller": spec.controller}
-        outcome = master.run(params, 0.0, spec.step, n_max, observers, SetpointEvents(spec), stop)
-        return RunResult(spec.name, outcome, recorder.header, recorder.array(), hops.rows)
+        params = {"robot": spec.robot, "terrain": terrain_params, "controller": {"meters": 1, **spec.controller}}
+        policy = step_policy(spec)
+        outcome = master.run(params, 0.0, spec.step, n_max, observers, SetpointEvents(spec), stop, policy)
+        return RunResult(spec.name, outcome, recorder.header, recorder.array(), hops.rows,
+                         getattr(policy, "late_contacts", 0))
     finally:
         for f in fmus.values():
             f.cleanup()
@@ -176,7 +225,7 @@ class _ProgressObserver:
         pass
 
     def after_step(self, master):
-        if master.step_index % 200 == 0:
+        if master.step_index % 50 == 0:
             self.p.after_step(master)
 
     def finish(self, master, outcome):

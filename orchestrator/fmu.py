@@ -16,8 +16,9 @@ from dataclasses import dataclass
 
 from fmpy import extract, read_model_description
 from fmpy.fmi1 import FMICallException
-from fmpy.fmi2 import (FMU2Slave, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE,
-                       fmi2CallbackFunctions, fmi2CallbackLoggerTYPE, fmi2OK)
+from fmpy.fmi2 import (FMU2Slave, fmi2Boolean, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE,
+                       fmi2CallbackFunctions, fmi2CallbackLoggerTYPE, fmi2Integer, fmi2OK, fmi2Real, fmi2True,
+                       fmi2ValueReference)
 
 STATUS_LABELS = ("ok", "warning", "discard", "error", "fatal", "pending")
 
@@ -80,6 +81,7 @@ class FmuSlave:
             _SINKS.pop(self.name, None)
             raise FmuCallError(self.name, "fmi2Instantiate", 3, self.messages) from exc
         self.instantiated = True
+        self._do_step = self._raw("fmi2DoStep")
 
     def errors(self) -> list[LogMessage]:
         return [m for m in self.messages if m.status >= 2]
@@ -150,6 +152,47 @@ class FmuSlave:
     def set_real(self, vrs, values) -> None:
         self._call("setReal", vrs, values)
 
+    # --- the per-step hot path: value-reference and value arrays built once -----------------
+    def reader(self, vtype: str, vrs):
+        """A function returning the current values of `vrs` (a list), with one fmi2Get call
+        into buffers allocated here once."""
+        ctype, fname = {"Real": (fmi2Real, "fmi2GetReal"), "Integer": (fmi2Integer, "fmi2GetInteger"),
+                        "Boolean": (fmi2Boolean, "fmi2GetBoolean")}[vtype]
+        n = len(vrs)
+        vr_array, out = (fmi2ValueReference * n)(*vrs), (ctype * n)()
+        raw = self._raw(fname)
+        if raw is None:   # an fmpy without the loaded-function table: the public call
+            get = {"Real": self.get_real, "Integer": self.get_integer, "Boolean": self.get_boolean}[vtype]
+            return lambda: get(vrs)
+        component, as_bool = self.slave.component, vtype == "Boolean"
+
+        def read():
+            status = raw(component, vr_array, n, out)
+            if status > 1:
+                raise FmuCallError(self.name, fname, status, self.messages)
+            return [v != 0 for v in out] if as_bool else out[:]
+        return read
+
+    def real_writer(self, vrs):
+        """A function setting the Real inputs `vrs` from a list of numbers (one fmi2SetReal)."""
+        n = len(vrs)
+        vr_array, buf = (fmi2ValueReference * n)(*vrs), (fmi2Real * n)()
+        raw = self._raw("fmi2SetReal")
+        if raw is None:
+            return lambda values: self.set_real(vrs, [float(v) for v in values])
+        component = self.slave.component
+
+        def write(values):
+            buf[:] = values
+            status = raw(component, vr_array, n, buf)
+            if status > 1:
+                raise FmuCallError(self.name, "fmi2SetReal", status, self.messages)
+        return write
+
+    def _raw(self, fname):
+        functions = getattr(self.slave, "_functions", None)
+        return functions.get(fname) if isinstance(functions, dict) else None
+
     def get_real(self, vrs) -> list[float]:
         return self._call("getReal", vrs)
 
@@ -161,6 +204,9 @@ class FmuSlave:
 
     def do_step(self, t: float, h: float) -> int:
         """One doStep; returns the FMI status (0 ok, 2 discard, 3 error, ...) without raising."""
+        raw = self._do_step
+        if raw is not None:
+            return raw(self.slave.component, t, h, fmi2True)
         try:
             self.slave.doStep(t, h)
             return fmi2OK

@@ -8,15 +8,20 @@ Call order the master guarantees:
 1. every slave enters initialization with its parameters; then in `order`, each gets the inputs
    whose sources are already initialized, exits initialization, and its outputs are read;
 2. connections are seeded from these initialized outputs (not zeros);
-3. for step n = 0, 1, ...: t = t0 + n h (an integer step counter, never t += h);
-   events.before_step(n, t) may change external inputs;
+3. for step n = 0, 1, ...: the step starts at t = t0 + T h, where T is an integer tick counter
+   (never t += h) and h the base step; a step policy may make a step k ticks long (k h), chosen
+   from the outputs at t (a fixed step: k = 1, so T = n); events.before_step(n, t) may change
+   external inputs;
    Gauss-Seidel: for each slave in `order`: set its inputs from the latest outputs, doStep(t, h),
    read its outputs (so later slaves see this step's values);
    Jacobi: set every slave's inputs from the outputs at t, doStep all, read all;
    outputs read after doStep(t, h) are stamped t + h; observers.after_step(n + 1, t + h);
 4. a slave that returns discard or error stops the run: the outcome names who, when and why;
 5. `finally`: every slave is freed, whatever happened.
-Per slave and step: one set for its Real inputs, one get per type of its outputs.
+Per slave and step: one set for its Real inputs, one get per type of its *watched* outputs
+(connection sources and `watch`); the other outputs asked for (records) are read on demand by
+refresh(), which observers call before they look at them, and once more before the slaves are
+freed.
 """
 from __future__ import annotations
 
@@ -73,14 +78,54 @@ class _Port:
 
     in_names: list = field(default_factory=list)
     in_vrs: list = field(default_factory=list)
-    out: dict = field(default_factory=dict)     # type -> (names, vrs)
+    out: dict = field(default_factory=dict)     # type -> (names, vrs), read every step
+    cold: dict = field(default_factory=dict)    # type -> (names, vrs), read by refresh()
+    setter: object = None                       # batched Real input writer
+    getters: list = field(default_factory=list)       # [(names, reader)] for `out`
+    cold_getters: list = field(default_factory=list)  # [(names, reader)] for `cold`
+
+
+def _by_type(variables: dict) -> dict:
+    out: dict = {}
+    for var, vtype in variables.items():
+        out.setdefault(vtype, []).append(var)
+    return out
+
+
+def _reader(slave, vtype, vrs):
+    """A function returning the current values of `vrs` (one batched FMI get)."""
+    if hasattr(slave, "reader"):
+        return slave.reader(vtype, vrs)
+    get = slave.get_real if vtype == "Real" else slave.get_integer if vtype == "Integer" else slave.get_boolean
+    return lambda: get(vrs)
+
+
+def _writer(slave, vrs):
+    """A function setting the Real inputs `vrs` from a list (one batched FMI set)."""
+    if hasattr(slave, "real_writer"):
+        return slave.real_writer(vrs)
+    return lambda values: slave.set_real(vrs, [float(v) for v in values])
+
+
+class FixedStep:
+    """The step policy of a fixed communication step: every step is one tick."""
+
+    def ticks(self, master) -> int:
+        return 1
 
 
 class Master:
-    """Fixed-step co-simulation of `slaves` (dict name -> slave) joined by `connections`."""
+    """Co-simulation of `slaves` (dict name -> slave) joined by `connections`, stepping with a
+    base step h (ticks) and an optional step policy (variable steps of whole ticks).
+
+    outputs: name -> {var: type} to keep in `values` (read by refresh() unless watched);
+    watch: name -> {var: type} read after every step (what events, stop rules, observers and
+    the step policy look at each step; default: all of `outputs`); connection sources are
+    always watched."""
 
     def __init__(self, slaves: dict, connections, order, algorithm: str = "gauss-seidel",
-                 outputs: dict | None = None, external_inputs: dict | None = None):
+                 outputs: dict | None = None, external_inputs: dict | None = None,
+                 watch: dict | None = None, extrapolate: bool = False):
         if algorithm not in ("gauss-seidel", "jacobi"):
             raise ValueError("algorithm = %r: must be 'gauss-seidel' or 'jacobi'" % (algorithm,))
         self.slaves = slaves
@@ -88,36 +133,73 @@ class Master:
         self.order = list(order)
         self.algorithm = algorithm
         self.external = {name: dict(v) for name, v in (external_inputs or {}).items()}
-        wanted = {name: dict(v) for name, v in (outputs or {}).items()}   # name -> {var: type}
+        hot = {name: dict(v) for name, v in ((outputs if watch is None else watch) or {}).items()}
         for c in self.connections:
-            wanted.setdefault(c.src, {})[c.src_var] = "Real"
+            hot.setdefault(c.src, {})[c.src_var] = "Real"
         self.ports = {}
         for name, slave in slaves.items():
             port = _Port()
             port.in_names = [c.dst_var for c in self.connections if c.dst == name] + list(self.external.get(name, {}))
             port.in_vrs = slave.refs(port.in_names) if port.in_names else []
-            by_type: dict = {}
-            for var, vtype in wanted.get(name, {}).items():
-                by_type.setdefault(vtype, []).append(var)
-            port.out = {t: (names, slave.refs(names)) for t, names in by_type.items()}
+            port.setter = _writer(slave, port.in_vrs) if port.in_vrs else None
+            watched = hot.get(name, {})
+            cold = {v: t for v, t in (outputs or {}).get(name, {}).items() if v not in watched}
+            port.out = {t: (names, slave.refs(names)) for t, names in _by_type(watched).items()}
+            port.cold = {t: (names, slave.refs(names)) for t, names in _by_type(cold).items()}
+            port.getters = [(names, _reader(slave, t, vrs)) for t, (names, vrs) in port.out.items()]
+            port.cold_getters = [(names, _reader(slave, t, vrs)) for t, (names, vrs) in port.cold.items()]
             self.ports[name] = port
         self._feeds = {name: [(c.src, c.src_var) for c in self.connections if c.dst == name] for name in slaves}
         self.values = {name: {} for name in slaves}   # latest outputs, by variable name
+        self.extrapolate = extrapolate
+        self._previous = {name: {} for name in slaves}   # watched outputs one read earlier
+        self._stamp = {name: (0.0, 0.0) for name in slaves}   # (time of values, of _previous)
+        self._step_end = 0.0
         self.t = 0.0
-        self.step_index = 0
+        self.step_index = 0     # completed communication steps
+        self.tick = 0           # completed base steps: t = t0 + tick h
+        self.h = 0.0            # base step, s
+        self.last_step = 0.0    # length of the last completed step, s
+        self._fresh = True      # cold outputs match the current time
 
     # --- value exchange ------------------------------------------------------------------
-    def _read(self, name):
-        slave, port, vals = self.slaves[name], self.ports[name], self.values[name]
-        for vtype, (names, vrs) in port.out.items():
-            got = slave.get_real(vrs) if vtype == "Real" else slave.get_integer(vrs) if vtype == "Integer" \
-                else slave.get_boolean(vrs)
-            vals.update(zip(names, got))
+    def _read(self, name, t=None):
+        vals = self.values[name]
+        if self.extrapolate and t is not None:
+            self._previous[name] = dict(vals)
+            self._stamp[name] = (t, self._stamp[name][0])
+        for names, read in self.ports[name].getters:
+            vals.update(zip(names, read()))
+
+    def refresh(self) -> None:
+        """Read the outputs that are not watched (records) at the current time."""
+        if self._fresh:
+            return
+        for name in self.order:
+            vals = self.values[name]
+            for names, read in self.ports[name].cold_getters:
+                vals.update(zip(names, read()))
+        self._fresh = True
 
     def _inputs_for(self, name, snapshot, partial=False):
         ext = self.external.get(name, {})
-        feeds = [snapshot[src].get(var, math.nan) if partial else snapshot[src][var] for src, var in self._feeds[name]]
+        if self.extrapolate and not partial:
+            feeds = [self._extrapolated(src, var, snapshot[src][var]) for src, var in self._feeds[name]]
+        else:
+            feeds = [snapshot[src].get(var, math.nan) if partial else snapshot[src][var]
+                     for src, var in self._feeds[name]]
         return feeds + list(ext.values())
+
+    def _extrapolated(self, src, var, value):
+        """Input extrapolation: an output not yet updated in this step (stamped at its start t)
+        is extrapolated linearly from its last two values to mid-step, t + h/2; the slave
+        then holds a value that matches a linearly varying input to second order."""
+        t_now, t_before = self._stamp[src]
+        prev = self._previous[src].get(var)
+        if prev is None or not t_now > t_before or t_now >= self._step_end:
+            return value
+        mid = 0.5 * (self._step_start + self._step_end)
+        return value + (value - prev) * (mid - t_now) / (t_now - t_before)
 
     def _push(self, name, snapshot, partial=False):
         port = self.ports[name]
@@ -131,7 +213,7 @@ class Master:
             if vrs:
                 self.slaves[name].set_real(vrs, [float(v) for v in vals])
             return
-        self.slaves[name].set_real(port.in_vrs, [float(v) for v in self._inputs_for(name, snapshot)])
+        port.setter(self._inputs_for(name, snapshot))
 
     def set_external(self, slave: str, var: str, value: float) -> None:
         """Change an external input (a set point); takes effect at the next step."""
@@ -141,10 +223,12 @@ class Master:
 
     # --- the run ---------------------------------------------------------------------------
     def run(self, parameters: dict, t0: float, h: float, n_max: int, observers=(), events=None,
-            stop=None) -> Outcome:
-        """Initialize, then step until n_max steps, `stop(master)` is true, or a slave fails."""
+            stop=None, policy=None) -> Outcome:
+        """Initialize, then step until n_max ticks of h (s), `stop(master)` is true, or a slave
+        fails. `policy.ticks(master)` gives the length of each step in ticks (default 1)."""
         start = time.perf_counter()
-        self.t, self.step_index = t0, 0
+        self.t, self.step_index, self.tick, self.h = t0, 0, 0, h
+        policy = policy or FixedStep()
         outcome = None
         try:
             for name in self.order:
@@ -152,21 +236,29 @@ class Master:
             for name in self.order:   # in order, each sees the outputs of those before it
                 self._push(name, self.values, partial=True)
                 self.slaves[name].exit_initialization()
-                self._read(name)
+                self._read(name, t0)
+            self._fresh = False
+            self.refresh()
+            self._step_start = self._step_end = t0
             for name in self.order:   # seed every input from the initialized outputs
                 self._push(name, self.values)
             for ob in observers:
                 ob.start(self)
-            for n in range(n_max):
-                t = t0 + n * h
+            n = 0
+            while self.tick < n_max:
+                t = t0 + self.tick * h
                 if events is not None:
                     events.before_step(self, n, t)
-                failure = self._gauss_seidel(t, h) if self.algorithm == "gauss-seidel" else self._jacobi(t, h)
+                k = max(1, min(int(policy.ticks(self)), n_max - self.tick))
+                failure = self._gauss_seidel(t, k * h) if self.algorithm == "gauss-seidel" else self._jacobi(t, k * h)
+                self._fresh = False
                 if failure is not None:   # the step from t did not complete: time stays at t
                     who, status = failure
                     outcome = self._failure(who, status, t)
                     break
-                self.step_index, self.t = n + 1, t0 + (n + 1) * h
+                n += 1
+                self.tick += k
+                self.step_index, self.t, self.last_step = n, t0 + self.tick * h, k * h
                 for ob in observers:
                     ob.after_step(self)
                 if stop is not None and stop(self):
@@ -181,6 +273,10 @@ class Master:
             outcome = Outcome("fmu_error" if who else "exception", self.t, self.step_index, who=who,
                               status=getattr(exc, "status", None), message=str(exc))
         finally:
+            try:
+                self.refresh()    # the last values of every output, before the slaves go
+            except Exception:
+                pass
             for name in self.order:
                 self.slaves[name].free()
         outcome.wall = time.perf_counter() - start
@@ -189,15 +285,17 @@ class Master:
         return outcome
 
     def _gauss_seidel(self, t, h):
+        self._step_start, self._step_end = t, t + h
         for name in self.order:
             self._push(name, self.values)
             status = self.slaves[name].do_step(t, h)
             if status > 1:
                 return name, status
-            self._read(name)
+            self._read(name, t + h)
         return None
 
     def _jacobi(self, t, h):
+        self._step_start, self._step_end = t, t + h
         snapshot = {name: dict(v) for name, v in self.values.items()}
         for name in self.order:
             self._push(name, snapshot)
@@ -206,7 +304,7 @@ class Master:
             if status > 1:
                 return name, status
         for name in self.order:
-            self._read(name)
+            self._read(name, t + h)
         return None
 
     def _failure(self, who, status, t) -> Outcome:

@@ -53,7 +53,8 @@ def add_residuals(rows: list) -> list:
 
 
 class Recorder:
-    """Every `decimation`-th sample (and the first and last) of `columns` ((slave, var) pairs)."""
+    """A sample every `decimation` base steps (ticks; with a fixed step, every decimation-th
+    step), and the first and last, of `columns` ((slave, var) pairs)."""
 
     def __init__(self, columns, decimation: int = 1):
         self.columns = list(columns)
@@ -67,15 +68,18 @@ class Recorder:
         return ["time"] + ["%s.%s" % c for c in self.columns]
 
     def _take(self, master):
+        if hasattr(master, "refresh"):
+            master.refresh()
         self.times.append(master.t)
         self.rows.append([float(master.values[s][v]) for s, v in self.columns])
         self._last_step = master.step_index
+        self._last_slot = getattr(master, "tick", master.step_index) // self.decimation
 
     def start(self, master):
         self._take(master)
 
     def after_step(self, master):
-        if master.step_index % self.decimation == 0:
+        if getattr(master, "tick", master.step_index) // self.decimation != self._last_slot:
             self._take(master)
 
     def finish(self, master, outcome):
@@ -112,6 +116,8 @@ class HopsObserver:
         return self.rows[-1]["hop"] if self.rows else 0
 
     def _row(self, master, hop, t, x, y, vx):
+        if hasattr(master, "refresh"):
+            master.refresh()
         r, tr = master.values["robot"], master.values["terrain"]
         mat = self.profile.params_at(self.touchdown_x if math.isfinite(self.touchdown_x) else x)
         energies = {"E_act": r.get("E_act", math.nan), "E_damp": r.get("E_damp", math.nan),

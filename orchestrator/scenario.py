@@ -9,10 +9,17 @@ Format (all values SI; every key is optional unless marked)::
     engine = "cosim"                      # "cosim" (FMUs through our master), "reference" (the
                                           #  monolithic engine), "ecos" or "fmpy-ssp" (the exported
                                           #  SSP in ecos or in fmpy's simulate_ssp)
-    step = 1e-4                           # communication step, s
+    step = 1e-4                           # communication step, s (the base step, in contact)
+    step_flight = 2e-3                    # optional: the step while the foot is clear of the
+                                          #  ground (a whole multiple of step; default: step)
+    step_stance = 1e-3                    # optional: the step inside a contact, while the ground
+                                          #  force exceeds 10 N (a multiple of step; default: step)
     algorithm = "gauss-seidel"            # or "jacobi"
     coupling = "jacobian"                 # "jacobian": the robot integrates the contact with the
-                                          #  terrain's dF_dy, dF_dvy; "zoh": F_g held over the step
+                                          #  terrain's dF_dy, dF_dvy and the torque law with the
+                                          #  controller's dtau_dgamma, dtau_dgamma_dot; "zoh": F_g
+                                          #  and tau held over the step; "extrapolation": held, at
+                                          #  the value extrapolated linearly to mid-step
     t_end = 5.0                           # stop time, s
     max_hops = 10                         # stop at the apex after this many liftoffs (0: no limit)
     record = ["robot.y", "terrain.F_g"]   # extra variables to record (component.variable)
@@ -52,15 +59,16 @@ except ModuleNotFoundError:  # Python < 3.11
     import tomli as tomllib
 
 COMPONENTS = ("robot", "terrain", "controller")
-RUN_KEYS = {"engine": str, "step": float, "algorithm": str, "coupling": str, "t_end": float, "max_hops": int,
+RUN_KEYS = {"engine": str, "step": float, "step_flight": float, "step_stance": float, "algorithm": str, "coupling": str, "t_end": float, "max_hops": int,
             "record": list, "decimation": int}
 ROBOT_KEYS = ("M", "m", "L", "k", "b", "g", "tau_max", "F_stick", "y_fall", "gamma_fall", "x0", "y0", "vx0",
-              "gamma0", "max_substep")
+              "gamma0", "max_substep", "max_substep_flight")
 TERRAIN_KEYS = ("k_g", "c_a", "n", "a", "beta", "ye_rule", "footprint", "profile", "segment", "lambda_c_fixed",
                 "lambda_r_fixed", "memory_capacity")
 CONTROLLER_KEYS = ("mode", "gamma_td_fixed", "tau_s_fixed", "kp", "kd", "F_contact", "gamma_max", "tau_max",
-                   "M", "m", "L", "k", "b", "g", "ident")
-INTEGER_PARAMS = {"ye_rule", "memory_capacity", "mode", "ident"}
+                   "M", "m", "L", "k", "b", "g", "ident", "meters")
+INTEGER_PARAMS = {"ye_rule", "memory_capacity", "mode", "ident", "meters"}
+COUPLINGS = ("jacobian", "zoh", "extrapolation")
 MAX_FILE_BYTES = 1_000_000
 ENGINES = ("cosim", "reference", "ecos", "fmpy-ssp")
 
@@ -91,6 +99,8 @@ class RunSpec:
     schedule: list
     engine: str = "cosim"
     step: float = 1e-4
+    step_flight: float | None = None
+    step_stance: float | None = None
     algorithm: str = "gauss-seidel"
     coupling: str = "jacobian"
     t_end: float = 5.0
@@ -150,6 +160,7 @@ def parse_scenario(data: dict, path: str | None = None) -> Scenario:
             comps[c] = merged
         opts = dict(run_opts)
         opts.update(_run_options(rd.get("run", {}), "%s.run" % where))
+        _check_steps(opts, "%s: [run]" % where)
         runs.append(RunSpec(rname, comps["robot"], comps["terrain"], comps["controller"], setpoints, schedule, **opts))
     return Scenario(name, description, path, runs)
 
@@ -211,8 +222,10 @@ def _run_options(table, where):
     checks = {
         "engine": (lambda v: v in ENGINES, "must be one of %s" % ", ".join(ENGINES)),
         "algorithm": (lambda v: v in ("gauss-seidel", "jacobi"), "must be 'gauss-seidel' or 'jacobi'"),
-        "coupling": (lambda v: v in ("jacobian", "zoh"), "must be 'jacobian' or 'zoh'"),
+        "coupling": (lambda v: v in COUPLINGS, "must be one of %s" % ", ".join(COUPLINGS)),
         "step": (lambda v: 1e-7 <= v <= 0.1, "must be in [1e-7, 0.1] s"),
+        "step_flight": (lambda v: 1e-7 <= v <= 0.1, "must be in [1e-7, 0.1] s"),
+        "step_stance": (lambda v: 1e-7 <= v <= 0.1, "must be in [1e-7, 0.1] s"),
         "t_end": (lambda v: 0 < v <= 1e6, "must be in (0, 1e6] s"),
         "max_hops": (lambda v: v >= 0, "must be >= 0"),
         "decimation": (lambda v: v >= 1, "must be >= 1"),
@@ -223,6 +236,17 @@ def _run_options(table, where):
         if key in opts and not ok(opts[key]):
             raise ScenarioError("%s: %s = %r: %s" % (where, key, opts[key], rule))
     return opts
+
+
+def _check_steps(opts, where):
+    """step_flight and step_stance, where given, are whole multiples of step (the master
+    steps in ticks of step)."""
+    step = opts.get("step", RunSpec.step)
+    for key in ("step_flight", "step_stance"):
+        if opts.get(key) is not None:
+            ratio = opts[key] / step
+            if ratio < 1 - 1e-9 or abs(ratio - round(ratio)) > 1e-6:
+                raise ScenarioError("%s: %s = %r: must be a whole multiple of step = %r" % (where, key, opts[key], step))
 
 
 def _setpoints(table, where):

@@ -63,6 +63,8 @@ def parameter_values(spec: RunSpec, profile_path: str | None) -> list[tuple[str,
             if k in ("segment", "profile"):
                 continue
             out.append(("%s.%s" % (comp, k), "Integer" if isinstance(v, int) and not isinstance(v, bool) else "Real", v))
+    if "meters" not in spec.controller:   # the robot's energy meters are connected, as in run_cosim
+        out.append(("controller.meters", "Integer", 1))
     if profile_path:
         out.append(("terrain.profile", "String", profile_path))
     for k, v in setpoints_at(spec, 0, 0.0).items():

@@ -30,6 +30,9 @@ VARIABLES = (
     ("F_g", "input", "Real", "N", "vertical ground force on the foot", None),
     ("dF_dy", "input", "Real", "N/m", "terrain Jacobian dF_g/dfoot_y for implicit contact over the step (0 = hold F_g)", None),
     ("dF_dvy", "input", "Real", "N.s/m", "terrain Jacobian dF_g/dfoot_vy (0 = hold F_g)", None),
+    ("dtau_dgamma", "input", "Real", "N.m/rad", "controller Jacobian dtau/dgamma: the torque law is applied linearised over "
+                                               "the step (0 = hold tau)", None),
+    ("dtau_dgamma_dot", "input", "Real", "N.m.s/rad", "controller Jacobian dtau/dgamma_dot (0 = hold tau)", None),
     ("x", "output", "Real", "m", "body horizontal position", None),
     ("y", "output", "Real", "m", "body height", None),
     ("vx", "output", "Real", "m/s", "body horizontal velocity", None),
@@ -49,7 +52,9 @@ VARIABLES = (
     ("E_act", "output", "Real", "J", "cumulative work done by the hip torque", None),
     ("E_impact", "output", "Real", "J", "cumulative kinetic energy lost when touchdown stops the foot horizontally", None),
     ("W_ground", "output", "Real", "J", "cumulative work done by the ground force on the foot", None),
-    ("tau_applied", "output", "Real", "N.m", "hip torque after saturation, applied over the last step", None),
+    ("tau_applied", "output", "Real", "N.m", "hip torque after saturation at the start of the last step (held over the "
+                                              "step unless the controller Jacobian is connected)", None),
+    ("L2", "output", "Real", "m2/s", "leg encoder meter: cumulative integral of l_dot^2 (E_damp = b L2)", None),
     ("fallen", "output", "Boolean", "", "the robot has fallen; doStep then returns a discard with the reason logged", None),
     ("M", "parameter", "Real", "kg", "body mass", (0.0, None)),
     ("m", "parameter", "Real", "kg", "foot mass", (0.0, None)),
@@ -66,8 +71,11 @@ VARIABLES = (
     ("vx0", "parameter", "Real", "m/s", "initial apex state: forward speed", None),
     ("gamma0", "parameter", "Real", "rad", "initial apex state: leg angle (leg at free length)", None),
     ("max_substep", "parameter", "Real", "s", "largest RK4 substep inside a communication step", (0.0, None)),
+    ("max_substep_flight", "parameter", "Real", "s", "largest RK4 substep in a step without ground force (the foot in the "
+                                                    "air); below max_substep it has no effect", (0.0, None)),
 )
 _PHYSICAL = ("M", "m", "L", "k", "b", "g", "tau_max", "F_stick", "y_fall", "gamma_fall")
+_SUBSTEPS = ("max_substep", "max_substep_flight")
 _INITIAL = {"x0": 0.0, "y0": 0.32, "vx0": 1.0, "gamma0": 0.0}
 
 
@@ -79,9 +87,9 @@ class RobotSlave(Fmi2Slave):
         super().__init__(**kwargs)
         self.modelName = "robot"
         self.status = STATUS_OK
-        self.tau = self.F_g = self.dF_dy = self.dF_dvy = 0.0
+        self.tau = self.F_g = self.dF_dy = self.dF_dvy = self.dtau_dgamma = self.dtau_dgamma_dot = 0.0
         for name in ("x", "y", "vx", "vy", "foot_x", "foot_y", "foot_vx", "foot_vy", "gamma", "gamma_dot",
-                     "l", "l_dot", "F_friction", "E_damp", "E_mech", "E_act", "E_impact", "W_ground", "tau_applied"):
+                     "l", "l_dot", "F_friction", "E_damp", "E_mech", "E_act", "E_impact", "W_ground", "tau_applied", "L2"):
             setattr(self, name, 0.0)
         self.stance = False
         self.fallen = False
@@ -90,6 +98,7 @@ class RobotSlave(Fmi2Slave):
         for name, value in _INITIAL.items():
             setattr(self, name, value)
         self.max_substep = 2e-5
+        self.max_substep_flight = 1e-3
         self.state = None
         self.params = None
         for name, causality, vtype, _unit, description, _range in VARIABLES:
@@ -109,11 +118,11 @@ class RobotSlave(Fmi2Slave):
             self.params = params_mod.RobotParams(**{n: getattr(self, n) for n in _PHYSICAL})
         except params_mod.RobotParameterError as exc:
             return self._fail(str(exc))
-        for name in tuple(_INITIAL) + ("max_substep",):
+        for name in tuple(_INITIAL) + _SUBSTEPS:
             value = getattr(self, name)
-            if not (isinstance(value, (int, float)) and math.isfinite(value)) or (name == "max_substep" and value <= 0):
+            if not (isinstance(value, (int, float)) and math.isfinite(value)) or (name in _SUBSTEPS and value <= 0):
                 return self._fail("robot parameter %s = %r: must be %s" % (
-                    name, value, "positive and finite" if name == "max_substep" else "finite"))
+                    name, value, "positive and finite" if name in _SUBSTEPS else "finite"))
         z = dyn.apex_state(self.x0, self.y0, self.vx0, self.gamma0, self.params)
         reason = dyn.fall_reason(z, self.params)
         if reason:
@@ -128,7 +137,7 @@ class RobotSlave(Fmi2Slave):
             return self._fail("doStep called before a successful initialization")
         if self.status == STATUS_ERROR:
             return self._fail("doStep called after an error")
-        for name in ("tau", "F_g", "dF_dy", "dF_dvy"):
+        for name in ("tau", "F_g", "dF_dy", "dF_dvy", "dtau_dgamma", "dtau_dgamma_dot"):
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and math.isfinite(value)):
                 return self._fail("robot input %s = %r at t = %r: must be finite" % (name, value, current_time))
@@ -139,7 +148,9 @@ class RobotSlave(Fmi2Slave):
             self.log("robot has fallen: %s" % self.state.fallen, Fmi2Status.discard)
             return False
         ground = stepper.GroundInput(max(self.F_g, 0.0), self.dF_dy, self.dF_dvy)
-        self.state = stepper.advance(self.state, self.tau, ground, step_size, self.params, self.max_substep)
+        torque = stepper.TorqueInput(self.tau, self.dtau_dgamma, self.dtau_dgamma_dot)
+        self.state = stepper.advance(self.state, torque, ground, step_size, self.params, self.max_substep,
+                                     self.max_substep_flight)
         self.tau_applied = dyn.saturate(self.tau, self.params)
         self._write_outputs()
         if self.state.fallen:
@@ -154,6 +165,7 @@ class RobotSlave(Fmi2Slave):
         self.stance = s.held
         self.F_friction = dyn.friction_force(s.z, self.tau_applied, s.held, self.params)
         self.E_damp, self.E_act, self.E_impact, self.W_ground = s.E_damp, s.E_act, s.E_impact, s.W_ground
+        self.L2 = s.L2
         self.fallen = bool(s.fallen)
 
     def _write_outputs_from(self, z, p):
@@ -177,7 +189,7 @@ class RobotSlave(Fmi2Slave):
         s = self.state
         state["_robot"] = None if s is None else {
             "z": [float(v) for v in s.z], "held": s.held, "E_damp": s.E_damp, "E_act": s.E_act,
-            "E_impact": s.E_impact, "W_ground": s.W_ground, "fallen": s.fallen}
+            "E_impact": s.E_impact, "W_ground": s.W_ground, "fallen": s.fallen, "L2": s.L2}
         return state
 
     def _set_fmu_state(self, state):
@@ -189,4 +201,5 @@ class RobotSlave(Fmi2Slave):
             return
         self.params = params_mod.RobotParams(**{n: getattr(self, n) for n in _PHYSICAL})
         self.state = stepper.RobotState(np.array(robot["z"], dtype=float), bool(robot["held"]), robot["E_damp"],
-                                        robot["E_act"], robot["E_impact"], robot["W_ground"], robot["fallen"])
+                                        robot["E_act"], robot["E_impact"], robot["W_ground"], robot["fallen"],
+                                        robot.get("L2", 0.0))

@@ -4,9 +4,15 @@ Inside a step of length h the robot integrates eqs. (11)-(15) with classical RK4
 The ground force comes from the terrain at the start of the step, either held constant (zero-
 order hold) or linearised through the terrain's interface Jacobian:
     F(y_ft, vy_ft) = max(0, F_g + dF_dy (y_ft - y_ft0) + dF_dvy (vy_ft - vy_ft0)),
-which integrates the contact implicitly across the step. Static friction holds the foot while
-the force is at least F_stick (decided per substep); a hold starting stops the foot
-horizontally and books its kinetic energy as E_impact.
+which integrates the contact implicitly across the step. The hip torque likewise is held, or
+follows the controller's law through its Jacobian (the flight PD is linear in gamma, gamma_dot):
+    tau(gamma, gamma_dot) = sat(tau_0 + dtau_dgamma (gamma - gamma_0) + dtau_dgamma_dot (...)).
+Static friction holds the foot while the force is at least F_stick (decided per substep); a hold
+starting stops the foot horizontally and books its kinetic energy as E_impact.
+
+Substeps are at most max_substep long, or max_substep_flight when the ground force is zero over
+the whole step (F_g and both partials zero: the foot is in the air, where the stiffest motion is
+the foot on the leg spring, omega = sqrt(k / m)).
 """
 from __future__ import annotations
 
@@ -30,10 +36,22 @@ class GroundInput:
     dF_dvy: float = 0.0
 
 
+@dataclass(frozen=True)
+class TorqueInput:
+    """Controller outputs at the start of the step: the torque command tau (N m) and its
+    partials with respect to the leg angle (N m/rad) and rate (N m s/rad); zero partials hold
+    the command over the step."""
+
+    tau: float
+    dtau_dgamma: float = 0.0
+    dtau_dgamma_dot: float = 0.0
+
+
 @dataclass
 class RobotState:
     """Everything the robot carries from step to step: plant state z, the hold flag and the
-    cumulative energies (J): leg damping, actuator work, touchdown loss, work of the ground."""
+    cumulative energies (J): leg damping, actuator work, touchdown loss, work of the ground;
+    and the integral of l_dot^2 (m^2/s, the leg encoder's meter)."""
 
     z: np.ndarray
     held: bool = False
@@ -42,10 +60,11 @@ class RobotState:
     E_impact: float = 0.0
     W_ground: float = 0.0
     fallen: str | None = None
+    L2: float = 0.0
 
     def copy(self) -> "RobotState":
         return RobotState(self.z.copy(), self.held, self.E_damp, self.E_act, self.E_impact,
-                          self.W_ground, self.fallen)
+                          self.W_ground, self.fallen, self.L2)
 
 
 def linear_force(yf: float, vyf: float, yf0: float, vyf0: float, g: GroundInput) -> float:
@@ -60,9 +79,18 @@ def ground_force(z, z0, g: GroundInput) -> float:
     return linear_force(z[I.YF], z[I.VYF], z0[I.YF], z0[I.VYF], g)
 
 
-def _rates(z, tau, yf0, vyf0, ground, held, p):
-    """dz/dt of eqs. (11)-(15) on plain floats (the hot loop), plus the energy rates: leg
-    damping b l_dot^2, actuator tau gamma_dot, ground work F vy_ft."""
+def linear_torque(gamma: float, gamma_dot: float, gamma0: float, gamma_dot0: float, t: TorqueInput,
+                  tau_max: float) -> float:
+    """The torque law over the step at leg angle gamma and rate gamma_dot, N m, saturated at
+    +-tau_max; (gamma0, gamma_dot0) is the leg state the controller's outputs belong to."""
+    tau = t.tau + t.dtau_dgamma * (gamma - gamma0) + t.dtau_dgamma_dot * (gamma_dot - gamma_dot0)
+    return min(max(tau, -tau_max), tau_max)
+
+
+def _rates(z, torque, leg0, yf0, vyf0, ground, held, p):
+    """dz/dt of eqs. (11)-(15) on plain floats (the hot loop), plus the rates of the meters:
+    leg damping b l_dot^2, actuator tau gamma_dot, ground work F vy_ft, l_dot^2. `torque` is a
+    number (held) or a TorqueInput linearised about leg0 = (gamma0, gamma_dot0)."""
     x, y, vx, vy, xf, yf, vxf, vyf = z
     dx, dy, dvx, dvy = xf - x, yf - y, vxf - vx, vyf - vy
     l2 = dx * dx + dy * dy
@@ -70,6 +98,8 @@ def _rates(z, tau, yf0, vyf0, ground, held, p):
     s, c = dx / l, -dy / l
     l_dot = (dx * dvx + dy * dvy) / l
     gamma_dot = (-dy * dvx + dx * dvy) / l2
+    tau = torque if leg0 is None else linear_torque(math.atan2(dx, -dy), gamma_dot, leg0[0], leg0[1], torque,
+                                                    p.tau_max)
     F_s = p.k * (p.L - l) - p.b * l_dot
     t_l = tau / l
     fx = F_s * s + t_l * c          # leg force on the foot, horizontal
@@ -80,43 +110,55 @@ def _rates(z, tau, yf0, vyf0, ground, held, p):
     else:
         dxf, axf = vxf, fx / p.m
     rates = (vx, vy, -fx / p.M, -fy / p.M - p.g, dxf, vyf, axf, (fy + F) / p.m - p.g)
-    return rates, p.b * l_dot * l_dot, tau * gamma_dot, F * vyf
+    return rates, p.b * l_dot * l_dot, tau * gamma_dot, F * vyf, l_dot * l_dot
 
 
 def _axpy(z, a, k):
-    return tuple(zi + a * ki for zi, ki in zip(z, k))
+    return [zi + a * ki for zi, ki in zip(z, k)]
 
 
-def advance(state: RobotState, tau_command: float, ground: GroundInput, h: float,
-            p: RobotParams, max_substep: float = 2e-5) -> RobotState:
+def airborne(ground: GroundInput) -> bool:
+    """The ground force is zero over the whole step (no contact at its start)."""
+    return ground.F_g <= 0.0 and ground.dF_dy == 0.0 and ground.dF_dvy == 0.0
+
+
+def advance(state: RobotState, torque, ground: GroundInput, h: float,
+            p: RobotParams, max_substep: float = 2e-5, max_substep_flight: float | None = None) -> RobotState:
     """Return the state after one communication step of h seconds.
 
-    tau_command is saturated to +-tau_max and held over the step. The step is divided into
-    ceil(h / max_substep) equal RK4 substeps. A fall ends the step early with `fallen` set.
+    torque: a command in N m held over the step, or a TorqueInput (the law linearised about the
+    leg state at the start of the step); either is saturated to +-tau_max. The step is divided
+    into ceil(h / max_substep) equal RK4 substeps (max_substep_flight, if given and larger,
+    while airborne). A fall is judged at the end of the step and sets `fallen`.
     """
     s = state.copy()
     if s.fallen:
         return s
-    tau = rd.saturate(tau_command, p)
+    if isinstance(torque, TorqueInput) and (torque.dtau_dgamma != 0.0 or torque.dtau_dgamma_dot != 0.0):
+        lg = rd.leg(s.z)
+        law, leg0 = torque, (lg.gamma, lg.gamma_dot)
+    else:
+        law, leg0 = rd.saturate(torque.tau if isinstance(torque, TorqueInput) else torque, p), None
+    if max_substep_flight is not None and max_substep_flight > max_substep and airborne(ground):
+        max_substep = max_substep_flight
     n_sub = max(1, int(math.ceil(h / max_substep - 1e-9)))
     dt = h / n_sub
     yf0, vyf0 = float(s.z[I.YF]), float(s.z[I.VYF])
-    z = tuple(float(v) for v in s.z)
+    z = [float(v) for v in s.z]
     held = s.held
     for _ in range(n_sub):
         z, held, lost = rd.update_hold(z, held, linear_force(z[I.YF], z[I.VYF], yf0, vyf0, ground), p)
         s.E_impact += lost
-        k1, d1, a1, w1 = _rates(z, tau, yf0, vyf0, ground, held, p)
-        k2, d2, a2, w2 = _rates(_axpy(z, 0.5 * dt, k1), tau, yf0, vyf0, ground, held, p)
-        k3, d3, a3, w3 = _rates(_axpy(z, 0.5 * dt, k2), tau, yf0, vyf0, ground, held, p)
-        k4, d4, a4, w4 = _rates(_axpy(z, dt, k3), tau, yf0, vyf0, ground, held, p)
-        z = tuple(zi + dt / 6.0 * (a + 2 * b + 2 * c + d) for zi, a, b, c, d in zip(z, k1, k2, k3, k4))
-        s.E_damp += dt / 6.0 * (d1 + 2 * d2 + 2 * d3 + d4)
-        s.E_act += dt / 6.0 * (a1 + 2 * a2 + 2 * a3 + a4)
-        s.W_ground += dt / 6.0 * (w1 + 2 * w2 + 2 * w3 + w4)
-        reason = rd.fall_reason(z, p)
-        if reason:
-            s.fallen = reason
-            break
+        k1, d1, a1, w1, q1 = _rates(z, law, leg0, yf0, vyf0, ground, held, p)
+        k2, d2, a2, w2, q2 = _rates(_axpy(z, 0.5 * dt, k1), law, leg0, yf0, vyf0, ground, held, p)
+        k3, d3, a3, w3, q3 = _rates(_axpy(z, 0.5 * dt, k2), law, leg0, yf0, vyf0, ground, held, p)
+        k4, d4, a4, w4, q4 = _rates(_axpy(z, dt, k3), law, leg0, yf0, vyf0, ground, held, p)
+        w = dt / 6.0
+        z = [zi + w * (a + 2.0 * (b + c) + d) for zi, a, b, c, d in zip(z, k1, k2, k3, k4)]
+        s.E_damp += w * (d1 + 2.0 * (d2 + d3) + d4)
+        s.E_act += w * (a1 + 2.0 * (a2 + a3) + a4)
+        s.W_ground += w * (w1 + 2.0 * (w2 + w3) + w4)
+        s.L2 += w * (q1 + 2.0 * (q2 + q3) + q4)
+    s.fallen = rd.fall_reason(z, p)
     s.z, s.held = np.array(z), held
     return s

@@ -40,6 +40,20 @@ def radau_apex(lo: BodyState, gamma_td, tau, m: NominalModel):
     return py + vy * vy / (2 * m.g), vx, sol.t_events[0][0]
 
 
+@pytest.mark.parametrize("gamma_td", [-0.2, -0.05, 0.0, 0.1, 0.2])
+@pytest.mark.parametrize("tau", [-3.0, 0.0, 2.0])
+def test_stance_prediction_matches_an_independent_radau_stance(gamma_td, tau):
+    """The controller's fixed-step RK4 stance (STANCE_DT) with its liftoff located inside a
+    step agrees with Radau at rtol 1e-11: liftoff time 1e-7 s, apex 1e-7 m and 1e-6 m/s."""
+    lo = BodyState(0.29, 0.8, 0.9)
+    pred = predict_apex(lo, gamma_td, tau, NOMINAL)
+    h, vx, T = radau_apex(lo, gamma_td, tau, NOMINAL)
+    assert pred.ok
+    assert pred.stance_time == pytest.approx(T, abs=1e-7)
+    assert pred.apex_height == pytest.approx(h, abs=1e-7)
+    assert pred.apex_vx == pytest.approx(vx, abs=1e-6)
+
+
 @pytest.mark.parametrize("h_des, vx_des, mode", [(0.32, 0.8, 0), (0.34, 0.8, 1), (0.30, 1.2, 0)])
 def test_touchdown_angle_solver_hits_the_nominal_prediction(h_des, vx_des, mode):
     p = ControllerParams(mode=mode)
@@ -54,7 +68,7 @@ def test_touchdown_angle_solver_hits_the_nominal_prediction(h_des, vx_des, mode)
     h, vx, T = radau_apex(lo, c.gamma_td, c.planned_tau_s, c.model())
     assert h == pytest.approx(pred.apex_height, abs=1e-6)
     assert vx == pytest.approx(pred.apex_vx, abs=1e-6)
-    assert T == pytest.approx(pred.stance_time, rel=1e-6)
+    assert T == pytest.approx(pred.stance_time, abs=2e-7)   # RK4 at STANCE_DT: 1e-7 s
 
 
 def test_identification_returns_k_and_b_for_a_stance_of_the_nominal_model():
