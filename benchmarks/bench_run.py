@@ -1,49 +1,65 @@
-"""Wall time and real-time factor of a 10-hop open-loop run: co-simulation (three FMUs through
-our master, default scheme) and the monolithic reference engine, side by side, medians of
-repeated runs.
+"""Real-time factor of every shipped co-simulated run, side by side with the monolithic
+reference engine (scipy solve_ivp, Python right-hand side) on the same run, medians of repeated
+runs, with each run's accuracy against the reference.
 
-    python benchmarks/bench_run.py [--repeat 3]
+Wall time counts the whole run as `hopper run` executes it: FMU extraction and instantiation,
+initialization, stepping and recording (the FMUs are built beforehand).
+
+    python benchmarks/bench_run.py [--repeat 3] [--runs fig7:mp fig7:xmp fig8:xmp]
 """
 import argparse
 import statistics
 import tempfile
 import time
+from pathlib import Path
 
 from orchestrator import build
 from orchestrator.cosim import run_cosim
 from orchestrator.runs import run_reference
-from orchestrator.scenario import parse_scenario
+from orchestrator.scenario import load_scenario
 
-SCENARIO = {"run": {"t_end": 10.0, "max_hops": 10}, "robot": {"vx0": 1.0}, "terrain": {"k_g": 4e5, "a": 0.0},
-            "controller": {"mode": 2, "gamma_td_fixed": 0.14, "tau_s_fixed": -1.0}}
+ROOT = Path(__file__).resolve().parent.parent
+RUNS = ("fig7:mp", "fig7:xmp", "fig8:xmp", "open_loop:open_loop")
+
+
+def spec_of(item):
+    scenario, run = item.split(":")
+    runs = load_scenario(str(ROOT / "scenarios" / ("%s.toml" % scenario))).runs
+    return next(r for r in runs if r.name == run) if any(r.name == run for r in runs) else runs[0]
+
+
+def timed(fn):
+    t0, c0 = time.perf_counter(), time.process_time()
+    res = fn()
+    return res, time.perf_counter() - t0, time.process_time() - c0
 
 
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--runs", nargs="+", default=list(RUNS))
     args = ap.parse_args()
     build.ensure_built()
-    spec = parse_scenario(SCENARIO).runs[0]
-    rows = {"cosim": [], "reference": []}
+    print("%-20s %8s %9s %9s %7s %9s %9s %7s %8s %9s %9s" % (
+        "run", "sim [s]", "co wall", "co cpu", "co RTF", "ref wall", "ref cpu", "ref RTF", "co/ref", "dh [mm]",
+        "dv [m/s]"))
     with tempfile.TemporaryDirectory() as tmp:
-        for _ in range(args.repeat):
-            for engine, fn in (("cosim", run_cosim), ("reference", run_reference)):
-                t0 = time.perf_counter()
-                res = fn(spec, tmp, progress=False)
-                wall = time.perf_counter() - t0
-                assert res.hops[-1]["hop"] == 10, res.outcome.describe()
-                rows[engine].append((wall, res.outcome.t))
-    print("10-hop open-loop run (%s, step %g s, %s coupling), median of %d:" % (spec.algorithm, spec.step,
-                                                                                 spec.coupling, args.repeat))
-    med = {}
-    for engine, vals in rows.items():
-        wall = statistics.median(v[0] for v in vals)
-        sim = vals[0][1]
-        med[engine] = wall
-        steps = sim / spec.step
-        print("  %-9s wall %6.2f s  simulated %.3f s  real-time factor %.3f  (%.1f us per communication step)"
-              % (engine, wall, sim, sim / wall, 1e6 * wall / steps))
-    print("  cosim / reference wall-time ratio: %.2f" % (med["cosim"] / med["reference"]))
+        for item in args.runs:
+            spec = spec_of(item)
+            co_w, co_c, ref_w, ref_c = [], [], [], []
+            for _ in range(args.repeat):   # alternate, so that both see the same machine load
+                co, w, c = timed(lambda: run_cosim(spec, tmp, progress=False))
+                co_w.append(w), co_c.append(c)
+                ref, w, c = timed(lambda: run_reference(spec, tmp, progress=False))
+                ref_w.append(w), ref_c.append(c)
+            sim = co.outcome.t
+            n = min(len(co.hops), len(ref.hops))
+            dh = max(abs(a["apex_height"] - b["apex_height"]) for a, b in zip(co.hops[:n], ref.hops[:n]))
+            dv = max(abs(a["apex_vx"] - b["apex_vx"]) for a, b in zip(co.hops[:n], ref.hops[:n]))
+            cw, cc, rw, rc = (statistics.median(v) for v in (co_w, co_c, ref_w, ref_c))
+            print("%-20s %8.2f %9.2f %9.2f %7.1f %9.2f %9.2f %7.1f %8.2f %9.3f %9.4f" % (
+                item, sim, cw, cc, sim / cw, rw, rc, ref.outcome.t / rw, cw / rw, 1e3 * dh, dv))
+    print("wall and cpu in s, medians of %d; RTF = simulated s per wall s" % args.repeat)
 
 
 if __name__ == "__main__":

@@ -98,7 +98,7 @@ class RobotSlave(Fmi2Slave):
         for name, value in _INITIAL.items():
             setattr(self, name, value)
         self.max_substep = 2e-5
-        self.max_substep_flight = 1e-3
+        self.max_substep_flight = 5e-4
         self.state = None
         self.params = None
         for name, causality, vtype, _unit, description, _range in VARIABLES:

@@ -40,6 +40,64 @@ def radau_apex(lo: BodyState, gamma_td, tau, m: NominalModel):
     return py + vy * vy / (2 * m.g), vx, sol.t_events[0][0]
 
 
+def brute_force_root(miss, gmax, ref, cells=8, fine=20001):
+    """The root of miss nearest to ref (ties: larger), by scanning a fine grid (independent of
+    the solver's cell search and Brent)."""
+    g = np.linspace(-gmax, gmax, fine)
+    v = np.array([miss(x) for x in g])
+    idx = np.nonzero(np.sign(v[:-1]) * np.sign(v[1:]) <= 0)[0]
+    roots = [g[i] - v[i] * (g[i + 1] - g[i]) / (v[i + 1] - v[i]) if v[i + 1] != v[i] else g[i] for i in idx]
+    return min(roots, key=lambda r: (abs(r - ref), -r)) if roots else None
+
+
+@pytest.mark.parametrize("ref", [0.0, 0.2, -0.15, 0.25])
+@pytest.mark.parametrize("shape", ["monotonic", "three roots", "double"])
+def test_touchdown_angle_search_finds_the_root_nearest_the_last_angle(ref, shape):
+    from controller.xmp import solve_touchdown_angle
+    gmax = 0.26
+    miss = {"monotonic": lambda g: 0.5 * (g - 0.05),
+            "three roots": lambda g: (g + 0.2) * (g - 0.02) * (g - 0.21),
+            "double": lambda g: (g - 0.1) * (g + 0.12)}[shape]
+    got = solve_touchdown_angle(miss, gmax, ref, fallback=0.0)
+    assert got == pytest.approx(brute_force_root(miss, gmax, ref), abs=1e-6)
+
+
+def test_touchdown_angle_search_without_a_root_minimises_the_miss():
+    from controller.xmp import solve_touchdown_angle
+    got = solve_touchdown_angle(lambda g: (g - 0.1) ** 2 + 0.01, 0.26, 0.0, fallback=0.0)
+    assert got == pytest.approx(0.1, abs=1e-6)
+    assert solve_touchdown_angle(lambda g: math.inf, 0.26, 0.0, fallback=0.07) == 0.07
+
+
+def test_torque_jacobian_is_the_derivative_of_the_torque_law():
+    """Central differences of torque_law against torque_jacobian, in flight and in stance; the
+    command torque() is the law limited to tau_max."""
+    p = ControllerParams(mode=1)
+    c = HoppingController(p)
+    c.gamma_td = 0.12
+    s = Sensors(0.3, 0.8, 0.1, -0.05, 3.0, 0.29, 0.1, 0.01, 0.8, 0.1, 0.0)
+    d = 1e-6
+    plus = lambda **kw: c.torque_law(Sensors(**{**vars(s), **kw}))
+    for phase in (0, 1):
+        c.phase = phase
+        dg = (plus(gamma=s.gamma + d) - plus(gamma=s.gamma - d)) / (2 * d)
+        dgd = (plus(gamma_dot=s.gamma_dot + d) - plus(gamma_dot=s.gamma_dot - d)) / (2 * d)
+        assert c.torque_jacobian(s) == pytest.approx((dg, dgd), abs=1e-6)
+        assert c.torque(s) == max(-p.tau_max, min(p.tau_max, c.torque_law(s)))
+
+
+def test_metered_integrals_replace_the_sums_of_samples():
+    """With the host's meters (set_integrals) the gait integrals are the meters' readings, not
+    trapezoidal sums: a sample stream whose sums would differ leaves them untouched."""
+    p = ControllerParams(mode=1)
+    c = HoppingController(p)
+    sens = Sensors(0.32, 1.0, 0.0, 0.0, 0.0, p.L, 0.0, 0.32 - p.L, 1.0, 0.0, 0.0)
+    c.start(0.0, sens)
+    c.set_integrals(1.5, 0.25, -0.5)
+    c.sample(0.01, Sensors(0.32, 1.0, -0.1, 0.0, 2.0, p.L, 1.0, 0.02, 1.0, -0.1, 0.0))
+    assert (c.W, c.L2, c.A) == (1.5, 0.25, -0.5)
+
+
 @pytest.mark.parametrize("gamma_td", [-0.2, -0.05, 0.0, 0.1, 0.2])
 @pytest.mark.parametrize("tau", [-3.0, 0.0, 2.0])
 def test_stance_prediction_matches_an_independent_radau_stance(gamma_td, tau):

@@ -1,5 +1,6 @@
-"""Tier 4: co-simulation of the three FMUs against the monolithic reference engine, at the
-default communication step (1e-4 s, Gauss-Seidel, Jacobian coupling) and other schemes."""
+"""Tier 4: co-simulation of the three FMUs against the monolithic reference engine, for every
+coupling scheme, and the shipped Fig. 7 run (the default scheme: contact-adaptive steps)
+against the accuracy target of the performance work."""
 import pytest
 
 from orchestrator.cosim import run_cosim
@@ -27,19 +28,21 @@ def test_hopping_in_place_until_the_hops_die_out(tmp_path):
     assert worst < 1e-3
 
 
-# Measured (first four hops): Gauss-Seidel 0.06 mm / 0.0008 m/s with the Jacobian coupling,
-# 0.52 mm / 0.0024 m/s holding F_g. Jacobi hands the terrain the foot state of the step's start,
-# so the ground force reaches the robot one step late: 1.06 mm / 0.0053 m/s (Jacobian) and
-# 1.58 mm / 0.0074 m/s (held); it gets a looser bound here until input extrapolation exists.
-@pytest.mark.parametrize("algorithm, coupling, tol_h", [("gauss-seidel", "jacobian", 1e-3),
-                                                        ("gauss-seidel", "zoh", 1e-3),
-                                                        ("jacobi", "jacobian", 2e-3), ("jacobi", "zoh", 2e-3)])
-def test_running_first_four_hops(tmp_path, algorithm, coupling, tol_h):
+ADAPTIVE = {"step": 2e-4, "step_stance": 2e-3, "step_flight": 1e-2}
+
+
+# Fixed step 1e-4 s unless ADAPTIVE. Jacobi hands the terrain the foot state of the step's
+# start, so the ground force reaches the robot one step late; it gets a looser bound.
+@pytest.mark.parametrize("algorithm, coupling, steps, tol_h", [
+    ("gauss-seidel", "jacobian", {}, 1e-3), ("gauss-seidel", "jacobian", ADAPTIVE, 1e-3),
+    ("gauss-seidel", "zoh", {}, 1e-3), ("gauss-seidel", "extrapolation", {}, 1e-3),
+    ("jacobi", "jacobian", {}, 2e-3), ("jacobi", "zoh", {}, 2e-3), ("jacobi", "extrapolation", {}, 2e-3)])
+def test_running_first_four_hops(tmp_path, algorithm, coupling, steps, tol_h):
     """(b) fixed touchdown angle and stance torque: the first four apexes within 1 mm in height
     and 0.01 m/s in speed at the default scheme (an open-loop gait drifts, later hops magnify
     any difference)."""
-    data = {"run": {"t_end": 3.0, "max_hops": 4, "algorithm": algorithm, "coupling": coupling},
-            "robot": {"vx0": 1.0}, "terrain": {"k_g": 4e5, "a": 0.0},
+    data = {"run": {"t_end": 3.0, "max_hops": 4, "algorithm": algorithm, "coupling": coupling, **steps},
+            "robot": {"vx0": 1.0, "max_substep": 4e-4 if steps else 2e-5}, "terrain": {"k_g": 4e5, "a": 0.0},
             "controller": {"mode": 2, "gamma_td_fixed": 0.14, "tau_s_fixed": -1.0}}
     co, ref = both(data, tmp_path)
     assert co.outcome.ok and ref.outcome.ok
@@ -79,3 +82,19 @@ def test_energy_residual_monitors_the_coupling_error(tmp_path):
     assert worst["ref"] < 1e-8 * work
     assert worst["fine"] < 1e-3 * work
     assert worst["coarse"] > 5 * worst["fine"]
+
+
+def test_fig7_xmp_as_shipped_meets_the_accuracy_target(tmp_path):
+    """The shipped Fig. 7 x-MP run (default scheme) against the reference engine at rtol 1e-10:
+    every apex within 0.5 mm in height and 0.005 m/s in speed, the same number of hops, and
+    no long flight step that ended in a contact."""
+    from pathlib import Path
+    from orchestrator.scenario import load_scenario
+    spec = next(r for r in load_scenario(str(Path(__file__).resolve().parent.parent / "scenarios" / "fig7.toml")).runs
+                if r.name == "xmp")
+    co, ref = run_cosim(spec, str(tmp_path), progress=False), run_reference(spec, str(tmp_path), progress=False)
+    assert co.outcome.ok and ref.outcome.ok
+    assert len(co.hops) == len(ref.hops) > 60
+    assert co.late_contacts == 0
+    assert max(abs(a["apex_height"] - b["apex_height"]) for a, b in zip(co.hops, ref.hops)) < 5e-4
+    assert max(abs(a["apex_vx"] - b["apex_vx"]) for a, b in zip(co.hops, ref.hops)) < 5e-3

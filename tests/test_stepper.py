@@ -74,3 +74,63 @@ def test_sampled_cosimulation_tracks_the_reference(h, jacobian, tol):
     for a, (y, vx) in zip(ref.apexes, co):
         assert y == pytest.approx(a["y"], abs=tol)
         assert vx == pytest.approx(a["vx"], abs=10 * tol)
+
+
+def test_torque_jacobian_applies_the_flight_servo_continuously():
+    """A PD law tau = kp (g_td - gamma) - kd gamma_dot (saturated) handed as its value and
+    partials at the step start: long communication steps (10 ms, substeps 0.5 ms airborne)
+    follow the continuous closed loop of an independent DOP853 solution (to 2e-6, the limit
+    the saturation's kink sets), while holding the command over each step does not."""
+    from scipy.integrate import solve_ivp
+    from robot_fmu.stepper import TorqueInput
+    p = RobotParams()
+    kp, kd, g_td = 150.0, 2.4, 0.2
+    z0 = rd.apex_state(0.0, 0.45, 1.0, -0.1, p)
+
+    def law(z):
+        lg = rd.leg(z)
+        return kp * (g_td - lg.gamma) - kd * lg.gamma_dot
+
+    def closed_loop(t, z):
+        return rd.derivatives(z, rd.saturate(law(z), p), 0.0, False, p)
+
+    sol = solve_ivp(closed_loop, (0, 0.1), z0, method="DOP853", rtol=1e-11, atol=1e-13)
+    held, linear = RobotState(z0.copy()), RobotState(z0.copy())
+    for _ in range(10):
+        held = advance(held, law(held.z), GroundInput(0.0), 1e-2, p, 2e-5, 5e-4)
+        linear = advance(linear, TorqueInput(law(linear.z), -kp, -kd), GroundInput(0.0), 1e-2, p, 2e-5, 5e-4)
+    err_linear = np.max(np.abs(linear.z - sol.y[:, -1]))
+    err_held = np.max(np.abs(held.z - sol.y[:, -1]))
+    assert err_linear < 2e-6
+    assert err_held > 100 * err_linear
+    # the actuator's work is booked with the torque actually applied along the step: the
+    # balance closes to 0.5 % of it at these substeps, and converges at fourth order
+    def imbalance(sub):
+        s = RobotState(z0.copy())
+        for _ in range(10):
+            s = advance(s, TorqueInput(law(s.z), -kp, -kd), GroundInput(0.0), 1e-2, p, 2e-5, sub)
+        return rd.mechanical_energy(s.z, p) - rd.mechanical_energy(z0, p) - (s.E_act - s.E_damp), s.E_act
+    coarse, work = imbalance(5e-4)
+    fine, _ = imbalance(2.5e-4)
+    assert abs(coarse) < 5e-3 * work
+    assert abs(fine) < abs(coarse) / 8
+
+
+def test_leg_meter_integrates_l_dot_squared():
+    """L2 = integral of l_dot^2: E_damp = b L2 by construction, and L2 matches an independent
+    quadrature of l_dot^2 along a DOP853 flight with an oscillating foot."""
+    from scipy.integrate import solve_ivp
+    p = RobotParams()
+    z0 = rd.apex_state(0.0, 0.5, 1.0, 0.1, p)
+    z0[7] += 0.3
+    s = RobotState(z0.copy())
+    for _ in range(50):
+        s = advance(s, 0.5, GroundInput(0.0), 2e-3, p, 2e-5, 2e-4)
+
+    def aug(t, y):
+        z = y[:8]
+        return np.append(rd.derivatives(z, 0.5, 0.0, False, p), rd.leg(z).l_dot ** 2)
+
+    sol = solve_ivp(aug, (0, 0.1), np.append(z0, 0.0), method="DOP853", rtol=1e-11, atol=1e-14)
+    assert s.L2 == pytest.approx(sol.y[8, -1], rel=1e-6)
+    assert s.E_damp == pytest.approx(p.b * s.L2, rel=1e-12)

@@ -1,0 +1,134 @@
+"""Tier 4 (without FMUs): variable communication steps, the contact-adaptive step policy, input
+extrapolation and on-demand reads of the master, against mock slaves and closed forms."""
+import math
+
+import pytest
+
+from orchestrator.master import Connection, Master
+from orchestrator.observers import Recorder
+from orchestrator.stepping import ContactAdaptiveStep, clear_ticks
+from test_master import MockSlave, clock_law
+
+
+class EveryOther:
+    """A policy alternating steps of 3 and 1 ticks."""
+
+    def __init__(self):
+        self.n = 0
+
+    def ticks(self, master):
+        self.n += 1
+        return 3 if self.n % 2 else 1
+
+
+def test_variable_steps_are_whole_ticks_and_time_never_accumulates():
+    clock = MockSlave("clock", {"time_out": 0.0}, clock_law)
+    h = 0.1
+    out = Master({"clock": clock}, [], ["clock"], outputs={"clock": {"time_out": "Real"}}).run(
+        {}, 0.0, h, 10, policy=EveryOther())
+    steps = [c for c in clock.calls if c[0] == "step"]
+    # 3 + 1 + 3 + 1 + (2: the last step is cut to the remaining ticks) = 10 ticks
+    assert [round(c[2] / h) for c in steps] == [3, 1, 3, 1, 2]
+    assert [c[1] for c in steps] == [0.0, 3 * h, 4 * h, 7 * h, 8 * h]   # t0 + tick h, exactly
+    assert out.t == 10 * h and out.steps == 5 and out.reason == "t_end"
+
+
+def test_recorder_decimates_by_ticks_under_variable_steps():
+    clock = MockSlave("clock", {"time_out": 0.0}, clock_law)
+    rec = Recorder([("clock", "time_out")], decimation=4)
+    Master({"clock": clock}, [], ["clock"], outputs={"clock": {"time_out": "Real"}}).run(
+        {}, 0.0, 1.0, 20, observers=[rec], policy=EveryOther())
+    # ends of steps at ticks 3, 4, 7, 8, 11, 12, 15, 16, 19, 20: a sample whenever a multiple of
+    # 4 ticks has been passed, plus the first
+    assert rec.times == [0.0, 4.0, 8.0, 12.0, 16.0, 20.0]
+    assert [r[0] for r in rec.rows] == rec.times
+
+
+def test_unwatched_outputs_are_read_only_on_refresh():
+    reads = []
+
+    class Counting(MockSlave):
+        def get_real(self, vrs):
+            reads.append(tuple(vrs))
+            return super().get_real(vrs)
+
+    def law(s, t, h):
+        s.values["fast"] = t + h
+        s.values["slow"] = 2 * (t + h)
+
+    s = Counting("s", {"fast": 0.0, "slow": 0.0}, law)
+    seen = []
+
+    class Probe:
+        def start(self, m):
+            pass
+
+        def after_step(self, m):
+            seen.append(dict(m.values["s"]))
+            if m.step_index == 3:
+                m.refresh()
+                seen[-1] = dict(m.values["s"])
+
+        def finish(self, m, outcome):
+            pass
+
+    m = Master({"s": s}, [], ["s"], outputs={"s": {"fast": "Real", "slow": "Real"}}, watch={"s": {"fast": "Real"}})
+    m.run({}, 0.0, 1.0, 4, observers=[Probe()])
+    assert [v["fast"] for v in seen] == [1.0, 2.0, 3.0, 4.0]
+    assert seen[0]["slow"] == 0.0 and seen[1]["slow"] == 0.0   # not read while nobody asked
+    assert seen[2]["slow"] == 6.0                                # refreshed at t = 3
+    assert m.values["s"]["slow"] == 8.0                          # and once more before free
+
+
+def test_extrapolation_hands_a_ramp_its_mid_step_value():
+    """A source whose output is a ramp u(t) = 2 t + 1: a Gauss-Seidel sink stepped before it gets
+    the ramp's value at mid-step once two samples exist (exact for a linear signal); without
+    extrapolation it holds the value of the step's start."""
+    ramp = lambda s, t, h: s.values.__setitem__("y", 2.0 * (t + h) + 1.0)
+    for extrapolate, expected in ((True, lambda t, h: 2.0 * (t + h / 2) + 1.0), (False, lambda t, h: 2.0 * t + 1.0)):
+        sink = MockSlave("sink", {"u": 0.0})
+        src = MockSlave("src", {"y": 1.0}, ramp)
+        m = Master({"sink": sink, "src": src}, [Connection("src", "y", "sink", "u")], ["sink", "src"],
+                   extrapolate=extrapolate)
+        m.run({}, 0.0, 0.5, 6, policy=EveryOther())
+        sets = [c[1][0] for c in sink.calls if c[0] == "set"]
+        starts = [c[1] for c in sink.calls if c[0] == "step"]
+        lengths = [c[2] for c in sink.calls if c[0] == "step"]
+        # set 0 seeds at init; set k precedes step k-1; from the second step on two samples exist
+        for value, t, h in list(zip(sets[1:], starts, lengths))[1:]:
+            assert value == pytest.approx(expected(t, h), abs=1e-12)
+
+
+def test_clear_ticks_keeps_the_foot_above_the_surface():
+    """Closed form: a foot c above ground, descending at v with acceleration a, stays above it
+    while v T + a T^2 / 2 < c; clear_ticks gives the largest whole number of ticks within."""
+    h = 2e-4
+    for c, v, a in [(0.01, 1.0, 200.0), (0.002, 0.5, 200.0), (0.02, -0.3, 200.0), (0.05, 0.0, 9.81)]:
+        k = clear_ticks(c, v, h, 1000, a)
+        drop = lambda T: max(v, 0.0) * T + 0.5 * a * T * T
+        assert drop(k * h) < c <= drop((k + 1) * h) + 1e-15
+    assert clear_ticks(0.0, 1.0, h, 50, 200.0) == 1
+    assert clear_ticks(1.0, 0.0, h, 50, 200.0) == 50
+
+
+class Values:
+    def __init__(self, robot, terrain, controller, h=2e-4, t=0.0):
+        self.values = {"robot": robot, "terrain": terrain, "controller": controller}
+        self.h, self.t = h, t
+
+
+def test_contact_adaptive_policy_by_phase():
+    p = ContactAdaptiveStep(k_max=50, k_stance=10)
+    air = {"foot_y": 0.03, "foot_vy": 0.0, "vy": -0.5}
+    assert p.ticks(Values(air, {"F_g": 0.0, "surface_y": 0.0}, {"phase": 0})) > 1    # high in flight
+    assert p.ticks(Values(air, {"F_g": 5.0, "surface_y": 0.0}, {"phase": 1})) == 1   # edge of a contact
+    assert p.late_contacts == 1                                                       # a long flight step ended in it
+    assert p.ticks(Values(air, {"F_g": 80.0, "surface_y": 0.0}, {"phase": 1})) == 10  # inside it
+    low = {"foot_y": 0.0005, "foot_vy": -1.0, "vy": -0.5}
+    assert p.ticks(Values(low, {"F_g": 0.0, "surface_y": 0.0}, {"phase": 0})) == 1    # about to land
+    # a rising body: the step ends before its ballistic apex, t = vy / g
+    rising = {"foot_y": 0.05, "foot_vy": 0.5, "vy": 0.05}
+    k = p.ticks(Values(rising, {"F_g": 0.0, "surface_y": 0.0}, {"phase": 0}))
+    assert k * 2e-4 <= 0.05 / 9.81 < (k + 1) * 2e-4
+    with pytest.raises(ValueError, match="k_max"):
+        ContactAdaptiveStep(k_max=0)
