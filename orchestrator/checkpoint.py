@@ -167,10 +167,13 @@ def check(data) -> None:
 
 
 def _check_master(m, spec) -> None:
-    pd.table(m, "master", keys=("t", "step_index", "algorithm", "values", "external", "algorithm_state"))
+    pd.table(m, "master", keys=("t", "step_index", "tick", "last_step", "algorithm", "values", "external",
+                                "algorithm_state"))
     pd.number(m["t"], "master.t", finite=True)
     pd.real(m["t"], "master.t")
     pd.integer(m["step_index"], "master.step_index", minimum=0)
+    pd.integer(m["tick"], "master.tick", minimum=m["step_index"])
+    pd.number(m["last_step"], "master.last_step", finite=True)
     if m["algorithm"] != spec.algorithm:
         raise pd.DataError("master.algorithm = %r: the run uses %r" % (m["algorithm"], spec.algorithm))
     values = pd.table(m["values"], "master.values", keys=SLAVES)
@@ -181,7 +184,23 @@ def _check_master(m, spec) -> None:
     for name, inputs in pd.table(m["external"], "master.external").items():
         for var, v in pd.table(inputs, "master.external.%s" % name).items():
             pd.real(v, "master.external.%s.%s" % (name, var))
-    pd.table(m["algorithm_state"], "master.algorithm_state")
+    state = pd.table(m["algorithm_state"], "master.algorithm_state")
+    if "policy" in state:
+        pd.table(state["policy"], "master.algorithm_state.policy", keys=("late_contacts", "long_flight_step"))
+        pd.integer(state["policy"]["late_contacts"], "master.algorithm_state.policy.late_contacts", minimum=0)
+        pd.boolean(state["policy"]["long_flight_step"], "master.algorithm_state.policy.long_flight_step")
+    if "extrapolation" in state:
+        w = "master.algorithm_state.extrapolation"
+        ex = pd.table(state["extrapolation"], w, keys=("previous", "stamp", "step_start", "step_end"))
+        pd.number(ex["step_start"], w + ".step_start")
+        pd.number(ex["step_end"], w + ".step_end")
+        previous = pd.table(ex["previous"], w + ".previous", keys=SLAVES)
+        stamp = pd.table(ex["stamp"], w + ".stamp", keys=SLAVES)
+        for name in SLAVES:
+            for var, v in pd.table(previous[name], "%s.previous.%s" % (w, name)).items():
+                pd.number(v, "%s.previous.%s.%s" % (w, name, var))
+            for i, v in enumerate(pd.array(stamp[name], "%s.stamp.%s" % (w, name), 2)):
+                pd.number(v, "%s.stamp.%s[%d]" % (w, name, i))
 
 
 def _outcome(d) -> Outcome:
@@ -247,8 +266,16 @@ def restore(master, data: dict, path: str = "checkpoint") -> None:
     load both. Raises CheckpointError naming the field (the master reports it as the outcome)."""
     saved = data["master"]
     try:
+        policy = saved["algorithm_state"].get("policy")
+        if (policy is not None) != hasattr(master._policy, "to_data"):
+            raise pd.DataError("master.algorithm_state.policy: %s, but this run's step policy is %s" % (
+                "present" if policy is not None else "missing", type(master._policy).__name__))
+        if ("extrapolation" in saved["algorithm_state"]) != bool(master.extrapolate):
+            raise pd.DataError("master.algorithm_state.extrapolation: does not match the run's coupling")
         for name in master.order:
-            want = {var: vtype for vtype, (names, _) in master.ports[name].out.items() for var in names}
+            port = master.ports[name]
+            want = {var: vtype for ports in (port.out, port.cold) for vtype, (names, _) in ports.items()
+                    for var in names}
             vals = pd.table(saved["values"][name], "master.values.%s" % name, keys=want)
             for var, vtype in want.items():
                 pd.of_type(vals[var], vtype, "master.values.%s.%s" % (name, var))

@@ -57,7 +57,8 @@ def add_residuals(rows: list) -> list:
 
 
 class Recorder:
-    """Every `decimation`-th sample (and the first and last) of `columns` ((slave, var) pairs)."""
+    """A sample every `decimation` base steps (ticks; with a fixed step, every decimation-th
+    step), and the first and last, of `columns` ((slave, var) pairs)."""
 
     def __init__(self, columns, decimation: int = 1):
         self.columns = list(columns)
@@ -65,21 +66,25 @@ class Recorder:
         self.times: list[float] = []
         self.rows: list[list[float]] = []
         self._last_step = -1
+        self._last_slot = 0
 
     @property
     def header(self) -> list[str]:
         return ["time"] + ["%s.%s" % c for c in self.columns]
 
     def _take(self, master):
+        if hasattr(master, "refresh"):
+            master.refresh()
         self.times.append(master.t)
         self.rows.append([float(master.values[s][v]) for s, v in self.columns])
         self._last_step = master.step_index
+        self._last_slot = getattr(master, "tick", master.step_index) // self.decimation
 
     def start(self, master):
         self._take(master)
 
     def after_step(self, master):
-        if master.step_index % self.decimation == 0:
+        if getattr(master, "tick", master.step_index) // self.decimation != self._last_slot:
             self._take(master)
 
     def finish(self, master, outcome):
@@ -92,10 +97,11 @@ class Recorder:
 
     def to_data(self) -> dict:
         return {"columns": ["%s.%s" % c for c in self.columns], "decimation": self.decimation,
-                "times": list(self.times), "rows": [list(r) for r in self.rows], "last_step": self._last_step}
+                "times": list(self.times), "rows": [list(r) for r in self.rows], "last_step": self._last_step,
+                "last_slot": self._last_slot}
 
     def load_data(self, data: dict, where: str = "recorder") -> None:
-        pd.table(data, where, keys=("columns", "decimation", "times", "rows", "last_step"))
+        pd.table(data, where, keys=("columns", "decimation", "times", "rows", "last_step", "last_slot"))
         if data["columns"] != ["%s.%s" % c for c in self.columns]:
             raise pd.DataError("%s.columns: %s, but this run records %s" % (
                 where, ", ".join(map(str, pd.array(data["columns"], where + ".columns"))), self.header[1:]))
@@ -109,6 +115,7 @@ class Recorder:
                 pd.real(v, "%s.rows[%d][%d]" % (where, i, j))
         self.times, self.rows = list(times), [list(r) for r in rows]
         self._last_step = pd.integer(data["last_step"], where + ".last_step", minimum=-1)
+        self._last_slot = pd.integer(data["last_slot"], where + ".last_slot", minimum=0)
 
 
 class HopsObserver:
@@ -136,6 +143,8 @@ class HopsObserver:
         return self.rows[-1]["hop"] if self.rows else 0
 
     def _row(self, master, hop, t, x, y, vx):
+        if hasattr(master, "refresh"):
+            master.refresh()
         r, tr = master.values["robot"], master.values["terrain"]
         mat = self.profile.params_at(self.touchdown_x if math.isfinite(self.touchdown_x) else x)
         energies = {"E_act": r.get("E_act", math.nan), "E_damp": r.get("E_damp", math.nan),

@@ -15,7 +15,7 @@ from orchestrator import checkpoint, cli, runs
 from orchestrator.checkpoint import CheckpointError
 from orchestrator.cosim import run_cosim
 from orchestrator.master import Connection, Master
-from orchestrator.observers import Recorder
+from orchestrator.observers import HopsObserver, Recorder
 from orchestrator.scenario import load_scenario, parse_scenario, run_spec_data, run_spec_from_data
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -49,41 +49,53 @@ controller = { mode = 1 }
 FILES = ("xmp.csv", "hops.csv", "xmp.outcome.txt")
 
 
-def mid_stance_step(csv_path, step):
+def mid_stance(phases):
     """The communication step in the middle of the second stance, from the controller's phase
-    as recorded by the uninterrupted run."""
-    import csv
-    with open(csv_path, newline="") as f:
-        rows = list(csv.DictReader(f))
-    phase = [int(float(r["controller.phase"])) for r in rows]
+    after each step of the uninterrupted run."""
     stances, k = [], 0
-    while k < len(phase):
-        if phase[k] == 1:
+    while k < len(phases):
+        if phases[k][1] == 1:
             j = k
-            while j < len(phase) and phase[j] == 1:
+            while j < len(phases) and phases[j][1] == 1:
                 j += 1
             stances.append((k, j))
             k = j
         k += 1
     assert len(stances) >= 2, "the run has two stances"
     a, b = stances[1]
-    return round(float(rows[(a + b) // 2]["time"]) / step)
+    assert b - a >= 3, "the stance spans several steps"
+    return phases[(a + b) // 2][0]
 
 
 class Interrupt(KeyboardInterrupt):
     pass
 
 
-@pytest.fixture(scope="module")
-def runs_done(tmp_path_factory):
+VARIABLE = SOFT.replace("step = 2e-4\n", "step = 2e-4\nstep_stance = 2e-3\nstep_flight = 1e-2\n")
+
+
+@pytest.fixture(scope="module", params=["fixed", "variable"])
+def runs_done(request, tmp_path_factory):
     """The uninterrupted run (A) and the same run interrupted right after its checkpoint at a
-    step mid-stance (B), as Ctrl-C would have stopped it."""
+    step mid-stance (B), as Ctrl-C would have stopped it; at a fixed step and with the
+    contact-adaptive variable step."""
     tmp = tmp_path_factory.mktemp("ckpt")
     path = tmp / "soft.toml"
-    path.write_text(SOFT)
+    path.write_text(SOFT if request.param == "fixed" else VARIABLE)
     a, b = tmp / "A", tmp / "B"
-    assert cli.main(["run", str(path), "--out", str(a), "--quiet"]) == 0
-    k = mid_stance_step(a / "xmp.csv", 2e-4)
+    phases = []
+    hops_after = HopsObserver.after_step
+
+    def watch(self, master):
+        hops_after(self, master)
+        phases.append((master.step_index, master.values["controller"]["phase"]))
+
+    HopsObserver.after_step = watch
+    try:
+        runs.run_scenario(load_scenario(str(path)), str(a), progress=False)
+    finally:
+        HopsObserver.after_step = hops_after
+    k = mid_stance(phases)
     original = checkpoint.CheckpointWriter.after_step
 
     def after_step(self, master):
@@ -97,7 +109,7 @@ def runs_done(tmp_path_factory):
     finally:
         checkpoint.CheckpointWriter.after_step = original
     unfinished = json.loads((b / "checkpoint" / "xmp.json").read_text())
-    return {"A": a, "B": b, "k": k, "result": res[0], "unfinished": unfinished}
+    return {"A": a, "B": b, "k": k, "result": res[0], "unfinished": unfinished, "kind": request.param}
 
 
 def test_interrupted_run_keeps_what_it_had_and_a_checkpoint_mid_stance(runs_done):
@@ -107,7 +119,10 @@ def test_interrupted_run_keeps_what_it_had_and_a_checkpoint_mid_stance(runs_done
     assert (b / "xmp.csv").stat().st_size > 0 and (b / "hops.csv").exists()
     data = checkpoint.load(str(b / "checkpoint" / "xmp.json"))
     assert data["finished"] is None and data["master"]["step_index"] == k
-    assert data["master"]["t"] == pytest.approx(k * 2e-4, abs=1e-12)
+    if runs_done["kind"] == "fixed":
+        assert data["master"]["t"] == pytest.approx(k * 2e-4, abs=1e-12)
+    else:
+        assert data["master"]["tick"] > k and "policy" in data["master"]["algorithm_state"]
     values = data["master"]["values"]
     assert values["controller"]["phase"] == 1 and values["terrain"]["F_g"] > 5.0, "saved mid-stance"
     assert values["controller"]["hop"] == 1
@@ -310,6 +325,23 @@ class StateSlave:
         pass
 
 
+class Policy:
+    """A variable step with memory: 1, 3, 2, 1, 3, 2, ... ticks."""
+
+    def __init__(self):
+        self.count = 0
+
+    def ticks(self, master):
+        self.count += 1
+        return (1, 3, 2)[(self.count - 1) % 3]
+
+    def to_data(self):
+        return {"count": self.count}
+
+    def load_data(self, data):
+        self.count = data["count"]
+
+
 def test_master_resumes_from_a_snapshot_as_if_never_stopped():
     def master():
         a, b = StateSlave(1.0), StateSlave(2.0)
@@ -318,7 +350,7 @@ def test_master_resumes_from_a_snapshot_as_if_never_stopped():
 
     h = 0.1
     whole, rec = master(), Recorder([("a", "y"), ("b", "y")])
-    whole.run({}, 0.0, h, 20, observers=[rec])
+    whole.run({}, 0.0, h, 40, observers=[rec], policy=Policy())
     first, rec1 = master(), Recorder([("a", "y"), ("b", "y")])
     saved = {}
 
@@ -328,7 +360,7 @@ def test_master_resumes_from_a_snapshot_as_if_never_stopped():
                          rec=json.loads(json.dumps(rec1.to_data())))
         return m.step_index == 7
 
-    first.run({}, 0.0, h, 20, observers=[rec1], stop=keep)
+    first.run({}, 0.0, h, 40, observers=[rec1], stop=keep, policy=Policy())
     second, rec2 = master(), Recorder([("a", "y"), ("b", "y")])
     rec2.load_data(saved["rec"])
 
@@ -336,15 +368,17 @@ def test_master_resumes_from_a_snapshot_as_if_never_stopped():
         m.restore_slave_states(saved["states"])
         m.restore(saved["master"])
 
-    out = second.run({}, 0.0, h, 20, observers=[rec2], start=start)
-    assert out.reason == "t_end" and out.steps == 20
+    out = second.run({}, 0.0, h, 40, observers=[rec2], start=start, policy=Policy())
+    assert out.reason == "t_end" and out.steps == whole.step_index
     assert rec2.array().tolist() == rec.array().tolist()
-    assert second.slaves["a"].steps[0] == saved["master"]["t"] == 7 * h, "continues at the saved t"
-    # the saved time is used as saved, not recomputed from the step count
+    assert saved["master"]["tick"] == 1 + 3 + 2 + 1 + 3 + 2 + 1 and saved["master"]["algorithm_state"]["policy"] == {"count": 7}
+    assert second.slaves["a"].steps[0] == saved["master"]["t"] == 13 * h, "continues at the saved t"
+    # a saved time that is not t0 + tick h is refused, before any step
     saved["master"]["t"] = 0.75
     third = master()
-    third.run({}, 0.0, h, 8, start=start)
-    assert third.slaves["a"].steps == [0.75]
+    out = third.run({}, 0.0, h, 40, start=start, policy=Policy())
+    assert out.reason == "exception" and "restored t = 0.75" in out.message
+    assert third.slaves["a"].steps == []
 
 
 def test_a_checkpoint_that_cannot_be_written_ends_the_run_as_an_outcome(tmp_path):
