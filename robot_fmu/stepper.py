@@ -49,7 +49,8 @@ class TorqueInput:
 
 @dataclass
 class RobotState:
-    """Everything the robot carries from step to step: plant state z, the hold flag and the
+    """Everything the robot carries from step to step: plant state z (8 numbers in the order of
+    dynamics.I; advance returns a list), the hold flag and the
     cumulative energies (J): leg damping, actuator work, touchdown loss, work of the ground;
     and the integral of l_dot^2 (m^2/s, the leg encoder's meter)."""
 
@@ -63,7 +64,7 @@ class RobotState:
     L2: float = 0.0
 
     def copy(self) -> "RobotState":
-        return RobotState(self.z.copy(), self.held, self.E_damp, self.E_act, self.E_impact,
+        return RobotState(list(self.z), self.held, self.E_damp, self.E_act, self.E_impact,
                           self.W_ground, self.fallen, self.L2)
 
 
@@ -134,17 +135,17 @@ def advance(state: RobotState, torque, ground: GroundInput, h: float,
     s = state.copy()
     if s.fallen:
         return s
+    z = [float(v) for v in s.z]     # plain floats (numpy scalars would slow every operation)
     if isinstance(torque, TorqueInput) and (torque.dtau_dgamma != 0.0 or torque.dtau_dgamma_dot != 0.0):
-        lg = rd.leg(s.z)
+        lg = rd.leg(z)
         law, leg0 = torque, (lg.gamma, lg.gamma_dot)
     else:
-        law, leg0 = rd.saturate(torque.tau if isinstance(torque, TorqueInput) else torque, p), None
+        law, leg0 = float(rd.saturate(torque.tau if isinstance(torque, TorqueInput) else torque, p)), None
     if max_substep_flight is not None and max_substep_flight > max_substep and airborne(ground):
         max_substep = max_substep_flight
     n_sub = max(1, int(math.ceil(h / max_substep - 1e-9)))
     dt = h / n_sub
-    yf0, vyf0 = float(s.z[I.YF]), float(s.z[I.VYF])
-    z = [float(v) for v in s.z]
+    yf0, vyf0 = z[I.YF], z[I.VYF]
     held = s.held
     for _ in range(n_sub):
         z, held, lost = rd.update_hold(z, held, linear_force(z[I.YF], z[I.VYF], yf0, vyf0, ground), p)
@@ -160,5 +161,5 @@ def advance(state: RobotState, torque, ground: GroundInput, h: float,
         s.W_ground += w * (w1 + 2.0 * (w2 + w3) + w4)
         s.L2 += w * (q1 + 2.0 * (q2 + q3) + q4)
     s.fallen = rd.fall_reason(z, p)
-    s.z, s.held = np.array(z), held
+    s.z, s.held = z, held     # a list of floats: no numpy in the per-step path
     return s

@@ -18,7 +18,9 @@ ROOT = Path(__file__).resolve().parent.parent
 def fig7_xmp(max_hops=3, t_end=0.9):
     spec = next(r for r in load_scenario(str(ROOT / "scenarios" / "fig7.toml")).runs if r.name == "xmp")
     spec = copy.deepcopy(spec)
+    # the other engines step at a fixed step with Jacobi; ours does the same here
     spec.max_hops, spec.t_end, spec.algorithm = max_hops, t_end, "jacobi"
+    spec.step_stance = spec.step_flight = None
     return spec
 
 
