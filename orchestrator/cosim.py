@@ -75,18 +75,6 @@ def connections(coupling: str, meters: bool = True) -> list[Connection]:
     return out
 
 
-def check_torque_limits(spec: RunSpec) -> None:
-    """With coupling "jacobian" the robot limits the torque law itself (at its tau_max), so the
-    controller's limit must not be the tighter one."""
-    from controller.params import ControllerParams
-    from robot_fmu.params import RobotParams
-    ctrl = spec.controller.get("tau_max", ControllerParams.tau_max)
-    robot = spec.robot.get("tau_max", RobotParams.tau_max)
-    if spec.coupling in TERRAIN_PARTIALS and ctrl < robot:
-        raise ValueError("run %s: controller tau_max = %r is below robot tau_max = %r; with coupling 'jacobian' "
-                         "the robot applies the limit, so give them equal or use coupling 'zoh'" % (spec.name, ctrl, robot))
-
-
 def step_policy(spec: RunSpec):
     """The step policy of a run: fixed, or contact-adaptive with step_flight / step_stance."""
     k_flight = int(round(spec.step_flight / spec.step)) if spec.step_flight else 1
@@ -174,7 +162,6 @@ class RunResult:
 def run_cosim(spec: RunSpec, work_dir: str, fmu_dir=None, progress=True) -> RunResult:
     """Co-simulate one run; returns what it recorded even when it failed."""
     fmu_dir = fmu_dir or build.FMU_DIR
-    check_torque_limits(spec)
     build.ensure_built(fmu_dir, log=lambda msg: print(msg, file=sys.stderr))
     profile, terrain_params = terrain_profile(spec)
     if "segment" in spec.terrain:

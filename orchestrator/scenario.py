@@ -161,6 +161,7 @@ def parse_scenario(data: dict, path: str | None = None) -> Scenario:
         opts = dict(run_opts)
         opts.update(_run_options(rd.get("run", {}), "%s.run" % where))
         _check_steps(opts, "%s: [run]" % where)
+        _check_torque_limits(opts, comps, where)
         runs.append(RunSpec(rname, comps["robot"], comps["terrain"], comps["controller"], setpoints, schedule, **opts))
     return Scenario(name, description, path, runs)
 
@@ -236,6 +237,18 @@ def _run_options(table, where):
         if key in opts and not ok(opts[key]):
             raise ScenarioError("%s: %s = %r: %s" % (where, key, opts[key], rule))
     return opts
+
+
+def _check_torque_limits(opts, comps, where):
+    """With coupling "jacobian" the robot limits the controller's torque law itself (at its own
+    tau_max), so the controller's limit must not be the tighter one."""
+    from controller.params import ControllerParams
+    from robot_fmu.params import RobotParams
+    ctrl = comps["controller"].get("tau_max", ControllerParams.tau_max)
+    robot = comps["robot"].get("tau_max", RobotParams.tau_max)
+    if opts.get("coupling", RunSpec.coupling) == "jacobian" and ctrl < robot:
+        raise ScenarioError("%s: controller tau_max = %r is below robot tau_max = %r: with coupling 'jacobian' the "
+                            "robot applies the limit; make them equal or use coupling 'zoh'" % (where, ctrl, robot))
 
 
 def _check_steps(opts, where):

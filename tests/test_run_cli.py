@@ -92,6 +92,12 @@ def test_a_fall_stops_cleanly_keeps_what_it_had_and_exits_with_3(tmp_path, capsy
     ("[setpoints]\n[[setpoints.change]]\nhop = 3\n", "no set point"),
     ("[terrain]\nprofile = 'missing.toml'\n", "profile = 'missing.toml': no such file"),
     ("bogus = 1\n", "unknown key 'bogus'"),
+    ("[run]\nstep = 2e-4\nstep_stance = 3e-4\n", "step_stance = 0.0003: must be a whole multiple of step"),
+    ("[run]\nstep = 2e-4\nstep_flight = 1e-4\n", "step_flight = 0.0001: must be a whole multiple of step"),
+    ("[run]\nstep_flight = -1.0\n", "step_flight = -1.0"),
+    ("[run]\ncoupling = 'implicit'\n", "coupling = 'implicit'"),
+    ("[controller]\nmeters = 2.5\n", "meters = 2.5"),
+    ("[controller]\ntau_max = 5.0\n", "controller tau_max = 5.0 is below robot tau_max = 10.0"),
 ])
 def test_bad_scenarios_are_rejected_naming_the_key(tmp_path, capsys, text, words):
     code = cli.main(["run", write(tmp_path, text), "--out", str(tmp_path / "o"), "--quiet"])
