@@ -126,16 +126,23 @@ class RunResult:
     hops: list
 
 
-def run_cosim(spec: RunSpec, work_dir: str, fmu_dir=None, progress=True) -> RunResult:
-    """Co-simulate one run; returns what it recorded even when it failed."""
-    fmu_dir = fmu_dir or build.FMU_DIR
-    build.ensure_built(fmu_dir, log=lambda msg: print(msg, file=sys.stderr))
+def run_cosim(spec: RunSpec, work_dir: str, fmu_dir=None, progress=True, fmus=None) -> RunResult:
+    """Co-simulate one run; returns what it recorded even when it failed.
+
+    `fmus`: already extracted FMUs (name -> orchestrator.fmu.Fmu, e.g. a sweep worker's cache)
+    to instantiate instead of building and extracting fmu_dir's; they stay extracted (the
+    caller owns them), and this run's instances are freed when it ends."""
+    owned = fmus is None
+    if owned:
+        fmu_dir = fmu_dir or build.FMU_DIR
+        build.ensure_built(fmu_dir, log=lambda msg: print(msg, file=sys.stderr))
     profile, terrain_params = terrain_profile(spec)
     if "segment" in spec.terrain:
         path = os.path.join(work_dir, "%s.profile.toml" % spec.name)
         write_inline_profile(spec.terrain["segment"], path)
         terrain_params["profile"] = path
-    fmus = {name: Fmu(os.path.join(fmu_dir, "%s.fmu" % name)) for name in ORDER}
+    if owned:
+        fmus = {name: Fmu(os.path.join(fmu_dir, "%s.fmu" % name)) for name in ORDER}
     try:
         slaves = {}
         try:
@@ -164,8 +171,9 @@ def run_cosim(spec: RunSpec, work_dir: str, fmu_dir=None, progress=True) -> RunR
         outcome = master.run(params, 0.0, spec.step, n_max, observers, SetpointEvents(spec), stop)
         return RunResult(spec.name, outcome, recorder.header, recorder.array(), hops.rows)
     finally:
-        for f in fmus.values():
-            f.cleanup()
+        if owned:
+            for f in fmus.values():
+                f.cleanup()
 
 
 class _ProgressObserver:
