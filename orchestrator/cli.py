@@ -122,6 +122,44 @@ def _compare(args) -> int:
     return 0
 
 
+def _sweep_path(name):
+    from pathlib import Path
+    sweeps = Path(__file__).resolve().parent.parent / "sweeps"
+    for cand in (name, sweeps / name, sweeps / (name + ".toml")):
+        if os.path.exists(cand):
+            return str(cand)
+    return name
+
+
+def _sweep(args) -> int:
+    from .sweep import SweepError, load_sweep
+    from .sweep_run import run_sweep
+
+    try:
+        sweep = load_sweep(_sweep_path(args.sweep))
+    except SweepError as exc:
+        print("error: %s" % exc, file=sys.stderr)
+        return 2
+    if args.scheduler and args.workers:
+        print("note: --workers sizes the local cluster only; using the workers of %s" % args.scheduler,
+              file=sys.stderr)
+    out = args.out or os.path.join("results", sweep.name)
+    try:
+        rep = run_sweep(sweep, out, scheduler=args.scheduler, workers=args.workers, engine=args.engine,
+                        progress=not args.quiet)
+    except OSError as exc:   # no scheduler at that address
+        print("error: %s" % exc, file=sys.stderr)
+        return 4
+    counts = rep.counts()
+    print("%s: %d runs (%d ran now, %d already in %s): %s" % (
+        sweep.name, rep.total, rep.submitted, rep.skipped, out,
+        ", ".join("%d %s" % (n, k) for k, n in sorted(counts.items())) or "none finished"))
+    print("wrote %s (%.1f s)" % (rep.table, rep.wall))
+    if rep.interrupted:
+        return 130
+    return 4 if counts.get("exception") else 0
+
+
 def _build(args) -> int:
     from .build import build_all, ensure_built
 
@@ -172,6 +210,17 @@ def build_parser() -> argparse.ArgumentParser:
     cmp_.add_argument("dir_a")
     cmp_.add_argument("dir_b")
     cmp_.set_defaults(func=_compare)
+    swp = sub.add_parser("sweep", help="a parameter study (sweep file, TOML) on Dask: one row per run in DIR/runs.parquet")
+    swp.add_argument("sweep", help="sweep file or name in sweeps/")
+    swp.add_argument("--scheduler", default=None, help="address of a running Dask scheduler (default: a local "
+                     "cluster with one worker process per core)")
+    swp.add_argument("--workers", type=int, default=None, help="worker processes of the local cluster")
+    swp.add_argument("--out", default=None, help="output directory (default: results/<sweep name>); runs "
+                     "already there are skipped")
+    swp.add_argument("--engine", choices=("cosim", "reference"), default=None,
+                     help="engine for every run (default: the scenario's run.engine)")
+    swp.add_argument("--quiet", action="store_true", help="no progress bar")
+    swp.set_defaults(func=_sweep)
     bld = sub.add_parser("build", help="build fmus/terrain.fmu, fmus/robot.fmu and fmus/controller.fmu")
     bld.add_argument("--out", default=None, help="output directory (default: the project's fmus/)")
     bld.add_argument("--force", action="store_true", help="rebuild even what is up to date")

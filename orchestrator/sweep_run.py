@@ -1,0 +1,355 @@
+"""Running a sweep on Dask distributed: one task per run, results on disk as they arrive.
+
+- Cluster: without a scheduler address a LocalCluster with one single-threaded worker process
+  per core (or `workers`); with one, the tasks go to that cluster. Workers need this project
+  importable (and pythonfmu, fmpy) but not the files: the FMUs travel inside a WorkerPlugin.
+- FMUs extracted once per worker: the plugin carries the three .fmu archives; its setup writes
+  and extracts them into a temporary folder of that worker and keeps the Fmu objects until the
+  worker closes (teardown removes them). Each run instantiates fresh instances from them and
+  frees them when it ends (the master's `finally`); fmi2Reset is not used.
+- Isolation: a task never raises; a run that falls, meets an FMU error or raises becomes a row
+  with its outcome and reason. A task lost with its worker becomes an "exception" row too.
+- On disk, in DIR: runs/<run_id>.json, written atomically by the client as each run ends;
+  runs.parquet, rebuilt from them (this sweep's runs, in sweep order) at the end or on Ctrl-C;
+  sweep.json, what the sweep was (name, axes, run ids). Resume: a run whose JSON exists is
+  not submitted again (delete the file to redo it). An interrupted run writes nothing.
+"""
+from __future__ import annotations
+
+import asyncio
+import hashlib
+import json
+import logging
+import math
+import os
+import shutil
+import sys
+import tempfile
+import time
+from dataclasses import dataclass
+
+from distributed.diagnostics.plugin import WorkerPlugin
+
+from .sweep import RESULT_COLUMNS, Sweep, failure_row, inputs_of, run_row
+
+ORDER = ("robot", "terrain", "controller")
+_WORKER_FMUS: dict = {}
+"""Per worker process: plugin key -> {name: Fmu}, filled by FmuPlugin.setup."""
+
+
+# --- the worker side ---------------------------------------------------------------------------
+class FmuPlugin(WorkerPlugin):
+    """Ships the FMU archives to every worker (also to workers that join later) and extracts
+    them there once; `key` is a hash of the archives, so a rebuilt FMU is a new plugin."""
+
+    def __init__(self, archives: dict):
+        self.archives = archives
+        self.key = fmu_key(archives)
+        self.name = "hopper-fmus-%s" % self.key
+        self.folder = None
+
+    def setup(self, worker=None):
+        from .fmu import Fmu
+        self.folder = tempfile.mkdtemp(prefix="hopper_worker_fmus_")
+        fmus = {}
+        for name, data in self.archives.items():
+            path = os.path.join(self.folder, "%s.fmu" % name)
+            with open(path, "wb") as f:
+                f.write(data)
+            fmus[name] = Fmu(path, unzip_dir=os.path.join(self.folder, name))
+        _WORKER_FMUS[self.key] = fmus
+
+    def teardown(self, worker=None):
+        _WORKER_FMUS.pop(self.key, None)
+        if self.folder:
+            shutil.rmtree(self.folder, ignore_errors=True)
+
+
+def fmu_key(archives: dict) -> str:
+    h = hashlib.sha256()
+    for name in sorted(archives):
+        h.update(name.encode())
+        h.update(archives[name])
+    return h.hexdigest()[:12]
+
+
+def run_task(spec, engine: str, key: str | None = None) -> dict:
+    """One run on a worker: the result row (sweep.run_row), never an exception. `key` names
+    the worker's extracted FMUs (FmuPlugin); the reference engine needs none."""
+    t0 = time.perf_counter()
+    try:
+        with tempfile.TemporaryDirectory(prefix="hopper_run_") as work:
+            if engine == "reference":
+                from .runs import run_reference
+                res = run_reference(spec, work, progress=False)
+            else:
+                from .cosim import run_cosim
+                if key not in _WORKER_FMUS:
+                    raise RuntimeError("this worker has no FMUs %r (the FmuPlugin did not run here)" % key)
+                res = run_cosim(spec, work, progress=False, fmus=_WORKER_FMUS[key])
+        return run_row(spec, res.outcome, res.hops, res.header, res.samples)
+    except Exception as exc:
+        row = failure_row("exception", "%s: %s" % (type(exc).__name__, exc))
+        row["wall"] = time.perf_counter() - t0
+        return row
+
+
+# --- results on disk -----------------------------------------------------------------------------
+def run_file(out_dir: str, rid: str) -> str:
+    return os.path.join(out_dir, "runs", "%s.json" % rid)
+
+
+def write_json_atomic(path: str, data) -> None:
+    folder = os.path.dirname(path)
+    os.makedirs(folder, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=".tmp.", suffix=".json", dir=folder)
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8") as f:
+            json.dump(_plain(data), f, indent=1, sort_keys=True, allow_nan=False)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def read_run(out_dir: str, rid: str) -> dict | None:
+    """A finished run's row from DIR/runs/<rid>.json, or None if it is not there (or torn)."""
+    try:
+        with open(run_file(out_dir, rid), encoding="utf-8") as f:
+            row = json.load(f)
+    except (OSError, ValueError):
+        return None
+    return row if row.get("run_id") == rid else None
+
+
+def _plain(v):
+    """JSON-safe: non-finite floats as null, numpy scalars as Python numbers."""
+    if isinstance(v, dict):
+        return {k: _plain(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple)):
+        return [_plain(x) for x in v]
+    if hasattr(v, "item") and not isinstance(v, (str, bytes)):
+        v = v.item()
+    if isinstance(v, float) and not math.isfinite(v):
+        return None
+    return v
+
+
+def write_parquet(rows: list, path: str) -> None:
+    """One row per run; columns: run_id, index, the inputs (sweep.inputs_of), the results
+    (sweep.RESULT_COLUMNS). Written to a temporary file, then renamed."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    columns = []
+    for r in rows:
+        for k in r:
+            if k not in columns:
+                columns.append(k)
+    fields = [pa.field(c, _arrow_type([r.get(c) for r in rows])) for c in columns]
+    table = pa.Table.from_pylist([{c: r.get(c) for c in columns} for r in rows], schema=pa.schema(fields))
+    tmp = path + ".tmp"
+    pq.write_table(table, tmp)
+    os.replace(tmp, path)
+
+
+def _arrow_type(values):
+    import pyarrow as pa
+    present = [v for v in values if v is not None]
+    if present and all(isinstance(v, bool) for v in present):
+        return pa.bool_()
+    if present and all(isinstance(v, int) and not isinstance(v, bool) for v in present):
+        return pa.int64()
+    if present and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in present):
+        return pa.float64()
+    if not present:
+        return pa.float64()
+    return pa.string()
+
+
+def read_table(path: str) -> list[dict]:
+    """runs.parquet as a list of row dicts."""
+    import pyarrow.parquet as pq
+    return pq.read_table(path).to_pylist()
+
+
+# --- the client side ----------------------------------------------------------------------------
+@dataclass
+class SweepReport:
+    total: int
+    skipped: int
+    submitted: int
+    interrupted: bool
+    table: str
+    rows: list
+    wall: float
+
+    def counts(self) -> dict:
+        out = {}
+        for r in self.rows:
+            out[r["outcome"]] = out.get(r["outcome"], 0) + 1
+        return out
+
+
+def run_sweep(sweep: Sweep, out_dir: str, scheduler: str | None = None, workers: int | None = None,
+              engine: str | None = None, progress: bool = True, client=None) -> SweepReport:
+    """Run every run of `sweep` not yet in out_dir on Dask; write rows and runs.parquet.
+
+    engine: "cosim" or "reference" for every run (default: each run's run.engine). client: an
+    existing dask.distributed Client to use (then scheduler and workers are ignored)."""
+    start = time.perf_counter()
+    specs = list(sweep.specs)
+    if engine is not None:
+        from .sweep import SWEEP_ENGINES, run_id
+        if engine not in SWEEP_ENGINES:
+            raise ValueError("engine = %r: must be one of %s" % (engine, ", ".join(SWEEP_ENGINES)))
+        specs = [_with_engine(s, engine, run_id) for s in specs]
+    ids = [s.name for s in specs]
+    os.makedirs(os.path.join(out_dir, "runs"), exist_ok=True)
+    write_json_atomic(os.path.join(out_dir, "sweep.json"),
+                      {"name": sweep.name, "description": sweep.description, "source": sweep.path,
+                       "axes": sweep.axes, "runs": ids})
+    done = {rid for rid in ids if read_run(out_dir, rid) is not None}
+    todo = [(i, s) for i, s in enumerate(specs) if s.name not in done]
+    interrupted = False
+    if todo:
+        interrupted = _execute(sweep, todo, out_dir, scheduler, workers, progress, client, len(done), len(specs))
+    rows = []
+    for i, (rid, spec) in enumerate(zip(ids, specs)):
+        row = read_run(out_dir, rid)
+        if row is not None:
+            rows.append(row)
+    table = os.path.join(out_dir, "runs.parquet")
+    if rows:
+        write_parquet(rows, table)
+    return SweepReport(len(specs), len(done), len(todo), interrupted, table, rows, time.perf_counter() - start)
+
+
+def _with_engine(spec, engine, run_id):
+    import copy
+    s = copy.copy(spec)
+    s.engine = engine
+    s.name = run_id(s)
+    return s
+
+
+def _execute(sweep, todo, out_dir, scheduler, workers, progress, client, n_done, n_total) -> bool:
+    """Submit `todo` ((index, spec) pairs) and write each row as it arrives; True if interrupted."""
+    from distributed import Client, wait
+
+    own_cluster = cluster = None
+    if client is None:
+        if scheduler:
+            client = Client(scheduler)
+        else:
+            from distributed import LocalCluster
+            cluster = own_cluster = LocalCluster(n_workers=workers or os.cpu_count() or 1, threads_per_worker=1,
+                                                 processes=True, dashboard_address=None,
+                                                 silence_logs=logging.ERROR)
+            client = Client(cluster)
+        own_client = True
+    else:
+        own_client = False
+    bar = Bar(sweep.name, n_total, n_done, enabled=progress)
+    futures = {}
+    try:
+        key = None
+        if any(s.engine != "reference" for _, s in todo):
+            key = client_fmus(client)
+        for i, spec in todo:
+            f = client.submit(run_task, spec, spec.engine, key, key="hopper-run-%s" % spec.name, pure=False)
+            futures[f] = (i, spec)
+        pending = set(futures)
+        while pending:
+            try:
+                finished, pending = wait(pending, timeout=1.0, return_when="FIRST_COMPLETED")
+            except (TimeoutError, asyncio.TimeoutError):
+                bar.draw()
+                continue
+            for f in finished:
+                i, spec = futures[f]
+                try:
+                    row = f.result()
+                except Exception as exc:   # the task was lost (a worker died) or could not run
+                    row = failure_row("exception", "%s: %s" % (type(exc).__name__, exc))
+                if row["outcome"] != "interrupted":
+                    full = {"run_id": spec.name, "index": i}
+                    full.update(inputs_of(spec, sweep.axes))
+                    full.update({k: row.get(k) for k in RESULT_COLUMNS})
+                    write_json_atomic(run_file(out_dir, spec.name), full)
+                bar.add(row["outcome"])
+        bar.finish()
+        return False
+    except KeyboardInterrupt:
+        bar.finish("interrupted")
+        for f in futures:
+            f.cancel()
+        return True
+    finally:
+        if own_client:
+            client.close()
+        if own_cluster is not None:
+            own_cluster.close()
+
+
+def client_fmus(client) -> str:
+    """Build the FMUs if needed and register them with every worker (FmuPlugin); their key."""
+    from . import build
+    paths = build.ensure_built(log=lambda msg: print(msg, file=sys.stderr))
+    archives = {p.stem: p.read_bytes() for p in paths}
+    plugin = FmuPlugin(archives)
+    client.register_plugin(plugin, name=plugin.name)
+    return plugin.key
+
+
+class Bar:
+    """A progress bar on stderr, redrawn in place on a terminal; elsewhere a line every 10 %."""
+
+    def __init__(self, label, total, done=0, stream=sys.stderr, enabled=True):
+        self.label, self.total, self.skipped, self.stream, self.enabled = label, total, done, stream, enabled
+        self.done, self.failed = done, 0
+        self.start = time.perf_counter()
+        self.tty = enabled and hasattr(stream, "isatty") and stream.isatty()
+        self.last_decile = -1
+
+    def add(self, outcome):
+        self.done += 1
+        if outcome not in ("settled", "not_settled"):
+            self.failed += 1
+        self.draw()
+
+    def text(self) -> str:
+        frac = self.done / self.total if self.total else 1.0
+        elapsed = time.perf_counter() - self.start
+        ran = self.done - self.skipped
+        eta = elapsed / ran * (self.total - self.done) if ran else math.nan
+        return "%s [%-30s] %d/%d runs (%d skipped, %d not completed)  %s elapsed, eta %s" % (
+            self.label, "#" * int(30 * frac), self.done, self.total, self.skipped, self.failed,
+            _clock(elapsed), _clock(eta))
+
+    def draw(self):
+        if not self.enabled:
+            return
+        if self.tty:
+            self.stream.write("\r" + self.text())
+        else:
+            decile = int(10 * self.done / max(1, self.total))
+            if decile == self.last_decile:
+                return
+            self.last_decile = decile
+            self.stream.write(self.text() + "\n")
+        self.stream.flush()
+
+    def finish(self, note=""):
+        if not self.enabled or (not self.tty and not note and self.last_decile == 10):
+            return   # the last line already said it
+        self.stream.write(("\r" + self.text() if self.tty else self.text()) + (" " + note if note else "") + "\n")
+        self.stream.flush()
+
+
+def _clock(s) -> str:
+    if not math.isfinite(s):
+        return "--:--"
+    s = int(round(s))
+    return "%d:%02d:%02d" % (s // 3600, s % 3600 // 60, s % 60) if s >= 3600 else "%d:%02d" % (s // 60, s % 60)
