@@ -160,6 +160,22 @@ def _sweep(args) -> int:
     return 4 if counts.get("exception") else 0
 
 
+def _plot_sweep(args) -> int:
+    from .sweep_plots import plot_sweep
+
+    table = os.path.join(args.dir, "runs.parquet")
+    if not os.path.exists(table):
+        print("error: %s: no such file (run `hopper sweep ... --out %s` first)" % (table, args.dir), file=sys.stderr)
+        return 2
+    try:
+        path = plot_sweep(args.dir, x=args.x, y=args.y, facet=args.facet, out=args.output)
+    except KeyError as exc:
+        print("error: %s" % exc.args[0], file=sys.stderr)
+        return 2
+    print(path)
+    return 0
+
+
 def _build(args) -> int:
     from .build import build_all, ensure_built
 
@@ -221,6 +237,13 @@ def build_parser() -> argparse.ArgumentParser:
                      help="engine for every run (default: the scenario's run.engine)")
     swp.add_argument("--quiet", action="store_true", help="no progress bar")
     swp.set_defaults(func=_sweep)
+    psw = sub.add_parser("plot-sweep", help="heat maps of a sweep's results (success, final errors, ...)")
+    psw.add_argument("dir", help="the sweep's output directory (with runs.parquet)")
+    psw.add_argument("--x", default=None, help="column on the x axis (default: terrain.k_g, or the first axis)")
+    psw.add_argument("--y", default=None, help="column on the y axis (default: max_lambda, or the second axis)")
+    psw.add_argument("--facet", default="controller", help="one panel per value of this column (default: controller)")
+    psw.add_argument("-o", "--output", default=None, help="image to write (default: DIR/sweep.png)")
+    psw.set_defaults(func=_plot_sweep)
     bld = sub.add_parser("build", help="build fmus/terrain.fmu, fmus/robot.fmu and fmus/controller.fmu")
     bld.add_argument("--out", default=None, help="output directory (default: the project's fmus/)")
     bld.add_argument("--force", action="store_true", help="rebuild even what is up to date")

@@ -280,3 +280,7 @@ def test_a_four_run_sweep_on_a_local_cluster_writes_the_table_and_resumes(tmp_pa
     assert {k: again[k] for k in ("outcome", "final_apex_error", "hops")} == \
         {k: rows[1][k] for k in ("outcome", "final_apex_error", "hops")}
 
+    # the heat maps
+    assert cli.main(["plot-sweep", str(out), "-o", str(tmp_path / "map.png")]) == 0
+    assert (tmp_path / "map.png").stat().st_size > 10_000
+    assert cli.main(["plot-sweep", str(out), "--x", "terrain.nope"]) == 2
