@@ -399,10 +399,10 @@ exception: the task raised (a bug, or a worker that died)."""
 STANDARD_INPUTS = ("terrain.k_g", "terrain.a", "terrain.beta", "terrain.c_a", "controller.mode",
                    "setpoints.h_des", "setpoints.vx_des", "robot.x0", "robot.y0", "robot.vx0", "robot.gamma0",
                    "run.engine", "run.step", "run.t_end", "run.max_hops")
-RESULT_COLUMNS = ("outcome", "reason", "sim_outcome", "t_sim", "wall", "hops", "fell_at_hop", "hops_to_settle",
+RESULT_COLUMNS = ("outcome", "reason", "sim_outcome", "t_sim", "wall", "cpu", "hops", "fell_at_hop", "hops_to_settle",
                   "final_apex_error", "final_speed_error", "mean_stance_torque", "energy_per_hop",
                   "positive_work", "distance", "cost_of_transport")
-"""Units: t_sim, wall in s; final_apex_error in m, final_speed_error in m/s (mean of the last
+"""Units: t_sim (simulated), wall (the run's wall time), cpu (CPU time of the task's thread) in s; final_apex_error in m, final_speed_error in m/s (mean of the last
 report.LAST hops minus the set point); mean_stance_torque in N m; energy_per_hop, positive_work
 in J; distance in m; cost_of_transport dimensionless. See run_row."""
 

@@ -17,6 +17,7 @@
 from __future__ import annotations
 
 import asyncio
+import copy
 import hashlib
 import json
 import logging
@@ -26,6 +27,7 @@ import shutil
 import sys
 import tempfile
 import time
+import uuid
 from dataclasses import dataclass
 
 from distributed.diagnostics.plugin import WorkerPlugin
@@ -76,7 +78,7 @@ def fmu_key(archives: dict) -> str:
 def run_task(spec, engine: str, key: str | None = None) -> dict:
     """One run on a worker: the result row (sweep.run_row), never an exception. `key` names
     the worker's extracted FMUs (FmuPlugin); the reference engine needs none."""
-    t0 = time.perf_counter()
+    t0, cpu0 = time.perf_counter(), time.thread_time()
     try:
         with tempfile.TemporaryDirectory(prefix="hopper_run_") as work:
             if engine == "reference":
@@ -87,11 +89,12 @@ def run_task(spec, engine: str, key: str | None = None) -> dict:
                 if key not in _WORKER_FMUS:
                     raise RuntimeError("this worker has no FMUs %r (the FmuPlugin did not run here)" % key)
                 res = run_cosim(spec, work, progress=False, fmus=_WORKER_FMUS[key])
-        return run_row(spec, res.outcome, res.hops, res.header, res.samples)
+        row = run_row(spec, res.outcome, res.hops, res.header, res.samples)
     except Exception as exc:
         row = failure_row("exception", "%s: %s" % (type(exc).__name__, exc))
         row["wall"] = time.perf_counter() - t0
-        return row
+    row["cpu"] = time.thread_time() - cpu0
+    return row
 
 
 # --- results on disk -----------------------------------------------------------------------------
@@ -215,11 +218,7 @@ def run_sweep(sweep: Sweep, out_dir: str, scheduler: str | None = None, workers:
     interrupted = False
     if todo:
         interrupted = _execute(sweep, todo, out_dir, scheduler, workers, progress, client, len(done), len(specs))
-    rows = []
-    for i, (rid, spec) in enumerate(zip(ids, specs)):
-        row = read_run(out_dir, rid)
-        if row is not None:
-            rows.append(row)
+    rows = [row for row in (read_run(out_dir, rid) for rid in ids) if row is not None]
     table = os.path.join(out_dir, "runs.parquet")
     if rows:
         write_parquet(rows, table)
@@ -227,7 +226,6 @@ def run_sweep(sweep: Sweep, out_dir: str, scheduler: str | None = None, workers:
 
 
 def _with_engine(spec, engine, run_id):
-    import copy
     s = copy.copy(spec)
     s.engine = engine
     s.name = run_id(s)
@@ -257,8 +255,9 @@ def _execute(sweep, todo, out_dir, scheduler, workers, progress, client, n_done,
         key = None
         if any(s.engine != "reference" for _, s in todo):
             key = client_fmus(client)
+        batch = uuid.uuid4().hex[:8]   # a fresh task key per submission: a redo computes again
         for i, spec in todo:
-            f = client.submit(run_task, spec, spec.engine, key, key="hopper-run-%s" % spec.name, pure=False)
+            f = client.submit(run_task, spec, spec.engine, key, key="hopper-run-%s-%s" % (spec.name, batch))
             futures[f] = (i, spec)
         pending = set(futures)
         while pending:

@@ -7,6 +7,7 @@ import os
 
 import pyarrow.parquet as pq
 import pytest
+from distributed import LocalCluster
 
 from orchestrator import cli
 from orchestrator.cosim import ORDER, run_cosim
@@ -266,16 +267,18 @@ def test_a_four_run_sweep_on_a_local_cluster_writes_the_table_and_resumes(tmp_pa
             assert r["positive_work"] >= r["energy_per_hop"] * 3 - 1e-12 and r["positive_work"] > 0
             assert r["cost_of_transport"] == pytest.approx(r["positive_work"] / (4.1 * 9.81 * r["distance"]))
 
-    # resume: nothing left to do, nothing rewritten
+    # resume, on a cluster that is already running (--scheduler): nothing left to do, nothing rewritten
     stamps = {i: os.stat(out / "runs" / ("%s.json" % i)).st_mtime_ns for i in ids}
-    rep = run_sweep(sweep, str(out), workers=1, progress=False)
-    assert (rep.total, rep.skipped, rep.submitted) == (4, 4, 0)
-    assert {i: os.stat(out / "runs" / ("%s.json" % i)).st_mtime_ns for i in ids} == stamps
-    assert pq.read_table(out / "runs.parquet").to_pylist() == rows
-    # a run whose file is gone runs again, and only that one
-    os.unlink(out / "runs" / ("%s.json" % ids[1]))
-    rep = run_sweep(sweep, str(out), workers=1, progress=False)
-    assert (rep.skipped, rep.submitted) == (3, 1)
+    with LocalCluster(n_workers=1, threads_per_worker=1, processes=True, dashboard_address=None) as cluster:
+        assert cli.main(["sweep", str(path), "--scheduler", cluster.scheduler_address, "--out", str(out),
+                         "--quiet"]) == 0
+        assert "4 runs (0 ran now, 4 already" in capsys.readouterr().out
+        assert {i: os.stat(out / "runs" / ("%s.json" % i)).st_mtime_ns for i in ids} == stamps
+        assert pq.read_table(out / "runs.parquet").to_pylist() == rows
+        # a run whose file is gone runs again, and only that one
+        os.unlink(out / "runs" / ("%s.json" % ids[1]))
+        rep = run_sweep(sweep, str(out), scheduler=cluster.scheduler_address, progress=False)
+    assert (rep.total, rep.skipped, rep.submitted) == (4, 3, 1)
     again = json.loads((out / "runs" / ("%s.json" % ids[1])).read_text())
     assert {k: again[k] for k in ("outcome", "final_apex_error", "hops")} == \
         {k: rows[1][k] for k in ("outcome", "final_apex_error", "hops")}
@@ -284,3 +287,53 @@ def test_a_four_run_sweep_on_a_local_cluster_writes_the_table_and_resumes(tmp_pa
     assert cli.main(["plot-sweep", str(out), "-o", str(tmp_path / "map.png")]) == 0
     assert (tmp_path / "map.png").stat().st_size > 10_000
     assert cli.main(["plot-sweep", str(out), "--x", "terrain.nope"]) == 2
+
+
+def test_ctrl_c_stops_the_sweep_and_keeps_what_was_written(tmp_path):
+    """SIGINT to `hopper sweep` once the first run is on disk: exit 130, and runs.parquet holds
+    exactly the runs written (a resume would do the rest)."""
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    path = tmp_path / "slow.toml"
+    path.write_text(TINY.replace("max_hops = 3", "max_hops = 12").replace("t_end = 3.0", "t_end = 10.0")
+                    .replace('"terrain.k_g" = [4e5, 5e4]', '"terrain.k_g" = [4e5, 2e5, 1e5]'))
+    out = tmp_path / "out"
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    env = dict(os.environ, PYTHONPATH=root + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    log = open(tmp_path / "log.txt", "w")      # a file, not a pipe nobody reads while it runs
+    proc = subprocess.Popen([sys.executable, "-m", "orchestrator.cli", "sweep", str(path), "--workers", "1",
+                             "--out", str(out), "--quiet"], cwd=root, env=env, stdout=log, stderr=log)
+    def written():
+        return {p.stem for p in (out / "runs").glob("*.json")} if (out / "runs").exists() else set()
+
+    try:
+        deadline = time.time() + 120
+        while not written():
+            assert proc.poll() is None and time.time() < deadline, (tmp_path / "log.txt").read_text()
+            time.sleep(0.2)
+        proc.send_signal(signal.SIGINT)
+        proc.wait(timeout=120)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        log.close()
+    assert proc.returncode == 130, (tmp_path / "log.txt").read_text()
+    done = written()
+    table = pq.read_table(out / "runs.parquet").to_pylist()
+    assert 1 <= len(done) < 6 and {r["run_id"] for r in table} == done
+
+
+def test_a_reference_engine_task_agrees_with_co_simulation(tmp_path):
+    spec = parse_scenario({**BASE, "run": {**BASE["run"], "max_hops": 2}}).runs[0]
+    ref = run_task(spec, "reference")
+    res = run_cosim(spec, str(tmp_path), progress=False)
+    co = run_row(spec, res.outcome, res.hops, res.header, res.samples)
+    assert ref["sim_outcome"] == co["sim_outcome"] == "stop" and ref["hops"] == co["hops"] == 2
+    # two integrators, two sample grids: within 0.1 mm, 2 mm/s, 1 % and 3 %
+    assert ref["final_apex_error"] == pytest.approx(co["final_apex_error"], abs=1e-4)
+    assert ref["final_speed_error"] == pytest.approx(co["final_speed_error"], abs=2e-3)
+    assert ref["energy_per_hop"] == pytest.approx(co["energy_per_hop"], rel=0.01)
+    assert ref["positive_work"] == pytest.approx(co["positive_work"], rel=0.03)
