@@ -177,6 +177,12 @@ def run_cosim(spec: RunSpec, work_dir: str, fmu_dir=None, progress=True, fmus=No
     if owned:
         fmus = {name: Fmu(os.path.join(fmu_dir, "%s.fmu" % name)) for name in ORDER}
     try:
+        record = {c: dict(v) for c, v in DEFAULT_RECORD.items()}
+        for item in spec.record:   # before any instance exists: a bad name leaks nothing
+            comp, var = item.split(".")
+            if var not in fmus[comp].variables:
+                raise KeyError("record: %s has no variable %r" % (comp, var))
+            record[comp][var] = fmus[comp].variables[var].type
         slaves = {}
         try:
             for name in ORDER:
@@ -185,12 +191,6 @@ def run_cosim(spec: RunSpec, work_dir: str, fmu_dir=None, progress=True, fmus=No
             for s in slaves.values():
                 s.free()
             raise
-        record = {c: dict(v) for c, v in DEFAULT_RECORD.items()}
-        for item in spec.record:
-            comp, var = item.split(".")
-            if var not in fmus[comp].variables:
-                raise KeyError("record: %s has no variable %r" % (comp, var))
-            record[comp][var] = fmus[comp].variables[var].type
         master = Master(slaves, connections(spec.coupling), ORDER, spec.algorithm, outputs=record,
                         external_inputs={"controller": setpoints_at(spec, 0, 0.0)}, watch=WATCH,
                         extrapolate=spec.coupling == "extrapolation")
