@@ -32,7 +32,7 @@ import pythonfmu
 ROOT = Path(__file__).resolve().parent.parent
 FMU_DIR = ROOT / "fmus"
 SHIM_SOURCE = Path(__file__).resolve().parent / "fmu_status_shim.c"
-BUILD_FORMAT = "3"
+BUILD_FORMAT = "4"
 """Bumped when the build's own output changes, so older FMUs count as stale."""
 
 
@@ -217,6 +217,24 @@ def model_description(spec: FmuSpec) -> bytes:
     return parseString(tostring(root, "UTF-8")).toprettyxml(encoding="UTF-8")
 
 
+KIND_LETTERS = {("parameter", "fixed"): "f", ("parameter", "tunable"): "t", ("input", None): "i",
+                ("output", None): "o"}
+
+
+def variable_table(xml: bytes) -> bytes:
+    """resources/fmi_variables.txt, read by the status shim: one line `vr type kind name` per
+    variable; type R, I, B or S; kind f (fixed parameter), t (tunable), i (input), o (output) or
+    l (anything else, e.g. the local status)."""
+    from xml.etree.ElementTree import fromstring
+
+    lines = []
+    for sv in fromstring(xml).find("ModelVariables"):
+        causality, variability = sv.get("causality", "local"), sv.get("variability", "continuous")
+        kind = KIND_LETTERS.get((causality, variability if causality == "parameter" else None), "l")
+        lines.append("%s %s %s %s" % (sv.get("valueReference"), sv[0].tag[0], kind, sv.get("name")))
+    return ("\n".join(lines) + "\n").encode()
+
+
 def _num(v) -> str:
     return repr(float(v)) if isinstance(v, float) else str(v)
 
@@ -229,6 +247,7 @@ def build_fmu(spec: FmuSpec, out_dir: Path = FMU_DIR) -> Path:
     digest = source_hash(spec)
     bundle = "%s_k%s" % (spec.wing, digest[:10])
     entries: dict[str, bytes] = {"modelDescription.xml": model_description(spec)}
+    entries["resources/fmi_variables.txt"] = variable_table(entries["modelDescription.xml"])
 
     script = (ROOT / spec.wing / (spec.slave_module + ".py")).read_text(encoding="utf-8")
     marker = 'KERNELS = "%s"' % spec.wing
