@@ -6,6 +6,7 @@ liftoff and apex, and writes the torque command for the next step. Modes: 0 (MP)
 2 (open loop).
 """
 import importlib
+import json
 import math
 
 from pythonfmu import Fmi2Causality, Fmi2Slave, Fmi2Variability, Integer, Real
@@ -78,6 +79,8 @@ class ControllerSlave(Fmi2Slave):
         for name in _PARAM_NAMES:
             setattr(self, name, getattr(_P, name))
         self.ctl = None
+        self._t_start = None  # start time of setupExperiment, s
+        self._t_next = None   # end time of the last step, s (None before the first)
         for name, causality, vtype, _unit, description, _range in VARIABLES:
             kind = {"Real": Real, "Integer": Integer}[vtype]
             if causality == "parameter":
@@ -89,6 +92,9 @@ class ControllerSlave(Fmi2Slave):
             self.register_variable(kind(name, causality=getattr(Fmi2Causality, causality), variability=var,
                                         description=description))
 
+    def setup_experiment(self, start_time, stop_time=None, tolerance=None):
+        self._t_start = start_time if isinstance(start_time, (int, float)) and math.isfinite(start_time) else None
+
     def exit_initialization_mode(self):
         try:
             p = params_mod.ControllerParams(**{n: getattr(self, n) for n in _PARAM_NAMES})
@@ -98,6 +104,7 @@ class ControllerSlave(Fmi2Slave):
             return False
         self.ctl = xmp.make_controller(p)
         self.status = STATUS_OK
+        self._t_next = self._t_start
         self.ctl.h_des, self.ctl.vx_des = self.h_des, self.vx_des
         self.ctl.start(0.0, self._sensors())
         self._control(0.0)
@@ -109,9 +116,18 @@ class ControllerSlave(Fmi2Slave):
             return self._fail("doStep called after an error")
         if not (math.isfinite(step_size) and step_size > 0):
             return self._fail("controller doStep step_size = %r: must be positive and finite" % (step_size,))
+        reason = _step_problem(current_time, step_size, self._t_next)
+        if reason:
+            return self._fail("controller doStep: " + reason)
         if not self._inputs_finite(current_time):
             return False
-        self._control(current_time + step_size)
+        try:
+            self._control(current_time + step_size)
+        except ArithmeticError as exc:    # sensor values of ~1e300 overflow the planner
+            return self._fail("controller step from t = %r failed with %s: %s (inputs %s)" % (
+                current_time, type(exc).__name__, exc,
+                ", ".join("%s = %r" % (n, getattr(self, n)) for n in SENSORS + ("h_des", "vx_des"))))
+        self._t_next = current_time + step_size
         return True
 
     def _inputs_finite(self, t):
@@ -145,14 +161,70 @@ class ControllerSlave(Fmi2Slave):
     def _get_fmu_state(self):
         state = super()._get_fmu_state()
         state["_controller"] = None if self.ctl is None else self.ctl.to_data()
+        state["_t_next"] = self._t_next
         return state
 
+    _fmu_state_from_bytes = staticmethod(lambda data: _state_from_bytes(data))
+
     def _set_fmu_state(self, state):
-        state = dict(state)
-        memory = state.pop("_controller", None)
-        super()._set_fmu_state(state)
-        if memory is None:
-            self.ctl = None
-            return
-        self.ctl = xmp.make_controller(params_mod.ControllerParams(**{n: getattr(self, n) for n in _PARAM_NAMES}))
-        self.ctl.load_data(memory)
+        problem = _state_problem(self, state, ("_controller", "_t_next"))
+        if problem:
+            return self._fail(problem)
+        try:
+            state = dict(state)
+            memory = state.pop("_controller", None)
+            t_next = state.pop("_t_next", None)
+            super()._set_fmu_state(state)
+            self._t_next = None if t_next is None else float(t_next)
+            if memory is None:
+                self.ctl = None
+                return
+            self.ctl = xmp.make_controller(params_mod.ControllerParams(**{n: getattr(self, n) for n in _PARAM_NAMES}))
+            self.ctl.load_data(memory)
+        except (ArithmeticError, LookupError, TypeError, ValueError, AttributeError) as exc:
+            self._fail("FMU state rejected: %s: %s" % (type(exc).__name__, exc))
+
+
+def _step_problem(current_time, step_size, t_next):
+    """Why doStep(current_time, step_size) cannot run (None if it can): a time that is not
+    finite, or a step that starts before the previous one ended (steps backwards in time; an
+    earlier time is reached by restoring an FMU state)."""
+    if not (isinstance(current_time, (int, float)) and math.isfinite(current_time)
+            and math.isfinite(current_time + step_size)):
+        return "current_time = %r, step_size = %r: the step must start and end at finite times" % (
+            current_time, step_size)
+    if t_next is not None and current_time < t_next - 1e-9 * max(1.0, abs(t_next)):
+        return "current_time = %r is before the end of the previous step, t = %r: steps backwards in time " \
+               "are refused" % (current_time, t_next)
+    return None
+
+
+def _state_problem(slave, state, private):
+    """Why a deserialized or restored FMU state cannot be set (None if it can): not a table,
+    unknown keys, or values of the wrong type for the registered variables."""
+    if not isinstance(state, dict):
+        return "FMU state is not a table"
+    if "_invalid" in state:
+        return state["_invalid"]
+    kinds = {v.name: type(v).__name__ for v in slave.vars.values()}
+    unknown = sorted(set(state) - set(kinds) - set(private))
+    if unknown:
+        return "FMU state has an unknown key %r" % unknown[0]
+    for name, value in state.items():
+        kind = kinds.get(name)
+        ok = {"Real": lambda v: isinstance(v, (int, float)) and not isinstance(v, bool),
+              "Integer": lambda v: isinstance(v, int) and not isinstance(v, bool),
+              "Boolean": lambda v: isinstance(v, bool), "String": lambda v: isinstance(v, str)}.get(kind)
+        if ok is not None and not ok(value):
+            return "FMU state: %s = %r is not a %s" % (name, value, kind)
+    return None
+
+
+def _state_from_bytes(data):
+    """The FMU state in serialized bytes (JSON, never code); a malformed blob gives a table
+    that _set_fmu_state refuses with the reason, instead of an exception (fmi2Fatal)."""
+    try:
+        state = json.loads(bytes(data).decode("utf-8"))
+    except (ValueError, UnicodeDecodeError, TypeError, RecursionError) as exc:
+        return {"_invalid": "serialized FMU state is not JSON: %s: %s" % (type(exc).__name__, exc)}
+    return state if isinstance(state, dict) else {"_invalid": "serialized FMU state is not a table"}

@@ -89,6 +89,14 @@ def touchdown_state(lo: BodyState, gamma_td: float, m: NominalModel) -> BodyStat
     return BodyState(y_td, lo.vx, -math.sqrt(max(vy2, 0.0)))
 
 
+MAX_EVALUATIONS = 100_000
+"""Most right-hand-side evaluations one predicted stance may take (a normal one takes < 5000)."""
+
+
+class _OverBudget(Exception):
+    pass
+
+
 def simulate_stance(td: BodyState, gamma_td: float, tau: float, m: NominalModel, rtol: float = 1e-10):
     """Integrate the nominal stance from touchdown; returns (ok, T, l_dot_sq, gamma_lo, liftoff)."""
     s0 = [-m.L * math.sin(gamma_td), m.L * math.cos(gamma_td), td.vx, td.vy, 0.0]
@@ -101,8 +109,21 @@ def simulate_stance(td: BodyState, gamma_td: float, tau: float, m: NominalModel,
         return s[1] - 0.2 * m.L
     collapse.terminal, collapse.direction = True, -1
 
-    sol = solve_ivp(stance_rhs, (0.0, 2.0), s0, args=(tau, m), events=[lift, collapse], rtol=rtol,
-                    atol=1e-12, method="DOP853", max_step=5e-3)
+    evaluations = [0]
+
+    def rhs(t, s, *args):
+        # a bounded effort: a normal stance takes < 5000 evaluations; absurd parameters
+        # (k = 1e300 N/m) would make the step size collapse and the planner hang
+        evaluations[0] += 1
+        if evaluations[0] > MAX_EVALUATIONS:
+            raise _OverBudget
+        return stance_rhs(t, s, *args)
+
+    try:
+        sol = solve_ivp(rhs, (0.0, 2.0), s0, args=(tau, m), events=[lift, collapse], rtol=rtol,
+                        atol=1e-12, method="DOP853", max_step=5e-3)
+    except _OverBudget:
+        return False, math.nan, math.nan, math.nan, None
     if sol.status != 1 or not len(sol.t_events[0]):
         return False, math.nan, math.nan, math.nan, None
     T = sol.t_events[0][0]

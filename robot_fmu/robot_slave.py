@@ -6,6 +6,7 @@ kernel over the step, writes the outputs. Invalid parameters and non-finite inpu
 return a discard with the reason logged, and the robot stays fallen.
 """
 import importlib
+import json
 import math
 
 import numpy as np
@@ -69,6 +70,10 @@ VARIABLES = (
 )
 _PHYSICAL = ("M", "m", "L", "k", "b", "g", "tau_max", "F_stick", "y_fall", "gamma_fall")
 _INITIAL = {"x0": 0.0, "y0": 0.32, "vx0": 1.0, "gamma0": 0.0}
+_REAL_OUTPUTS = tuple(v[0] for v in VARIABLES if v[1] == "output" and v[2] == "Real")
+MAX_SUBSTEPS = 10 ** 6
+"""Most RK4 substeps one doStep may take (20 s of simulated time at the default max_substep):
+a larger step is refused instead of hanging the host."""
 
 
 class RobotSlave(Fmi2Slave):
@@ -92,6 +97,8 @@ class RobotSlave(Fmi2Slave):
         self.max_substep = 2e-5
         self.state = None
         self.params = None
+        self._t_start = None  # start time of setupExperiment, s
+        self._t_next = None   # end time of the last step, s (None before the first)
         for name, causality, vtype, _unit, description, _range in VARIABLES:
             kind = {"Real": Real, "Integer": Integer, "Boolean": Boolean}[vtype]
             if causality == "parameter":
@@ -103,6 +110,9 @@ class RobotSlave(Fmi2Slave):
             self.register_variable(kind(name, causality=getattr(Fmi2Causality, causality), variability=var,
                                         description=description))
         self._write_outputs_from(dyn.apex_state(self.x0, self.y0, self.vx0, self.gamma0, _P), _P)
+
+    def setup_experiment(self, start_time, stop_time=None, tolerance=None):
+        self._t_start = start_time if isinstance(start_time, (int, float)) and math.isfinite(start_time) else None
 
     def exit_initialization_mode(self):
         try:
@@ -121,6 +131,7 @@ class RobotSlave(Fmi2Slave):
                               % (self.x0, self.y0, self.vx0, self.gamma0, reason))
         self.state = stepper.RobotState(z)
         self.status = STATUS_OK
+        self._t_next = self._t_start
         self._write_outputs()
 
     def do_step(self, current_time, step_size):
@@ -134,14 +145,30 @@ class RobotSlave(Fmi2Slave):
                 return self._fail("robot input %s = %r at t = %r: must be finite" % (name, value, current_time))
         if not (math.isfinite(step_size) and step_size > 0):
             return self._fail("robot doStep step_size = %r: must be positive and finite" % (step_size,))
+        if step_size > MAX_SUBSTEPS * self.max_substep:
+            return self._fail("robot doStep step_size = %r: more than %d substeps of max_substep = %r s"
+                              % (step_size, MAX_SUBSTEPS, self.max_substep))
+        reason = _step_problem(current_time, step_size, self._t_next)
+        if reason:
+            return self._fail("robot doStep: " + reason)
+        self._t_next = current_time + step_size
         if self.state.fallen:
             self.status = STATUS_DISCARD
             self.log("robot has fallen: %s" % self.state.fallen, Fmi2Status.discard)
             return False
         ground = stepper.GroundInput(max(self.F_g, 0.0), self.dF_dy, self.dF_dvy)
-        self.state = stepper.advance(self.state, self.tau, ground, step_size, self.params, self.max_substep)
+        inputs = "tau = %r, F_g = %r, dF_dy = %r, dF_dvy = %r" % (self.tau, self.F_g, self.dF_dy, self.dF_dvy)
+        try:
+            self.state = stepper.advance(self.state, self.tau, ground, step_size, self.params, self.max_substep)
+        except ArithmeticError as exc:    # inputs of ~1e300 overflow the dynamics
+            return self._fail("robot step from t = %r failed with %s: %s (inputs %s)"
+                              % (current_time, type(exc).__name__, exc, inputs))
         self.tau_applied = dyn.saturate(self.tau, self.params)
         self._write_outputs()
+        bad = [n for n in _REAL_OUTPUTS if not math.isfinite(getattr(self, n))]
+        if bad and not self.state.fallen:
+            return self._fail("robot output %s = %r is not finite after the step from t = %r (inputs %s)"
+                              % (bad[0], getattr(self, bad[0]), current_time, inputs))
         if self.state.fallen:
             self.status = STATUS_DISCARD
             self.log("robot fell in the step from t = %r: %s" % (current_time, self.state.fallen), Fmi2Status.discard)
@@ -157,14 +184,15 @@ class RobotSlave(Fmi2Slave):
         self.fallen = bool(s.fallen)
 
     def _write_outputs_from(self, z, p):
+        if not all(math.isfinite(v) for v in z):
+            return   # a non-finite state is a fall (logged with a discard): outputs keep the last finite state
         I = dyn.I
         self.x, self.y, self.vx, self.vy = float(z[I.X]), float(z[I.Y]), float(z[I.VX]), float(z[I.VY])
         self.foot_x, self.foot_y = float(z[I.XF]), float(z[I.YF])
         self.foot_vx, self.foot_vy = float(z[I.VXF]), float(z[I.VYF])
-        if all(math.isfinite(v) for v in z):
-            lg = dyn.leg(z)
-            self.gamma, self.gamma_dot, self.l, self.l_dot = lg.gamma, lg.gamma_dot, lg.l, lg.l_dot
-            self.E_mech = dyn.mechanical_energy(z, p)
+        lg = dyn.leg(z)
+        self.gamma, self.gamma_dot, self.l, self.l_dot = lg.gamma, lg.gamma_dot, lg.l, lg.l_dot
+        self.E_mech = dyn.mechanical_energy(z, p)
 
     def _fail(self, message):
         self.status = STATUS_ERROR
@@ -178,15 +206,74 @@ class RobotSlave(Fmi2Slave):
         state["_robot"] = None if s is None else {
             "z": [float(v) for v in s.z], "held": s.held, "E_damp": s.E_damp, "E_act": s.E_act,
             "E_impact": s.E_impact, "W_ground": s.W_ground, "fallen": s.fallen}
+        state["_t_next"] = self._t_next
         return state
 
+    _fmu_state_from_bytes = staticmethod(lambda data: _state_from_bytes(data))
+
     def _set_fmu_state(self, state):
-        state = dict(state)
-        robot = state.pop("_robot", None)
-        super()._set_fmu_state(state)
-        if robot is None:
-            self.state = self.params = None
-            return
-        self.params = params_mod.RobotParams(**{n: getattr(self, n) for n in _PHYSICAL})
-        self.state = stepper.RobotState(np.array(robot["z"], dtype=float), bool(robot["held"]), robot["E_damp"],
-                                        robot["E_act"], robot["E_impact"], robot["W_ground"], robot["fallen"])
+        problem = _state_problem(self, state, ("_robot", "_t_next"))
+        if problem:
+            return self._fail(problem)
+        try:
+            state = dict(state)
+            robot = state.pop("_robot", None)
+            t_next = state.pop("_t_next", None)
+            super()._set_fmu_state(state)
+            self._t_next = None if t_next is None else float(t_next)
+            if robot is None:
+                self.state = self.params = None
+                return
+            self.params = params_mod.RobotParams(**{n: getattr(self, n) for n in _PHYSICAL})
+            z = np.array(robot["z"], dtype=float)
+            if z.shape != (8,):
+                raise ValueError("robot state z has shape %r, expected (8,)" % (z.shape,))
+            self.state = stepper.RobotState(z, bool(robot["held"]), float(robot["E_damp"]), float(robot["E_act"]),
+                                            float(robot["E_impact"]), float(robot["W_ground"]), robot["fallen"])
+        except (ArithmeticError, LookupError, TypeError, ValueError) as exc:
+            self._fail("FMU state rejected: %s: %s" % (type(exc).__name__, exc))
+
+
+def _step_problem(current_time, step_size, t_next):
+    """Why doStep(current_time, step_size) cannot run (None if it can): a time that is not
+    finite, or a step that starts before the previous one ended (steps backwards in time; an
+    earlier time is reached by restoring an FMU state)."""
+    if not (isinstance(current_time, (int, float)) and math.isfinite(current_time)
+            and math.isfinite(current_time + step_size)):
+        return "current_time = %r, step_size = %r: the step must start and end at finite times" % (
+            current_time, step_size)
+    if t_next is not None and current_time < t_next - 1e-9 * max(1.0, abs(t_next)):
+        return "current_time = %r is before the end of the previous step, t = %r: steps backwards in time " \
+               "are refused" % (current_time, t_next)
+    return None
+
+
+def _state_problem(slave, state, private):
+    """Why a deserialized or restored FMU state cannot be set (None if it can): not a table,
+    unknown keys, or values of the wrong type for the registered variables."""
+    if not isinstance(state, dict):
+        return "FMU state is not a table"
+    if "_invalid" in state:
+        return state["_invalid"]
+    kinds = {v.name: type(v).__name__ for v in slave.vars.values()}
+    unknown = sorted(set(state) - set(kinds) - set(private))
+    if unknown:
+        return "FMU state has an unknown key %r" % unknown[0]
+    for name, value in state.items():
+        kind = kinds.get(name)
+        ok = {"Real": lambda v: isinstance(v, (int, float)) and not isinstance(v, bool),
+              "Integer": lambda v: isinstance(v, int) and not isinstance(v, bool),
+              "Boolean": lambda v: isinstance(v, bool), "String": lambda v: isinstance(v, str)}.get(kind)
+        if ok is not None and not ok(value):
+            return "FMU state: %s = %r is not a %s" % (name, value, kind)
+    return None
+
+
+def _state_from_bytes(data):
+    """The FMU state in serialized bytes (JSON, never code); a malformed blob gives a table
+    that _set_fmu_state refuses with the reason, instead of an exception (fmi2Fatal)."""
+    try:
+        state = json.loads(bytes(data).decode("utf-8"))
+    except (ValueError, UnicodeDecodeError, TypeError, RecursionError) as exc:
+        return {"_invalid": "serialized FMU state is not JSON: %s: %s" % (type(exc).__name__, exc)}
+    return state if isinstance(state, dict) else {"_invalid": "serialized FMU state is not a table"}

@@ -138,6 +138,10 @@ def load_profile(path: str, base: TerrainParams) -> Profile:
             data = tomllib.load(f)
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
         raise ProfileError("terrain parameter profile = %r: malformed TOML: %s" % (path, exc)) from None
+    except RecursionError:
+        raise ProfileError("terrain parameter profile = %r: malformed TOML: nested too deeply" % path) from None
+    except OSError as exc:
+        raise ProfileError("terrain parameter profile = %r: cannot be read: %s" % (path, exc)) from None
     return parse_profile(data, base, source=path)
 
 

@@ -89,6 +89,8 @@ class TerrainSlave(Fmi2Slave):
         self.memory_capacity = 1024
         self.status = STATUS_OK
         self.terrain = None
+        self._t_start = None  # start time of setupExperiment, s
+        self._t_next = None   # end time of the last step, s (None before the first)
         for name, causality, vtype, _unit, description, _range in VARIABLES:
             kind = {"Real": Real, "Integer": Integer, "Boolean": Boolean, "String": String}[vtype]
             cz = getattr(Fmi2Causality, causality)
@@ -101,6 +103,9 @@ class TerrainSlave(Fmi2Slave):
             self.register_variable(kind(name, causality=cz, variability=var, description=description))
 
     # --- lifecycle ------------------------------------------------------------------
+    def setup_experiment(self, start_time, stop_time=None, tolerance=None):
+        self._t_start = start_time if isinstance(start_time, (int, float)) and math.isfinite(start_time) else None
+
     def exit_initialization_mode(self):
         try:
             base = params_mod.TerrainParams(
@@ -115,6 +120,7 @@ class TerrainSlave(Fmi2Slave):
             return self._fail(str(exc))
         self.terrain = contact_mod.Terrain(prof, capacity=self.memory_capacity)
         self.status = STATUS_OK
+        self._t_next = self._t_start
         self._sample(0.0)
 
     def do_step(self, current_time, step_size):
@@ -128,15 +134,32 @@ class TerrainSlave(Fmi2Slave):
                 return self._fail("terrain input %s = %r at t = %r: must be finite" % (name, value, current_time))
         if not (math.isfinite(step_size) and step_size > 0):
             return self._fail("terrain doStep step_size = %r: must be positive and finite" % (step_size,))
-        self._sample(current_time + step_size)
+        reason = _step_problem(current_time, step_size, self._t_next)
+        if reason:
+            return self._fail("terrain doStep: " + reason)
+        try:
+            sampled = self._sample(current_time + step_size)
+        except ArithmeticError as exc:   # 1e300-sized inputs overflow the force law
+            sampled = False
+            self.log("terrain kernel: %s: %s" % (type(exc).__name__, exc), Fmi2Status.error)
+        if not sampled:
+            return self._fail("terrain outputs are not finite at t = %r for foot_x = %r, foot_y = %r, foot_vy = %r"
+                              % (current_time + step_size, self.foot_x, self.foot_y, self.foot_vy))
+        self._t_next = current_time + step_size
         return True
 
     def _sample(self, t):
+        """Sample the kernel at t (s) and write the outputs; False (outputs kept) if any result
+        is not finite (inputs of ~1e300 overflow the force law)."""
         r = self.terrain.sample(t, self.foot_x, self.foot_y, self.foot_vy)
+        if not all(math.isfinite(v) for v in (r.F, r.depth, r.surface_y, r.E_damping, r.E_plastic, r.E_stored,
+                                              r.dF_dy, r.dF_dvy)):
+            return False
         self.F_g, self.depth, self.surface_y = r.F, r.depth, r.surface_y
         self.impact_index, self.in_contact, self.phase = r.impact_index, r.in_contact, r.phase
         self.E_damping, self.E_plastic, self.E_stored = r.E_damping, r.E_plastic, r.E_stored
         self.dF_dy, self.dF_dvy = r.dF_dy, r.dF_dvy
+        return True
 
     def _fail(self, message):
         self.status = STATUS_ERROR
@@ -148,18 +171,29 @@ class TerrainSlave(Fmi2Slave):
         state = super()._get_fmu_state()
         state["_terrain"] = None if self.terrain is None else json.dumps(self.terrain.get_state())
         state["_profile_params"] = None if self.terrain is None else _profile_data(self.terrain.profile)
+        state["_t_next"] = self._t_next
         return state
 
+    _fmu_state_from_bytes = staticmethod(lambda data: _state_from_bytes(data))
+
     def _set_fmu_state(self, state):
-        state = dict(state)
-        memory = state.pop("_terrain", None)
-        prof = state.pop("_profile_params", None)
-        super()._set_fmu_state(state)
-        if memory is None:
-            self.terrain = None
-            return
-        self.terrain = contact_mod.Terrain(_profile_from(prof), capacity=self.memory_capacity)
-        self.terrain.set_state(json.loads(memory))
+        problem = _state_problem(self, state, ("_terrain", "_profile_params", "_t_next"))
+        if problem:
+            return self._fail(problem)
+        try:
+            state = dict(state)
+            memory = state.pop("_terrain", None)
+            prof = state.pop("_profile_params", None)
+            t_next = state.pop("_t_next", None)
+            super()._set_fmu_state(state)
+            self._t_next = None if t_next is None else float(t_next)
+            if memory is None:
+                self.terrain = None
+                return
+            self.terrain = contact_mod.Terrain(_profile_from(prof), capacity=self.memory_capacity)
+            self.terrain.set_state(json.loads(memory))
+        except (ArithmeticError, LookupError, TypeError, ValueError) as exc:
+            self._fail("FMU state rejected: %s: %s" % (type(exc).__name__, exc))
 
 
 def _profile_data(profile):
@@ -169,3 +203,48 @@ def _profile_data(profile):
 def _profile_from(data):
     return profile_mod.Profile(tuple(profile_mod.Segment(name, float(x_end), params_mod.TerrainParams(**p))
                                      for name, x_end, p in data))
+
+
+def _step_problem(current_time, step_size, t_next):
+    """Why doStep(current_time, step_size) cannot run (None if it can): a time that is not
+    finite, or a step that starts before the previous one ended (steps backwards in time; an
+    earlier time is reached by restoring an FMU state)."""
+    if not (isinstance(current_time, (int, float)) and math.isfinite(current_time)
+            and math.isfinite(current_time + step_size)):
+        return "current_time = %r, step_size = %r: the step must start and end at finite times" % (
+            current_time, step_size)
+    if t_next is not None and current_time < t_next - 1e-9 * max(1.0, abs(t_next)):
+        return "current_time = %r is before the end of the previous step, t = %r: steps backwards in time " \
+               "are refused" % (current_time, t_next)
+    return None
+
+
+def _state_problem(slave, state, private):
+    """Why a deserialized or restored FMU state cannot be set (None if it can): not a table,
+    unknown keys, or values of the wrong type for the registered variables."""
+    if not isinstance(state, dict):
+        return "FMU state is not a table"
+    if "_invalid" in state:
+        return state["_invalid"]
+    kinds = {v.name: type(v).__name__ for v in slave.vars.values()}
+    unknown = sorted(set(state) - set(kinds) - set(private))
+    if unknown:
+        return "FMU state has an unknown key %r" % unknown[0]
+    for name, value in state.items():
+        kind = kinds.get(name)
+        ok = {"Real": lambda v: isinstance(v, (int, float)) and not isinstance(v, bool),
+              "Integer": lambda v: isinstance(v, int) and not isinstance(v, bool),
+              "Boolean": lambda v: isinstance(v, bool), "String": lambda v: isinstance(v, str)}.get(kind)
+        if ok is not None and not ok(value):
+            return "FMU state: %s = %r is not a %s" % (name, value, kind)
+    return None
+
+
+def _state_from_bytes(data):
+    """The FMU state in serialized bytes (JSON, never code); a malformed blob gives a table
+    that _set_fmu_state refuses with the reason, instead of an exception (fmi2Fatal)."""
+    try:
+        state = json.loads(bytes(data).decode("utf-8"))
+    except (ValueError, UnicodeDecodeError, TypeError, RecursionError) as exc:
+        return {"_invalid": "serialized FMU state is not JSON: %s: %s" % (type(exc).__name__, exc)}
+    return state if isinstance(state, dict) else {"_invalid": "serialized FMU state is not a table"}

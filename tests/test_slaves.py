@@ -83,16 +83,16 @@ def test_controller_slave_open_loop_torque():
     assert s.do_step(0.0, 1e-3)
     assert s.tau == 10.0       # kp * 0.1 rad = 15 N m, saturated at tau_max = 10
     s.gamma = 0.09
-    s.do_step(5e-4, 5e-4)
+    s.do_step(1e-3, 5e-4)
     assert s.tau == pytest.approx(150.0 * 0.01)
     s.F_g = 50.0
-    s.do_step(1e-3, 1e-3)   # the force sensor reads a contact: stance, constant torque
+    s.do_step(1.5e-3, 1e-3)   # the force sensor reads a contact: stance, constant torque
     assert s.phase == 1 and s.tau == -1.0
     s.F_g, s.vy = 0.0, -0.5           # a dip while the body descends (foot chatter): still stance
-    s.do_step(2e-3, 1e-3)
+    s.do_step(2.5e-3, 1e-3)
     assert s.phase == 1 and s.hop == 0
     s.vy = 0.3                         # contact lost while rising: liftoff
-    s.do_step(3e-3, 1e-3)
+    s.do_step(3.5e-3, 1e-3)
     assert s.phase == 0 and s.hop == 1
 
 
