@@ -2,6 +2,7 @@
 fixed, reproducible sequence in CI (CI=true), so a CI run fails the same way when re-run."""
 import os
 
+import pytest
 from hypothesis import settings
 
 settings.register_profile("ci", derandomize=True, print_blob=True)
@@ -31,3 +32,12 @@ def require_ecos():
         if os.environ.get("CI"):
             pytest.fail("ecos cannot run in CI: %s; .ci/run installs it" % why)
         pytest.skip(why)
+
+
+@pytest.fixture(scope="session")
+def fmu_dir(tmp_path_factory):
+    """The three FMUs built once per test session into a temporary folder."""
+    from orchestrator import build
+    out = tmp_path_factory.mktemp("fmus")
+    build.build_all(out)
+    return out

@@ -32,13 +32,6 @@ G = 9.81
 
 
 @pytest.fixture(scope="module")
-def fmu_dir(tmp_path_factory):
-    out = tmp_path_factory.mktemp("fmus")
-    build.build_all(out)
-    return out
-
-
-@pytest.fixture(scope="module")
 def fmus(fmu_dir):
     loaded = {name: Fmu(fmu_dir / ("%s.fmu" % name)) for name in ("terrain", "robot", "controller")}
     yield loaded
