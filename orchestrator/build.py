@@ -102,10 +102,10 @@ def is_fresh(spec: FmuSpec, out_dir: Path = FMU_DIR) -> bool:
     path = fmu_path(spec, out_dir)
     if not path.exists():
         return False
+    from .archive import ArchiveError, read_member
     try:
-        with zipfile.ZipFile(path) as zf:
-            xml = zf.read("modelDescription.xml").decode("utf-8")
-    except (zipfile.BadZipFile, KeyError):
+        xml = read_member(path, "modelDescription.xml", max_bytes=10 << 20).decode("utf-8")
+    except (ArchiveError, zipfile.BadZipFile, KeyError, UnicodeDecodeError):
         return False
     return ('guid="%s"' % guid_of(spec)) in xml
 

@@ -14,7 +14,9 @@ import tempfile
 from ctypes import byref
 from dataclasses import dataclass
 
-from fmpy import extract, read_model_description
+from . import archive
+
+from fmpy import read_model_description
 from fmpy.fmi1 import FMICallException
 from fmpy.fmi2 import (FMU2Slave, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE,
                        fmi2CallbackFunctions, fmi2CallbackLoggerTYPE, fmi2OK)
@@ -49,9 +51,15 @@ class Fmu:
 
     def __init__(self, path, unzip_dir: str | None = None):
         self.path = str(path)
-        self.md = read_model_description(self.path)
+        archive.check(self.path)   # path traversal, symlinks, zip bombs: before anything is read
         self.owns_dir = unzip_dir is None
-        self.unzip_dir = extract(self.path, unzipdir=unzip_dir or tempfile.mkdtemp(prefix="hopper_fmu_"))
+        self.unzip_dir = unzip_dir or tempfile.mkdtemp(prefix="hopper_fmu_")
+        try:
+            archive.extract(self.path, self.unzip_dir)
+            self.md = read_model_description(self.unzip_dir)
+        except BaseException:
+            self.cleanup()
+            raise
         self.variables = {v.name: v for v in self.md.modelVariables}
 
     def instance(self, name: str, logging: bool = True) -> "FmuSlave":

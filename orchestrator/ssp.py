@@ -25,7 +25,7 @@ from xml.etree.ElementTree import Element, SubElement, tostring
 
 import numpy as np
 
-from . import build
+from . import archive, build
 from .cosim import DEFAULT_RECORD, ORDER, RunResult, connections, terrain_profile, write_inline_profile
 from .master import Outcome
 from .observers import HopsObserver
@@ -179,16 +179,35 @@ def _until_max_hops(rows, max_hops):
     return [r for r in rows if not max_hops or r["hop"] <= max_hops]
 
 
+def check_ssp(path: str) -> None:
+    """Check an SSP archive and every FMU inside it before another engine unpacks them
+    (archive.check: path traversal, symlinks, zip bombs); raises archive.ArchiveError."""
+    import io
+    for info in archive.check(path):
+        if info.filename.endswith(".fmu"):
+            with zipfile.ZipFile(path) as zf, zf.open(info) as f:
+                inner = f.read(archive.DEFAULT.max_bytes + 1)
+            try:
+                nested = zipfile.ZipFile(io.BytesIO(inner))
+            except zipfile.BadZipFile as exc:
+                raise archive.ArchiveError("archive %s: member %r is not a ZIP file: %s"
+                                           % (path, info.filename, exc)) from None
+            with nested:
+                archive.check_members(nested, "%s!%s" % (path, info.filename))
+
+
 def run_ecos(spec: RunSpec, work_dir: str, fmu_dir=None, ssp_path: str | None = None) -> RunResult:
     """Run the exported system in ecos (ecospy) and read its CSV back."""
     from ecospy import EcosSimulation
     ssp_path = ssp_path or export_ssp(spec, os.path.join(work_dir, "%s.ssp" % spec.name), fmu_dir)
+    check_ssp(ssp_path)
     csv_path = os.path.join(work_dir, "%s.ecos.csv" % spec.name)
     with zipfile.ZipFile(ssp_path) as zf:   # the profile, where the relative path points
-        if PROFILE_PATH in zf.namelist():
-            os.makedirs(os.path.join(work_dir, os.path.dirname(PROFILE_PATH)), exist_ok=True)
-            with open(os.path.join(work_dir, PROFILE_PATH), "wb") as f:
-                f.write(zf.read(PROFILE_PATH))
+        has_profile = PROFILE_PATH in zf.namelist()
+    if has_profile:
+        os.makedirs(os.path.join(work_dir, os.path.dirname(PROFILE_PATH)), exist_ok=True)
+        with open(os.path.join(work_dir, PROFILE_PATH), "wb") as f:
+            f.write(archive.read_member(ssp_path, PROFILE_PATH, max_bytes=2_000_000))
     wanted = [(c, v) for c in ORDER for v in DEFAULT_RECORD[c]]
     t0 = time.perf_counter()
     cwd = os.getcwd()
@@ -227,6 +246,7 @@ def run_fmpy_ssp(spec: RunSpec, work_dir: str, fmu_dir=None, ssp_path: str | Non
     from fmpy.ssp.simulation import simulate_ssp
     from fmpy.ssp.ssd import read_ssv
     ssp_path = ssp_path or export_ssp(spec, os.path.join(work_dir, "%s.ssp" % spec.name), fmu_dir)
+    check_ssp(ssp_path)   # fmpy unpacks the SSP and its FMUs itself
     params = read_ssv(ssp_path, resource=SSV_PATH)
     params.parameters = [p for p in params.parameters if p.type != "String"]
     t0 = time.perf_counter()
