@@ -44,7 +44,12 @@ import math
 import os
 from dataclasses import dataclass, field
 
-from terrain_fmu.params import _finite_number
+import re
+
+from controller.params import ControllerParameterError, ControllerParams
+from robot_fmu.params import RobotParameterError, RobotParams
+from terrain_fmu.params import TerrainParameterError, TerrainParams, _finite_number
+from terrain_fmu.profile import load_profile, parse_profile
 
 try:
     import tomllib
@@ -63,6 +68,8 @@ CONTROLLER_KEYS = ("mode", "gamma_td_fixed", "tau_s_fixed", "kp", "kd", "F_conta
 INTEGER_PARAMS = {"ye_rule", "memory_capacity", "mode", "ident"}
 MAX_FILE_BYTES = 1_000_000
 ENGINES = ("cosim", "reference", "ecos", "fmpy-ssp")
+SAFE_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,99}$")
+"""Scenario and run names become file names (DIR/<run>.csv): no separators, no '..'."""
 
 
 class ScenarioError(ValueError):
@@ -125,6 +132,7 @@ def parse_scenario(data: dict, path: str | None = None) -> Scenario:
     allowed = {"name", "description", "run", "setpoints", "runs"} | set(COMPONENTS)
     _no_unknown(data, allowed, src)
     name = _typed(data, "name", str, src, default=os.path.splitext(os.path.basename(path))[0] if path else "run")
+    _safe_name(name, src, "name")
     description = _typed(data, "description", str, src, default="")
     base_dir = os.path.dirname(os.path.abspath(path)) if path else os.getcwd()
     base = {c: _component(data.get(c, {}), c, "%s: [%s]" % (src, c), base_dir) for c in COMPONENTS}
@@ -140,6 +148,7 @@ def parse_scenario(data: dict, path: str | None = None) -> Scenario:
             raise ScenarioError("%s: expected a table" % where)
         _no_unknown(rd, {"name", "run"} | set(COMPONENTS), where)
         rname = _typed(rd, "name", str, where, default=name if len(runs_data) == 1 else "run%d" % k)
+        _safe_name(rname, where, "name")
         if rname in names:
             raise ScenarioError("%s: name = %r is used twice" % (where, rname))
         names.add(rname)
@@ -150,8 +159,49 @@ def parse_scenario(data: dict, path: str | None = None) -> Scenario:
             comps[c] = merged
         opts = dict(run_opts)
         opts.update(_run_options(rd.get("run", {}), "%s.run" % where))
+        if opts.get("step", 1e-4) > opts.get("t_end", 5.0):
+            raise ScenarioError("%s: [run] step = %r: must not exceed t_end = %r s"
+                                % (where, opts.get("step", 1e-4), opts.get("t_end", 5.0)))
+        _check_parameters(comps, where)
         runs.append(RunSpec(rname, comps["robot"], comps["terrain"], comps["controller"], setpoints, schedule, **opts))
     return Scenario(name, description, path, runs)
+
+
+def _safe_name(name, where, key):
+    if not SAFE_NAME.match(name) or ".." in name:
+        raise ScenarioError("%s: %s = %r: must be 1-100 letters, digits, '_', '-' or '.', starting with a letter "
+                            "or digit (it names the output files)" % (where, key, name))
+
+
+def _check_parameters(comps, where):
+    """Each component's parameters through the kernels' own validation (ranges, cross rules),
+    so a bad value stops the scenario before anything runs; messages name the key."""
+    robot = comps["robot"]
+    try:
+        RobotParams(**{k: v for k, v in robot.items() if k in RobotParams.__dataclass_fields__})
+    except RobotParameterError as exc:
+        raise ScenarioError("%s: [robot] %s" % (where, exc)) from None
+    if "max_substep" in robot and not robot["max_substep"] > 0:
+        raise ScenarioError("%s: [robot] max_substep = %r: must be positive" % (where, robot["max_substep"]))
+    try:
+        ControllerParams(**comps["controller"])
+    except ControllerParameterError as exc:
+        raise ScenarioError("%s: [controller] %s" % (where, exc)) from None
+    terrain = comps["terrain"]
+    if "memory_capacity" in terrain and not terrain["memory_capacity"] >= 1:
+        raise ScenarioError("%s: [terrain] memory_capacity = %r: must be >= 1" % (where, terrain["memory_capacity"]))
+    fields = {k: v for k, v in terrain.items() if k in TerrainParams.__dataclass_fields__}
+    for k in ("lambda_c_fixed", "lambda_r_fixed"):   # 0 means "not fixed", as in the FMU
+        if fields.get(k) == 0:
+            fields[k] = None
+    try:
+        base = TerrainParams(**fields)
+        if "segment" in terrain:
+            parse_profile({"segment": terrain["segment"]}, base, source="[[terrain.segment]]")
+        elif terrain.get("profile"):
+            load_profile(terrain["profile"], base)
+    except TerrainParameterError as exc:
+        raise ScenarioError("%s: [terrain] %s" % (where, exc)) from None
 
 
 def _no_unknown(table, allowed, where):
@@ -222,13 +272,26 @@ def _run_options(table, where):
     for key, (ok, rule) in checks.items():
         if key in opts and not ok(opts[key]):
             raise ScenarioError("%s: %s = %r: %s" % (where, key, opts[key], rule))
+    for item in opts.get("record", []):
+        comp, var = item.split(".")
+        if var not in fmu_variables(comp):
+            raise ScenarioError("%s: record entry %r: the %s FMU has no variable %r" % (where, item, comp, var))
     return opts
+
+
+def fmu_variables(component: str) -> tuple[str, ...]:
+    """Names of the variables of one FMU (from its slave's variable table)."""
+    import importlib
+    module = {"robot": "robot_fmu.robot_slave", "terrain": "terrain_fmu.terrain_slave",
+              "controller": "controller.controller_slave"}[component]
+    return tuple(v[0] for v in importlib.import_module(module).VARIABLES)
 
 
 def _setpoints(table, where):
     _no_unknown(table, {"h_des", "vx_des", "change"}, where)
     values = {"h_des": _typed(table, "h_des", float, where, default=0.32),
               "vx_des": _typed(table, "vx_des", float, where, default=0.8)}
+    _positive_height(values["h_des"], where)
     changes = table.get("change", [])
     if not isinstance(changes, list):
         raise ScenarioError("%s: change must be an array of tables [[setpoints.change]]" % where)
@@ -239,11 +302,22 @@ def _setpoints(table, where):
         hop, t, x = _typed(ch, "hop", int, w), _typed(ch, "t", float, w), _typed(ch, "x", float, w)
         if sum(v is not None for v in (hop, t, x)) != 1:
             raise ScenarioError("%s: give exactly one of hop, t and x" % w)
+        if hop is not None and hop < 0:
+            raise ScenarioError("%s: hop = %r: must be >= 0" % (w, hop))
+        if t is not None and t < 0:
+            raise ScenarioError("%s: t = %r: must be >= 0 s" % (w, t))
         vals = {k2: _typed(ch, k2, float, w) for k2 in ("h_des", "vx_des") if k2 in ch}
+        if "h_des" in vals:
+            _positive_height(vals["h_des"], w)
         if not vals:
             raise ScenarioError("%s: no set point (h_des or vx_des) to change" % w)
         schedule.append(SetpointChange(hop, t, vals, x))
     return values, schedule
+
+
+def _positive_height(h, where):
+    if not h > 0:
+        raise ScenarioError("%s: h_des = %r: must be a positive apex height in m" % (where, h))
 
 
 def setpoints_at(spec: RunSpec, hop: int, t: float, x: float = -math.inf) -> dict:
