@@ -9,6 +9,7 @@ do_step, get outputs)* -> terminate -> free; `free` is safe to call at any point
 """
 from __future__ import annotations
 
+import os
 import shutil
 import tempfile
 from ctypes import byref
@@ -22,6 +23,8 @@ from fmpy.fmi2 import (FMU2Slave, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFr
                        fmi2CallbackFunctions, fmi2CallbackLoggerTYPE, fmi2OK)
 
 STATUS_LABELS = ("ok", "warning", "discard", "error", "fatal", "pending")
+EXTRACTED: set[str] = set()
+"""Folders of the FMUs unpacked now: their Python code runs in this interpreter (interrupt.py)."""
 
 
 @dataclass(frozen=True)
@@ -54,6 +57,7 @@ class Fmu:
         archive.check(self.path)   # path traversal, symlinks, zip bombs: before anything is read
         self.owns_dir = unzip_dir is None
         self.unzip_dir = unzip_dir or tempfile.mkdtemp(prefix="hopper_fmu_")
+        EXTRACTED.add(os.path.abspath(self.unzip_dir))
         try:
             archive.extract(self.path, self.unzip_dir)
             self.md = read_model_description(self.unzip_dir)
@@ -68,6 +72,7 @@ class Fmu:
     def cleanup(self):
         if self.owns_dir:
             shutil.rmtree(self.unzip_dir, ignore_errors=True)
+            EXTRACTED.discard(os.path.abspath(self.unzip_dir))
 
 
 class FmuSlave:

@@ -6,9 +6,10 @@ from __future__ import annotations
 import csv
 import math
 import os
+import signal
 import sys
 import time
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import ProcessPoolExecutor, wait
 
 import numpy as np
 
@@ -17,6 +18,7 @@ from controller.xmp import make_controller
 from robot_fmu import dynamics as rd
 from robot_fmu.params import RobotParams
 
+from . import interrupt
 from .master import Outcome
 from .observers import HOPS_COLUMNS, add_residuals, hop_row
 from .plants import RobotPlant
@@ -117,12 +119,58 @@ def run_scenario(scenario: Scenario, out_dir: str, engine: str | None = None, jo
     show = (progress if len(scenario.runs) == 1 else "lines") if progress else False
     tasks = [(spec, out_dir, engine or spec.engine, show) for spec in scenario.runs]
     if len(tasks) > 1 and (jobs or os.cpu_count() or 1) > 1:
-        with ProcessPoolExecutor(max_workers=min(len(tasks), jobs or os.cpu_count() or 1)) as pool:
-            results = list(pool.map(_execute, tasks))
+        results = _run_parallel(tasks, min(len(tasks), jobs or os.cpu_count() or 1))
     else:
-        results = [_execute(t) for t in tasks]
+        results = []
+        with interrupt.delivered_outside_fmus():
+            for task in tasks:
+                try:
+                    results.append(_execute(task))
+                except KeyboardInterrupt:   # during a run's setup, before its master caught it
+                    results.append(_interrupted(task[0], "during its setup"))
+                if results[-1].outcome.reason == "interrupted":
+                    break
+        results += [_interrupted(t[0], "before it started") for t in tasks[len(results):]]
     write_results(results, out_dir)
     return results
+
+
+def _run_parallel(tasks, workers):
+    """The runs in worker processes. On Ctrl-C every worker is interrupted once (its master
+    returns what it recorded) and the results of finished runs are kept."""
+    with ProcessPoolExecutor(max_workers=workers, initializer=interrupt.install) as pool:
+        futures = [pool.submit(_execute, t) for t in tasks]
+        try:
+            wait(futures)
+        except KeyboardInterrupt:
+            for f in futures:
+                f.cancel()
+            for proc in list(getattr(pool, "_processes", {}).values()):   # also when only we got it
+                try:
+                    os.kill(proc.pid, signal.SIGINT)
+                except ProcessLookupError:
+                    pass
+            wait(futures)
+        return [_result_of(f, task) for f, task in zip(futures, tasks)]
+
+
+def _result_of(future, task):
+    if future.cancelled():
+        return _interrupted(task[0], "before it started")
+    exc = future.exception()
+    if isinstance(exc, KeyboardInterrupt):
+        return _interrupted(task[0], "during its setup")
+    if exc is not None:
+        from .cosim import RunResult
+        return RunResult(task[0].name, Outcome("exception", 0.0, 0, message="%s: %s" % (type(exc).__name__, exc)),
+                         ["time"], np.zeros((0, 1)), [])
+    return future.result()
+
+
+def _interrupted(spec, when):
+    from .cosim import RunResult
+    return RunResult(spec.name, Outcome("interrupted", 0.0, 0, message="interrupted by the user %s" % when),
+                     ["time"], np.zeros((0, 1)), [])
 
 
 def write_results(results, out_dir: str) -> None:
