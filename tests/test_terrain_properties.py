@@ -511,3 +511,110 @@ def test_touchdowns_closer_than_the_footprint_reuse_the_contact_point(footprint,
     assert len(terrain.memory) == 2                          # beyond the footprint: fresh ground
     fresh = terrain.memory.nearest(x0 + far * footprint)
     assert fresh.i == 1 and fresh.x == x0 + far * footprint
+
+
+# --- 7. step splitting and the switch at maximum compression, along sampled paths ------------
+
+@st.composite
+def splits(draw):
+    """Sample times over [0, DURATION]: steps drawn from [H/4, H], as a host with a variable
+    communication step (or a master that cuts steps at events) would sample the terrain."""
+    fractions = draw(st.lists(st.floats(0.25, 1.0), min_size=64, max_size=64))
+    ts, k = [0.0], 0
+    while ts[-1] < DURATION:
+        ts.append(min(DURATION, ts[-1] + fractions[k % len(fractions)] * H))
+        k += 1
+    return ts
+
+
+def drive_at(p: TerrainParams, traj: Trajectory, ts):
+    """Sample the terrain at the times ts at x = 0; check the per-sample invariants (F >= 0,
+    losses never decrease, the crater only deepens and stays above the deepest foot position
+    plus the Hermite overshoot); return the terrain, the last result, the deepest depth, the
+    largest step and the energy that flowed (trapezoid of F |dy|, J)."""
+    terrain, deepest, last_ye, prev, prev_y, work_abs = Terrain(p), -math.inf, 0.0, None, None, 0.0
+    h_max = max(b - a for a, b in zip(ts, ts[1:]))
+    slack = traj.M2 * h_max ** 2 / 8 + h_max ** 4 * traj.M4 / 384 + 1e-15
+    for t in ts:
+        foot_y, foot_vy = traj.foot(t)
+        r = terrain.sample(t, 0.0, foot_y, foot_vy)
+        deepest = max(deepest, -foot_y)
+        assert r.F >= 0.0 and r.E_stored >= 0.0, (t, r)
+        if prev is not None:
+            assert r.E_damping >= prev.E_damping and r.E_plastic >= prev.E_plastic - 1e-13 * (r.E_stored + 1e-30)
+        point = terrain.memory.nearest(0.0)
+        if point is not None:
+            assert last_ye <= point.y_e <= deepest + slack, (t, point, deepest)
+            last_ye = point.y_e
+        if prev is not None:
+            work_abs += 0.5 * (prev.F + r.F) * abs(-foot_y - prev_y)
+        prev, prev_y = r, -foot_y
+    return terrain, r, deepest, h_max, work_abs
+
+
+@SLOW
+@given(terrain_params(), TRAJECTORIES, splits())
+def test_results_do_not_depend_on_how_the_path_is_split_into_steps(p, traj, ts):
+    """A random non-uniform split against a uniform split 8 times finer: the crater depths agree
+    within both runs' y_max errors (h^4 max|y''''| / 384 each, see the test above), and the
+    total losses E_damping + E_plastic + E_stored (= the work done on the terrain) within the
+    trapezoid error K (w h)^2 of the energy that flowed, K = 30 as above."""
+    fine = [k * H / 8 for k in range(int(round(DURATION / (H / 8))) + 1)]
+    t_coarse, r_coarse, deep, h_max, _ = drive_at(p, traj, ts)
+    t_fine, r_fine, _, _, work_abs = drive_at(p, traj, fine)
+    assume(deep > 1e-4)
+    assume(t_coarse.n_instances == t_fine.n_instances)     # events shorter than a step: skipped
+    signs, t_prev = None, -math.inf
+    for t in fine:                                         # as above: resolvable events only
+        s = traj.foot(t)[1] > 0.0
+        if signs is not None and s != signs:
+            assume(t - t_prev > 4 * H)
+            t_prev = t
+        signs = s
+    a, b = t_coarse.memory.points(), t_fine.memory.points()
+    assert [q.i for q in a] == [q.i for q in b]
+    tol_ye = (h_max ** 4 + (H / 8) ** 4) * traj.M4 / 384 + 1e-14
+    for qa, qb in zip(a, b):
+        assert abs(qa.y_e - qb.y_e) <= tol_ye, (qa, qb, tol_ye)
+    total = lambda r: r.E_damping + r.E_plastic + r.E_stored          # noqa: E731
+    tol_E = 30.0 * (traj.w_max * h_max) ** 2 * work_abs + 1e-12
+    note("losses %.6g J (split) vs %.6g J (fine), tol %.3g" % (total(r_coarse), total(r_fine), tol_E))
+    assert abs(total(r_coarse) - total(r_fine)) <= tol_E
+
+
+@SLOW
+@given(terrain_params(rule=st.just(YE_RULE_EXACT)), TRAJECTORIES)
+def test_sampled_force_does_not_jump_where_restitution_takes_over(p, traj):
+    """Exact rule: at each sample where compression hands over to restitution, the two springs
+    agree at y_max (lambda_c k (y_max - y_e^{i-1})^n = lambda_r k (y_max - y_e^i)^n), and at the
+    sample itself, a depth delta = y_max - y below the peak, the restitution force differs from
+    the compression force by at most F_peak n delta / (y_max - y_e^i) (the difference of the two
+    slopes at y_max; both forces are convex in y, so the first-order bound holds) plus the
+    damping term, which both springs share up to (y - y_ref)^n."""
+    terrain, switches = Terrain(p), 0
+    n_steps = int(round(DURATION / H))
+    for k in range(n_steps + 1):
+        t = k * H
+        foot_y, foot_vy = traj.foot(t)
+        before = terrain.instance
+        r = terrain.sample(t, 0.0, foot_y, foot_vy)
+        inst = terrain.instance
+        if before is not None and inst is not None and before.phase == COMPRESSION and r.phase == RESTITUTION \
+                and inst.i == before.i:
+            switches += 1
+            y, y_dot = -foot_y, -foot_vy
+            y_max, a, e = inst.y_max, inst.y_start, inst.y_end
+            F_peak_c = inst.lambda_c * p.k_g * (y_max - a) ** p.n
+            F_peak_r = inst.lambda_r * p.k_g * (y_max - e) ** p.n
+            assert math.isclose(F_peak_c, F_peak_r, rel_tol=1e-9)
+            delta = y_max - y
+            assert delta >= -1e-15
+            bracket_c = inst.lambda_c * p.k_g + p.b_g * y_dot
+            bracket_r = inst.lambda_r * p.k_g + p.b_g * y_dot
+            F_c = max(0.0, bracket_c) * max(0.0, y - a) ** p.n
+            F_r = max(0.0, bracket_r) * max(0.0, y - e) ** p.n
+            assert math.isclose(r.F, F_r, rel_tol=1e-12, abs_tol=1e-300)
+            damping = abs(p.b_g * y_dot) * abs(max(0.0, y - a) ** p.n - max(0.0, y - e) ** p.n)
+            bound = F_peak_c * p.n * delta / max(y_max - e, 1e-300) + damping + 1e-12 * F_peak_c
+            assert abs(F_r - F_c) <= bound, (F_r, F_c, bound, delta)
+    note("%d switches" % switches)
