@@ -92,6 +92,11 @@ def _hop_row(spec, profile, ap, x_td, ctrl, liftoff=None):
 
 
 def _execute(args):
+    with interrupt.armed():
+        return _execute_run(args)
+
+
+def _execute_run(args):
     spec, out_dir, engine, progress = args
     from .cosim import run_cosim
     try:
