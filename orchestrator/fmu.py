@@ -9,18 +9,23 @@ do_step, get outputs)* -> terminate -> free; `free` is safe to call at any point
 """
 from __future__ import annotations
 
+import os
 import shutil
 import tempfile
 from ctypes import byref
 from dataclasses import dataclass
 
-from fmpy import extract, read_model_description
+from . import archive
+
+from fmpy import read_model_description
 from fmpy.fmi1 import FMICallException
 from fmpy.fmi2 import (FMU2Slave, fmi2Boolean, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE,
                        fmi2CallbackFunctions, fmi2CallbackLoggerTYPE, fmi2Integer, fmi2OK, fmi2Real, fmi2True,
                        fmi2ValueReference)
 
 STATUS_LABELS = ("ok", "warning", "discard", "error", "fatal", "pending")
+EXTRACTED: set[str] = set()
+"""Folders of the FMUs unpacked now: their Python code runs in this interpreter (interrupt.py)."""
 
 
 @dataclass(frozen=True)
@@ -50,9 +55,16 @@ class Fmu:
 
     def __init__(self, path, unzip_dir: str | None = None):
         self.path = str(path)
-        self.md = read_model_description(self.path)
+        archive.check(self.path)   # path traversal, symlinks, zip bombs: before anything is read
         self.owns_dir = unzip_dir is None
-        self.unzip_dir = extract(self.path, unzipdir=unzip_dir or tempfile.mkdtemp(prefix="hopper_fmu_"))
+        self.unzip_dir = unzip_dir or tempfile.mkdtemp(prefix="hopper_fmu_")
+        EXTRACTED.add(os.path.abspath(self.unzip_dir))
+        try:
+            archive.extract(self.path, self.unzip_dir)
+            self.md = read_model_description(self.unzip_dir)
+        except BaseException:
+            self.cleanup()
+            raise
         self.variables = {v.name: v for v in self.md.modelVariables}
 
     def instance(self, name: str, logging: bool = True) -> "FmuSlave":
@@ -61,6 +73,7 @@ class Fmu:
     def cleanup(self):
         if self.owns_dir:
             shutil.rmtree(self.unzip_dir, ignore_errors=True)
+            EXTRACTED.discard(os.path.abspath(self.unzip_dir))
 
 
 class FmuSlave:
