@@ -75,18 +75,6 @@ def connections(coupling: str, meters: bool = True) -> list[Connection]:
     return out
 
 
-def check_torque_limits(spec: RunSpec) -> None:
-    """With coupling "jacobian" the robot limits the torque law itself (at its tau_max), so the
-    controller's limit must not be the tighter one."""
-    from controller.params import ControllerParams
-    from robot_fmu.params import RobotParams
-    ctrl = spec.controller.get("tau_max", ControllerParams.tau_max)
-    robot = spec.robot.get("tau_max", RobotParams.tau_max)
-    if spec.coupling in TERRAIN_PARTIALS and ctrl < robot:
-        raise ValueError("run %s: controller tau_max = %r is below robot tau_max = %r; with coupling 'jacobian' "
-                         "the robot applies the limit, so give them equal or use coupling 'zoh'" % (spec.name, ctrl, robot))
-
-
 def step_policy(spec: RunSpec):
     """The step policy of a run: fixed, or contact-adaptive with step_flight / step_stance."""
     k_flight = int(round(spec.step_flight / spec.step)) if spec.step_flight else 1
@@ -171,20 +159,32 @@ class RunResult:
     late_contacts: int = 0      # long steps that ended in contact (orchestrator.stepping)
 
 
-def run_cosim(spec: RunSpec, work_dir: str, fmu_dir=None, progress=True, plan=None) -> RunResult:
-    """Co-simulate one run; returns what it recorded even when it failed. `plan` (optional, e.g.
-    checkpoint.Plan) has attach(master, observers, spec): it may add observers and returns
-    None or the `start` of Master.run (to resume from a saved state)."""
-    fmu_dir = fmu_dir or build.FMU_DIR
-    check_torque_limits(spec)
-    build.ensure_built(fmu_dir, log=lambda msg: print(msg, file=sys.stderr))
+def run_cosim(spec: RunSpec, work_dir: str, fmu_dir=None, progress=True, fmus=None, plan=None) -> RunResult:
+    """Co-simulate one run; returns what it recorded even when it failed.
+
+    `fmus`: already extracted FMUs (name -> orchestrator.fmu.Fmu, e.g. a sweep worker's cache)
+    to instantiate instead of building and extracting fmu_dir's; they stay extracted (the
+    caller owns them), and this run's instances are freed when it ends.
+    `plan` (optional, e.g. checkpoint.Plan) has attach(master, observers, spec): it may add
+    observers and returns None or the `start` of Master.run (to resume from a saved state)."""
+    owned = fmus is None
+    if owned:
+        fmu_dir = fmu_dir or build.FMU_DIR
+        build.ensure_built(fmu_dir, log=lambda msg: print(msg, file=sys.stderr))
     profile, terrain_params = terrain_profile(spec)
     if "segment" in spec.terrain:
         path = os.path.join(work_dir, "%s.profile.toml" % spec.name)
         write_inline_profile(spec.terrain["segment"], path)
         terrain_params["profile"] = path
-    fmus = {name: Fmu(os.path.join(fmu_dir, "%s.fmu" % name)) for name in ORDER}
+    if owned:
+        fmus = {name: Fmu(os.path.join(fmu_dir, "%s.fmu" % name)) for name in ORDER}
     try:
+        record = {c: dict(v) for c, v in DEFAULT_RECORD.items()}
+        for item in spec.record:   # before any instance exists: a bad name leaks nothing
+            comp, var = item.split(".")
+            if var not in fmus[comp].variables:
+                raise KeyError("record: %s has no variable %r" % (comp, var))
+            record[comp][var] = fmus[comp].variables[var].type
         slaves = {}
         try:
             for name in ORDER:
@@ -193,12 +193,6 @@ def run_cosim(spec: RunSpec, work_dir: str, fmu_dir=None, progress=True, plan=No
             for s in slaves.values():
                 s.free()
             raise
-        record = {c: dict(v) for c, v in DEFAULT_RECORD.items()}
-        for item in spec.record:
-            comp, var = item.split(".")
-            if var not in fmus[comp].variables:
-                raise KeyError("record: %s has no variable %r" % (comp, var))
-            record[comp][var] = fmus[comp].variables[var].type
         master = Master(slaves, connections(spec.coupling), ORDER, spec.algorithm, outputs=record,
                         external_inputs={"controller": setpoints_at(spec, 0, 0.0)}, watch=WATCH,
                         extrapolate=spec.coupling == "extrapolation")
@@ -217,8 +211,9 @@ def run_cosim(spec: RunSpec, work_dir: str, fmu_dir=None, progress=True, plan=No
         return RunResult(spec.name, outcome, recorder.header, recorder.array(), hops.rows,
                          getattr(policy, "late_contacts", 0))
     finally:
-        for f in fmus.values():
-            f.cleanup()
+        if owned:
+            for f in fmus.values():
+                f.cleanup()
 
 
 class _ProgressObserver:
