@@ -8,6 +8,7 @@ liftoff and apex, and writes the torque command for the next step. Modes: 0 (MP)
 import importlib
 import json
 import math
+import operator
 
 from pythonfmu import Fmi2Causality, Fmi2Slave, Fmi2Variability, Integer, Real
 from pythonfmu.enums import Fmi2Status
@@ -23,6 +24,11 @@ _P = params_mod.ControllerParams()
 SENSORS = ("y", "vx", "vy", "gamma", "gamma_dot", "l", "l_dot", "foot_y", "foot_vx", "foot_vy", "F_g")
 _SENSOR_UNITS = ("m", "m/s", "m/s", "rad", "rad/s", "m", "m/s", "m", "m/s", "m/s", "N")
 _METERS = ("E_act", "W_ground", "L2")
+_CHECKED = SENSORS + ("h_des", "vx_des")
+_READ_SENSORS = operator.attrgetter(*SENSORS)
+_CHECKED_METERED = _CHECKED + _METERS
+_READERS = {names: operator.attrgetter(*names) for names in (_CHECKED, _CHECKED_METERED)}
+"""The inputs checked at every step (one C-level read; the culprit is named on the slow path)."""
 _PARAM_NAMES = ("mode", "gamma_td_fixed", "tau_s_fixed", "kp", "kd", "F_contact", "gamma_max", "tau_max",
                 "M", "m", "L", "k", "b", "g", "ident")
 
@@ -106,6 +112,8 @@ class ControllerSlave(Fmi2Slave):
                 var = Fmi2Variability.discrete
             self.register_variable(kind(name, causality=getattr(Fmi2Causality, causality), variability=var,
                                         description=description))
+        self._names_by_type = {kind.__name__: {vr: v.local_name for vr, v in self.vars.items() if isinstance(v, kind)}
+                               for kind in (Real, Integer)}
 
     def setup_experiment(self, start_time, stop_time=None, tolerance=None):
         self._t_start = start_time if isinstance(start_time, (int, float)) and math.isfinite(start_time) else None
@@ -149,7 +157,13 @@ class ControllerSlave(Fmi2Slave):
         return True
 
     def _inputs_finite(self, t):
-        for name in SENSORS + ("h_des", "vx_des") + (_METERS if self.meters == 1 else ()):
+        names = _CHECKED_METERED if self.meters == 1 else _CHECKED
+        try:
+            if all(map(math.isfinite, _READERS[names](self))):
+                return True
+        except TypeError:
+            pass
+        for name in names:
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and math.isfinite(value)):
                 self._fail("controller input %s = %r at t = %r: must be finite" % (name, value, t))
@@ -157,7 +171,7 @@ class ControllerSlave(Fmi2Slave):
         return True
 
     def _sensors(self):
-        return xmp.Sensors(*(getattr(self, n) for n in SENSORS))
+        return xmp.Sensors(*_READ_SENSORS(self))
 
     def _control(self, t):
         c = self.ctl
@@ -174,6 +188,31 @@ class ControllerSlave(Fmi2Slave):
         self.E_gdis, self.E_dampgait = getattr(c, "E_gdis", 0.0), getattr(c, "E_dampgait", 0.0)
         self.apex_height = c.apex_height if math.isfinite(c.apex_height) else 0.0
         self.apex_vx = c.apex_vx if math.isfinite(c.apex_vx) else 0.0
+
+    # --- value access: registered variables read and written as plain attributes (pythonfmu's
+    # generic loop goes through a closure and a type check per variable; the status shim has
+    # checked references and types already). A reference of another type falls back to it.
+    def get_real(self, vrs):
+        names = self._names_by_type["Real"]
+        try:
+            return [float(getattr(self, names[vr])) for vr in vrs]
+        except KeyError:
+            return super().get_real(vrs)
+
+    def set_real(self, vrs, values):
+        names = self._names_by_type["Real"]
+        if all(vr in names for vr in vrs):
+            for vr, value in zip(vrs, values):
+                setattr(self, names[vr], value)
+        else:
+            super().set_real(vrs, values)
+
+    def get_integer(self, vrs):
+        names = self._names_by_type["Integer"]
+        try:
+            return [int(getattr(self, names[vr])) for vr in vrs]
+        except KeyError:
+            return super().get_integer(vrs)
 
     def _fail(self, message):
         self.status = STATUS_ERROR

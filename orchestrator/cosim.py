@@ -113,10 +113,16 @@ class SetpointEvents:
 
     def __init__(self, spec: RunSpec):
         self.spec = spec
+        self._due = None    # which changes were due at the last step
 
     def before_step(self, master, n, t):
         hop = int(master.values["controller"].get("hop", 0))
         x = master.values["robot"].get("x", -math.inf)
+        due = tuple((ch.hop is not None and hop >= ch.hop) or (ch.t is not None and t >= ch.t)
+                    or (ch.x is not None and x >= ch.x) for ch in self.spec.schedule)
+        if due == self._due:   # the set points only change when a change falls due
+            return
+        self._due = due
         for var, value in setpoints_at(self.spec, hop, t, x).items():
             if master.external["controller"][var] != value:
                 master.set_external("controller", var, value)

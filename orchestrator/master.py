@@ -377,9 +377,8 @@ class Master:
 
     def _jacobi(self, t, h):
         self._step_start, self._step_end = t, t + h
-        snapshot = {name: dict(v) for name, v in self.values.items()}
-        for name in self.order:
-            self._push(name, snapshot)
+        for name in self.order:   # every input from the outputs at t: nothing is read until all stepped
+            self._push(name, self.values)
         for name in self.order:
             status = self.slaves[name].do_step(t, h)
             if status > 1:

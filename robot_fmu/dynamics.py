@@ -99,11 +99,14 @@ def friction_force(z, tau: float, held: bool, p: RobotParams) -> float:
     return -(F_s * math.sin(lg.gamma) + tau / lg.l * math.cos(lg.gamma))
 
 
-def mechanical_energy(z, p: RobotParams) -> float:
-    """Kinetic + gravitational + leg spring energy, J (zero potential at y = 0)."""
-    kin = 0.5 * p.M * (z[I.VX] ** 2 + z[I.VY] ** 2) + 0.5 * p.m * (z[I.VXF] ** 2 + z[I.VYF] ** 2)
-    pot = p.g * (p.M * z[I.Y] + p.m * z[I.YF])
-    return kin + pot + 0.5 * p.k * (p.L - leg(z).l) ** 2
+def mechanical_energy(z, p: RobotParams, leg_length: float | None = None) -> float:
+    """Kinetic + gravitational + leg spring energy, J (zero potential at y = 0); `leg_length`
+    (m) if the caller has it already."""
+    x, y, vx, vy, xf, yf, vxf, vyf = z
+    kin = 0.5 * p.M * (vx * vx + vy * vy) + 0.5 * p.m * (vxf * vxf + vyf * vyf)
+    pot = p.g * (p.M * y + p.m * yf)
+    l = leg(z).l if leg_length is None else leg_length
+    return kin + pot + 0.5 * p.k * (p.L - l) ** 2
 
 
 def damping_power(z, p: RobotParams) -> float:

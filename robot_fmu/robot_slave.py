@@ -8,6 +8,7 @@ return a discard with the reason logged, and the robot stays fallen.
 import importlib
 import json
 import math
+import operator
 
 import numpy as np
 
@@ -79,6 +80,17 @@ _PHYSICAL = ("M", "m", "L", "k", "b", "g", "tau_max", "F_stick", "y_fall", "gamm
 _SUBSTEPS = ("max_substep", "max_substep_flight")
 _INITIAL = {"x0": 0.0, "y0": 0.32, "vx0": 1.0, "gamma0": 0.0}
 _REAL_OUTPUTS = tuple(v[0] for v in VARIABLES if v[1] == "output" and v[2] == "Real")
+_INPUTS = ("tau", "F_g", "dF_dy", "dF_dvy", "dtau_dgamma", "dtau_dgamma_dot")
+_READ_INPUTS, _READ_OUTPUTS = operator.attrgetter(*_INPUTS), operator.attrgetter(*_REAL_OUTPUTS)
+
+
+def _all_finite(values) -> bool:
+    """All of `values` are finite numbers (the per-step check, in one C-level pass; the caller
+    names the culprit on the slow path)."""
+    try:
+        return all(map(math.isfinite, values))
+    except TypeError:
+        return False
 MAX_SUBSTEPS = 10 ** 6
 """Most RK4 substeps one doStep may take (20 s of simulated time at the default max_substep):
 a larger step is refused instead of hanging the host."""
@@ -118,6 +130,8 @@ class RobotSlave(Fmi2Slave):
                 var = Fmi2Variability.discrete
             self.register_variable(kind(name, causality=getattr(Fmi2Causality, causality), variability=var,
                                         description=description))
+        self._names_by_type = {kind.__name__: {vr: v.local_name for vr, v in self.vars.items() if isinstance(v, kind)}
+                               for kind in (Real, Integer)}
         self._write_outputs_from(dyn.apex_state(self.x0, self.y0, self.vx0, self.gamma0, _P), _P)
 
     def setup_experiment(self, start_time, stop_time=None, tolerance=None):
@@ -148,10 +162,11 @@ class RobotSlave(Fmi2Slave):
             return self._fail("doStep called before a successful initialization")
         if self.status == STATUS_ERROR:
             return self._fail("doStep called after an error")
-        for name in ("tau", "F_g", "dF_dy", "dF_dvy", "dtau_dgamma", "dtau_dgamma_dot"):
-            value = getattr(self, name)
-            if not (isinstance(value, (int, float)) and math.isfinite(value)):
-                return self._fail("robot input %s = %r at t = %r: must be finite" % (name, value, current_time))
+        if not _all_finite(_READ_INPUTS(self)):
+            for name in _INPUTS:
+                value = getattr(self, name)
+                if not (isinstance(value, (int, float)) and math.isfinite(value)):
+                    return self._fail("robot input %s = %r at t = %r: must be finite" % (name, value, current_time))
         if not (math.isfinite(step_size) and step_size > 0):
             return self._fail("robot doStep step_size = %r: must be positive and finite" % (step_size,))
         if step_size > MAX_SUBSTEPS * self.max_substep:
@@ -175,7 +190,8 @@ class RobotSlave(Fmi2Slave):
                               % (current_time, type(exc).__name__, exc, self._inputs_text()))
         self.tau_applied = dyn.saturate(self.tau, self.params)
         self._write_outputs()
-        bad = [n for n in _REAL_OUTPUTS if not math.isfinite(getattr(self, n))]
+        bad = [] if _all_finite(_READ_OUTPUTS(self)) else [n for n in _REAL_OUTPUTS
+                                                             if not math.isfinite(getattr(self, n))]
         if bad and not self.state.fallen:
             return self._fail("robot output %s = %r is not finite after the step from t = %r (inputs %s)"
                               % (bad[0], getattr(self, bad[0]), current_time, self._inputs_text()))
@@ -199,15 +215,38 @@ class RobotSlave(Fmi2Slave):
         self.fallen = bool(s.fallen)
 
     def _write_outputs_from(self, z, p):
-        if not all(math.isfinite(v) for v in z):
+        if not _all_finite(z):
             return   # a non-finite state is a fall (logged with a discard): outputs keep the last finite state
-        I = dyn.I
-        self.x, self.y, self.vx, self.vy = float(z[I.X]), float(z[I.Y]), float(z[I.VX]), float(z[I.VY])
-        self.foot_x, self.foot_y = float(z[I.XF]), float(z[I.YF])
-        self.foot_vx, self.foot_vy = float(z[I.VXF]), float(z[I.VYF])
+        # the order of dyn.I: body x, y, vx, vy, then the foot's
+        (self.x, self.y, self.vx, self.vy, self.foot_x, self.foot_y, self.foot_vx, self.foot_vy) = map(float, z)
         lg = dyn.leg(z)
         self.gamma, self.gamma_dot, self.l, self.l_dot = lg.gamma, lg.gamma_dot, lg.l, lg.l_dot
-        self.E_mech = dyn.mechanical_energy(z, p)
+        self.E_mech = dyn.mechanical_energy(z, p, lg.l)
+
+    # --- value access: registered variables read and written as plain attributes (pythonfmu's
+    # generic loop goes through a closure and a type check per variable; the status shim has
+    # checked references and types already). A reference of another type falls back to it.
+    def get_real(self, vrs):
+        names = self._names_by_type["Real"]
+        try:
+            return [float(getattr(self, names[vr])) for vr in vrs]
+        except KeyError:
+            return super().get_real(vrs)
+
+    def set_real(self, vrs, values):
+        names = self._names_by_type["Real"]
+        if all(vr in names for vr in vrs):
+            for vr, value in zip(vrs, values):
+                setattr(self, names[vr], value)
+        else:
+            super().set_real(vrs, values)
+
+    def get_integer(self, vrs):
+        names = self._names_by_type["Integer"]
+        try:
+            return [int(getattr(self, names[vr])) for vr in vrs]
+        except KeyError:
+            return super().get_integer(vrs)
 
     def _fail(self, message):
         self.status = STATUS_ERROR

@@ -101,6 +101,8 @@ class TerrainSlave(Fmi2Slave):
             else:
                 var = Fmi2Variability.discrete
             self.register_variable(kind(name, causality=cz, variability=var, description=description))
+        self._names_by_type = {kind.__name__: {vr: v.local_name for vr, v in self.vars.items() if isinstance(v, kind)}
+                               for kind in (Real, Integer)}
 
     # --- lifecycle ------------------------------------------------------------------
     def setup_experiment(self, start_time, stop_time=None, tolerance=None):
@@ -128,7 +130,11 @@ class TerrainSlave(Fmi2Slave):
             return self._fail("doStep called before a successful initialization")
         if self.status == STATUS_ERROR:
             return self._fail("doStep called after an error")
-        for name in ("foot_x", "foot_y", "foot_vy"):
+        try:
+            inputs_ok = all(map(math.isfinite, (self.foot_x, self.foot_y, self.foot_vy)))
+        except TypeError:
+            inputs_ok = False
+        for name in () if inputs_ok else ("foot_x", "foot_y", "foot_vy"):
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and math.isfinite(value)):
                 return self._fail("terrain input %s = %r at t = %r: must be finite" % (name, value, current_time))
@@ -152,14 +158,39 @@ class TerrainSlave(Fmi2Slave):
         """Sample the kernel at t (s) and write the outputs; False (outputs kept) if any result
         is not finite (inputs of ~1e300 overflow the force law)."""
         r = self.terrain.sample(t, self.foot_x, self.foot_y, self.foot_vy)
-        if not all(math.isfinite(v) for v in (r.F, r.depth, r.surface_y, r.E_damping, r.E_plastic, r.E_stored,
-                                              r.dF_dy, r.dF_dvy)):
+        if not all(map(math.isfinite, (r.F, r.depth, r.surface_y, r.E_damping, r.E_plastic, r.E_stored,
+                                       r.dF_dy, r.dF_dvy))):
             return False
         self.F_g, self.depth, self.surface_y = r.F, r.depth, r.surface_y
         self.impact_index, self.in_contact, self.phase = r.impact_index, r.in_contact, r.phase
         self.E_damping, self.E_plastic, self.E_stored = r.E_damping, r.E_plastic, r.E_stored
         self.dF_dy, self.dF_dvy = r.dF_dy, r.dF_dvy
         return True
+
+    # --- value access: registered variables read and written as plain attributes (pythonfmu's
+    # generic loop goes through a closure and a type check per variable; the status shim has
+    # checked references and types already). A reference of another type falls back to it.
+    def get_real(self, vrs):
+        names = self._names_by_type["Real"]
+        try:
+            return [float(getattr(self, names[vr])) for vr in vrs]
+        except KeyError:
+            return super().get_real(vrs)
+
+    def set_real(self, vrs, values):
+        names = self._names_by_type["Real"]
+        if all(vr in names for vr in vrs):
+            for vr, value in zip(vrs, values):
+                setattr(self, names[vr], value)
+        else:
+            super().set_real(vrs, values)
+
+    def get_integer(self, vrs):
+        names = self._names_by_type["Integer"]
+        try:
+            return [int(getattr(self, names[vr])) for vr in vrs]
+        except KeyError:
+            return super().get_integer(vrs)
 
     def _fail(self, message):
         self.status = STATUS_ERROR
