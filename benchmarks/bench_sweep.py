@@ -4,7 +4,7 @@ workers (one process each, one thread), wall time of `run_sweep` with the cluste
 machine's load hits both alike; medians and best of the repeats, and their ratios (target
 >= 1.8).
 
-    python benchmarks/bench_sweep.py [--repeats 3] [--hops 8]
+    python benchmarks/bench_sweep.py [--repeats 3] [--hops 30]
 
 The runs: uniform ground, k_g in {1e5, 2e5, 4e5, 8e5} x max lambda in {1, 2} x MP, x-MP, Fig. 8
 set points and start, step 2e-4 s, `--hops` hops each (all complete, so the runs are of similar
@@ -53,7 +53,7 @@ def main(argv=None):
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeats", type=int, default=3)
-    ap.add_argument("--hops", type=int, default=8)
+    ap.add_argument("--hops", type=int, default=30)
     args = ap.parse_args(argv)
     sw = sweep(args.hops)
     print("16-run sweep, %d hops per run, %d repeats, %d cores" % (args.hops, args.repeats, os.cpu_count()))

@@ -11,6 +11,7 @@ the ground (orchestrator.stepping).
 """
 from __future__ import annotations
 
+import atexit
 import math
 import os
 import sys
@@ -165,6 +166,29 @@ class RunResult:
     late_contacts: int = 0      # long steps that ended in contact (orchestrator.stepping)
 
 
+_EXTRACTED: dict = {}
+
+
+def extracted(path: str) -> Fmu:
+    """The FMU at `path`, extracted once per process while the file stays the same (path,
+    size and modification time); the extracted copies are removed at exit."""
+    st = os.stat(path)
+    key = (os.path.abspath(path), st.st_size, st.st_mtime_ns)
+    fmu = _EXTRACTED.get(key)
+    if fmu is None:
+        for old in [k for k in _EXTRACTED if k[0] == key[0]]:   # a rebuilt file: drop the stale copy
+            _EXTRACTED.pop(old).cleanup()
+        if not _EXTRACTED:
+            atexit.register(_cleanup_extracted)
+        fmu = _EXTRACTED[key] = Fmu(path)
+    return fmu
+
+
+def _cleanup_extracted():
+    while _EXTRACTED:
+        _EXTRACTED.popitem()[1].cleanup()
+
+
 def run_cosim(spec: RunSpec, work_dir: str, fmu_dir=None, progress=True, fmus=None, plan=None) -> RunResult:
     """Co-simulate one run; returns what it recorded even when it failed.
 
@@ -183,22 +207,22 @@ def run_cosim(spec: RunSpec, work_dir: str, fmu_dir=None, progress=True, fmus=No
         write_inline_profile(spec.terrain["segment"], path)
         terrain_params["profile"] = path
     if owned:
-        fmus = {name: Fmu(os.path.join(fmu_dir, "%s.fmu" % name)) for name in ORDER}
+        fmus = {name: extracted(os.path.join(fmu_dir, "%s.fmu" % name)) for name in ORDER}
+    record = {c: dict(v) for c, v in DEFAULT_RECORD.items()}
+    for item in spec.record:   # before any instance exists: a bad name leaks nothing
+        comp, var = item.split(".")
+        if var not in fmus[comp].variables:
+            raise KeyError("record: %s has no variable %r" % (comp, var))
+        record[comp][var] = fmus[comp].variables[var].type
+    slaves = {}
     try:
-        record = {c: dict(v) for c, v in DEFAULT_RECORD.items()}
-        for item in spec.record:   # before any instance exists: a bad name leaks nothing
-            comp, var = item.split(".")
-            if var not in fmus[comp].variables:
-                raise KeyError("record: %s has no variable %r" % (comp, var))
-            record[comp][var] = fmus[comp].variables[var].type
-        slaves = {}
-        try:
-            for name in ORDER:
-                slaves[name] = fmus[name].instance("%s.%s" % (spec.name, name))
-        except Exception:
-            for s in slaves.values():
-                s.free()
-            raise
+        for name in ORDER:
+            slaves[name] = fmus[name].instance("%s.%s" % (spec.name, name))
+    except Exception:
+        for s in slaves.values():
+            s.free()
+        raise
+    try:   # until the master owns the instances (it frees them whatever happens in run)
         master = Master(slaves, connections(spec.coupling), ORDER, spec.algorithm, outputs=record,
                         external_inputs={"controller": setpoints_at(spec, 0, 0.0)}, watch=WATCH,
                         extrapolate=spec.coupling == "extrapolation")
@@ -212,14 +236,14 @@ def run_cosim(spec: RunSpec, work_dir: str, fmu_dir=None, progress=True, fmus=No
         params = {"robot": spec.robot, "terrain": terrain_params, "controller": {"meters": 1, **spec.controller}}
         policy = step_policy(spec)
         start = plan.attach(master, observers, spec) if plan is not None else None
-        outcome = master.run(params, 0.0, spec.step, n_max, observers, SetpointEvents(spec), stop, policy,
-                             start=start)
-        return RunResult(spec.name, outcome, recorder.header, recorder.array(), hops.rows,
-                         getattr(policy, "late_contacts", 0))
-    finally:
-        if owned:
-            for f in fmus.values():
-                f.cleanup()
+    except Exception:
+        for s in slaves.values():
+            s.free()
+        raise
+    outcome = master.run(params, 0.0, spec.step, n_max, observers, SetpointEvents(spec), stop, policy,
+                         start=start)
+    return RunResult(spec.name, outcome, recorder.header, recorder.array(), hops.rows,
+                     getattr(policy, "late_contacts", 0))
 
 
 class _ProgressObserver:
