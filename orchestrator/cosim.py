@@ -28,7 +28,7 @@ from .fmu import Fmu
 from .master import Connection, Master, Outcome
 from .stepping import ContactAdaptiveStep
 from .observers import HopsObserver, Recorder
-from .scenario import RunSpec, setpoints_at
+from .scenario import RunSpec, changes_due, setpoints_at
 
 ORDER = ("robot", "terrain", "controller")
 SENSORS = ("y", "vx", "vy", "gamma", "gamma_dot", "l", "l_dot", "foot_y", "foot_vx", "foot_vy")
@@ -119,8 +119,7 @@ class SetpointEvents:
     def before_step(self, master, n, t):
         hop = int(master.values["controller"].get("hop", 0))
         x = master.values["robot"].get("x", -math.inf)
-        due = tuple((ch.hop is not None and hop >= ch.hop) or (ch.t is not None and t >= ch.t)
-                    or (ch.x is not None and x >= ch.x) for ch in self.spec.schedule)
+        due = changes_due(self.spec, hop, t, x)
         if due == self._due:   # the set points only change when a change falls due
             return
         self._due = due

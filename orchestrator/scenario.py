@@ -357,13 +357,19 @@ def _positive_height(h, where):
         raise ScenarioError("%s: h_des = %r: must be a positive apex height in m" % (where, h))
 
 
+def changes_due(spec: RunSpec, hop: int, t: float, x: float = -math.inf) -> tuple:
+    """For each change of the schedule, whether it is due at hop `hop`, time t (s) and body
+    position x (m)."""
+    return tuple((ch.hop is not None and hop >= ch.hop) or (ch.t is not None and t >= ch.t)
+                 or (ch.x is not None and x >= ch.x) for ch in spec.schedule)
+
+
 def setpoints_at(spec: RunSpec, hop: int, t: float, x: float = -math.inf) -> dict:
     """Set points in force at hop `hop`, time t (s) and body position x (m): the schedule
     applied in order."""
     values = dict(spec.setpoints)
-    for ch in spec.schedule:
-        if (ch.hop is not None and hop >= ch.hop) or (ch.t is not None and t >= ch.t) \
-                or (ch.x is not None and x >= ch.x):
+    for ch, due in zip(spec.schedule, changes_due(spec, hop, t, x)):
+        if due:
             values.update(ch.values)
     return values
 
