@@ -55,20 +55,18 @@ DEFAULT_RECORD = {
 }
 
 
-TERRAIN_PARTIALS = {"jacobian": ("dF_dy", "dF_dvy")}
-
-
 def connections(coupling: str, meters: bool = True) -> list[Connection]:
     """The wiring of the three FMUs for a coupling scheme ("jacobian", "zoh", "extrapolation");
     "jacobian" also passes the controller's torque law and its partials."""
     out = [Connection("robot", v, "terrain", v) for v in ("foot_x", "foot_y", "foot_vy")]
     out.append(Connection("terrain", "F_g", "robot", "F_g"))
-    out += [Connection("terrain", v, "robot", v) for v in TERRAIN_PARTIALS.get(coupling, ())]
+    if coupling == "jacobian":
+        out += [Connection("terrain", v, "robot", v) for v in ("dF_dy", "dF_dvy")]
     out += [Connection("robot", v, "controller", v) for v in SENSORS]
     if meters:
         out += [Connection("robot", v, "controller", v) for v in METERS]
     out.append(Connection("terrain", "F_g", "controller", "F_g"))
-    if coupling in TERRAIN_PARTIALS:   # the law itself: the robot applies it over its step, then the limit
+    if coupling == "jacobian":   # the law itself: the robot applies it over its step, then the limit
         out.append(Connection("controller", "tau_law", "robot", "tau"))
         out += [Connection("controller", v, "robot", v) for v in ("dtau_dgamma", "dtau_dgamma_dot")]
     else:
