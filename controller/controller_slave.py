@@ -6,20 +6,19 @@ liftoff and apex, and writes the torque command for the next step. Modes: 0 (MP)
 2 (open loop).
 """
 import importlib
-import json
 import math
 import operator
 
-from pythonfmu import Fmi2Causality, Fmi2Slave, Fmi2Variability, Integer, Real
-from pythonfmu.enums import Fmi2Status
-
 KERNELS = "controller"
 """Package holding the kernels; the build bundles them under a name unique to this FMU."""
+COMMON = "fmu_common"
+"""Package holding the shell base; bundled the same way."""
 
 params_mod = importlib.import_module(KERNELS + ".params")
 xmp = importlib.import_module(KERNELS + ".xmp")
+shell = importlib.import_module(COMMON + ".shell")
 
-STATUS_OK, STATUS_DISCARD, STATUS_ERROR = 0, 2, 3
+STATUS_OK, STATUS_DISCARD, STATUS_ERROR = shell.STATUS_OK, shell.STATUS_DISCARD, shell.STATUS_ERROR
 _P = params_mod.ControllerParams()
 SENSORS = ("y", "vx", "vy", "gamma", "gamma_dot", "l", "l_dot", "foot_y", "foot_vx", "foot_vy", "F_g")
 _SENSOR_UNITS = ("m", "m/s", "m/s", "rad", "rad/s", "m", "m/s", "m", "m/s", "m/s", "N")
@@ -79,14 +78,13 @@ VARIABLES = (
 )
 
 
-class ControllerSlave(Fmi2Slave):
-    author = "deformable-hopper"
+class ControllerSlave(shell.Shell):
+    PRIVATE_STATE = ("_controller",)
     description = "Hopping controller: MP, x-MP (identified k', b' and measured losses) or open loop"
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
         self.modelName = "controller"
-        self.status = STATUS_OK
         for name in SENSORS:
             setattr(self, name, 0.0)
         self.E_act = self.W_ground = self.L2 = 0.0
@@ -100,23 +98,7 @@ class ControllerSlave(Fmi2Slave):
         for name in _PARAM_NAMES:
             setattr(self, name, getattr(_P, name))
         self.ctl = None
-        self._t_start = None  # start time of setupExperiment, s
-        self._t_next = None   # end time of the last step, s (None before the first)
-        for name, causality, vtype, _unit, description, _range in VARIABLES:
-            kind = {"Real": Real, "Integer": Integer}[vtype]
-            if causality == "parameter":
-                var = Fmi2Variability.fixed
-            elif vtype == "Real":
-                var = Fmi2Variability.continuous
-            else:
-                var = Fmi2Variability.discrete
-            self.register_variable(kind(name, causality=getattr(Fmi2Causality, causality), variability=var,
-                                        description=description))
-        self._names_by_type = {kind.__name__: {vr: v.local_name for vr, v in self.vars.items() if isinstance(v, kind)}
-                               for kind in (Real, Integer)}
-
-    def setup_experiment(self, start_time, stop_time=None, tolerance=None):
-        self._t_start = start_time if isinstance(start_time, (int, float)) and math.isfinite(start_time) else None
+        self.register(VARIABLES)
 
     def exit_initialization_mode(self):
         try:
@@ -142,9 +124,8 @@ class ControllerSlave(Fmi2Slave):
             return self._fail("doStep called after an error")
         if not (math.isfinite(step_size) and step_size > 0):
             return self._fail("controller doStep step_size = %r: must be positive and finite" % (step_size,))
-        reason = _step_problem(current_time, step_size, self._t_next)
-        if reason:
-            return self._fail("controller doStep: " + reason)
+        if self._check_step("controller", current_time, step_size) is not None:
+            return False
         if not self._inputs_finite(current_time):
             return False
         try:
@@ -153,7 +134,6 @@ class ControllerSlave(Fmi2Slave):
             return self._fail("controller step from t = %r failed with %s: %s (inputs %s)" % (
                 current_time, type(exc).__name__, exc,
                 ", ".join("%s = %r" % (n, getattr(self, n)) for n in SENSORS + ("h_des", "vx_des"))))
-        self._t_next = current_time + step_size
         return True
 
     def _inputs_finite(self, t):
@@ -189,104 +169,13 @@ class ControllerSlave(Fmi2Slave):
         self.apex_height = c.apex_height if math.isfinite(c.apex_height) else 0.0
         self.apex_vx = c.apex_vx if math.isfinite(c.apex_vx) else 0.0
 
-    # --- value access: registered variables read and written as plain attributes (pythonfmu's
-    # generic loop goes through a closure and a type check per variable; the status shim has
-    # checked references and types already). A reference of another type falls back to it.
-    def get_real(self, vrs):
-        names = self._names_by_type["Real"]
-        try:
-            return [float(getattr(self, names[vr])) for vr in vrs]
-        except KeyError:
-            return super().get_real(vrs)
+    # --- FMU state: the shell's registered variables plus the gait controller's memory ------
+    def _private_state(self):
+        return {"_controller": None if self.ctl is None else self.ctl.to_data()}
 
-    def set_real(self, vrs, values):
-        names = self._names_by_type["Real"]
-        if all(vr in names for vr in vrs):
-            for vr, value in zip(vrs, values):
-                setattr(self, names[vr], value)
-        else:
-            super().set_real(vrs, values)
-
-    def get_integer(self, vrs):
-        names = self._names_by_type["Integer"]
-        try:
-            return [int(getattr(self, names[vr])) for vr in vrs]
-        except KeyError:
-            return super().get_integer(vrs)
-
-    def _fail(self, message):
-        self.status = STATUS_ERROR
-        self.log(message, Fmi2Status.error)
-        return False
-
-    # --- FMU state: registered variables plus the gait controller's memory -------------------
-    def _get_fmu_state(self):
-        state = super()._get_fmu_state()
-        state["_controller"] = None if self.ctl is None else self.ctl.to_data()
-        state["_t_next"] = self._t_next
-        return state
-
-    _fmu_state_from_bytes = staticmethod(lambda data: _state_from_bytes(data))
-
-    def _set_fmu_state(self, state):
-        problem = _state_problem(self, state, ("_controller", "_t_next"))
-        if problem:
-            return self._fail(problem)
-        try:
-            state = dict(state)
-            memory = state.pop("_controller", None)
-            t_next = state.pop("_t_next", None)
-            super()._set_fmu_state(state)
-            self._t_next = None if t_next is None else float(t_next)
-            if memory is None:
-                self.ctl = None
-                return
-            self.ctl = xmp.make_controller(params_mod.ControllerParams(**{n: getattr(self, n) for n in _PARAM_NAMES}))
-            self.ctl.load_data(memory)
-        except (ArithmeticError, LookupError, TypeError, ValueError, AttributeError) as exc:
-            self._fail("FMU state rejected: %s: %s" % (type(exc).__name__, exc))
-
-
-def _step_problem(current_time, step_size, t_next):
-    """Why doStep(current_time, step_size) cannot run (None if it can): a time that is not
-    finite, or a step that starts before the previous one ended (steps backwards in time; an
-    earlier time is reached by restoring an FMU state)."""
-    if not (isinstance(current_time, (int, float)) and math.isfinite(current_time)
-            and math.isfinite(current_time + step_size)):
-        return "current_time = %r, step_size = %r: the step must start and end at finite times" % (
-            current_time, step_size)
-    if t_next is not None and current_time < t_next - 1e-9 * max(1.0, abs(t_next)):
-        return "current_time = %r is before the end of the previous step, t = %r: steps backwards in time " \
-               "are refused" % (current_time, t_next)
-    return None
-
-
-def _state_problem(slave, state, private):
-    """Why a deserialized or restored FMU state cannot be set (None if it can): not a table,
-    unknown keys, or values of the wrong type for the registered variables."""
-    if not isinstance(state, dict):
-        return "FMU state is not a table"
-    if "_invalid" in state:
-        return state["_invalid"]
-    kinds = {v.name: type(v).__name__ for v in slave.vars.values()}
-    unknown = sorted(set(state) - set(kinds) - set(private))
-    if unknown:
-        return "FMU state has an unknown key %r" % unknown[0]
-    for name, value in state.items():
-        kind = kinds.get(name)
-        ok = {"Real": lambda v: isinstance(v, (int, float)) and not isinstance(v, bool),
-              "Integer": lambda v: isinstance(v, int) and not isinstance(v, bool),
-              "Boolean": lambda v: isinstance(v, bool), "String": lambda v: isinstance(v, str)}.get(kind)
-        if ok is not None and not ok(value):
-            return "FMU state: %s = %r is not a %s" % (name, value, kind)
-    return None
-
-
-def _state_from_bytes(data):
-    """The FMU state in serialized bytes (JSON, never code); a malformed blob gives a table
-    that _set_fmu_state refuses with the reason, instead of an exception (fmi2Fatal)."""
-    try:
-        state = json.loads(bytes(data).decode("utf-8"))
-    except (ValueError, UnicodeDecodeError, TypeError, RecursionError) as exc:
-        return {"_invalid": "serialized FMU state is not JSON: %s: %s" % (type(exc).__name__, exc)}
-    return state if isinstance(state, dict) else {"_invalid": "serialized FMU state is not a table"}
+    def _restore_private(self, private):
+        if private["_controller"] is None:
+            self.ctl = None
+            return
+        self.ctl = xmp.make_controller(params_mod.ControllerParams(**{n: getattr(self, n) for n in _PARAM_NAMES}))
+        self.ctl.load_data(private["_controller"])

@@ -5,6 +5,8 @@ import math
 import numbers
 from dataclasses import dataclass, replace
 
+from fmu_common.checks import finite_number as _finite_number
+
 MODE_MP = 0
 MODE_XMP = 1
 MODE_FIXED = 2
@@ -64,14 +66,3 @@ class ControllerParams:
 
     def replaced(self, **changes) -> "ControllerParams":
         return replace(self, **changes)
-
-
-def _finite_number(value) -> bool:
-    """A real number (not a bool; numpy scalars count) that is finite as a float; huge
-    integers are not."""
-    if isinstance(value, bool) or type(value).__name__ == "bool_" or not isinstance(value, numbers.Real):
-        return False
-    try:
-        return math.isfinite(float(value))
-    except OverflowError:
-        return False

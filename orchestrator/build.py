@@ -15,6 +15,7 @@ import hashlib
 import importlib
 import io
 import os
+import re
 import shutil
 import subprocess
 import sys
@@ -32,7 +33,7 @@ import pythonfmu
 ROOT = Path(__file__).resolve().parent.parent
 FMU_DIR = ROOT / "fmus"
 SHIM_SOURCE = Path(__file__).resolve().parent / "fmu_status_shim.c"
-BUILD_FORMAT = "4"
+BUILD_FORMAT = "5"
 """Bumped when the build's own output changes, so older FMUs count as stale."""
 
 
@@ -66,8 +67,21 @@ class BuildError(RuntimeError):
     pass
 
 
+COMMON = "fmu_common"
+"""The package every FMU bundles beside its wing (the shell base, shared checks)."""
+
+
 def _wing_files(spec: FmuSpec) -> list[Path]:
     return sorted(p for p in (ROOT / spec.wing).glob("*.py"))
+
+
+def _common_files() -> list[Path]:
+    return sorted((ROOT / COMMON).glob("*.py"))
+
+
+def _renamed(text: str, bundle_common: str) -> str:
+    """A bundled file's source with the shared package under this build's name."""
+    return re.sub(r"\b%s\b" % COMMON, bundle_common, text)
 
 
 def _pythonfmu_files() -> list[Path]:
@@ -83,7 +97,7 @@ def source_hash(spec: FmuSpec) -> str:
     """Hash of everything that goes into the FMU (sources, runtime, shim, build format)."""
     h = hashlib.sha256()
     h.update(("format %s %s %s\n" % (BUILD_FORMAT, spec.identifier, pythonfmu.__version__)).encode())
-    for path in _wing_files(spec) + _pythonfmu_files() + _pythonfmu_binaries() + [SHIM_SOURCE, Path(__file__)]:
+    for path in _wing_files(spec) + _common_files() + _pythonfmu_files() + _pythonfmu_binaries() + [SHIM_SOURCE, Path(__file__)]:
         h.update(path.name.encode())
         h.update(path.read_bytes())
     return h.hexdigest()
@@ -246,18 +260,23 @@ def build_fmu(spec: FmuSpec, out_dir: Path = FMU_DIR) -> Path:
     out_dir.mkdir(parents=True, exist_ok=True)
     digest = source_hash(spec)
     bundle = "%s_k%s" % (spec.wing, digest[:10])
+    common = "%s_k%s" % (COMMON, digest[:10])
     entries: dict[str, bytes] = {"modelDescription.xml": model_description(spec)}
     entries["resources/fmi_variables.txt"] = variable_table(entries["modelDescription.xml"])
 
     script = (ROOT / spec.wing / (spec.slave_module + ".py")).read_text(encoding="utf-8")
-    marker = 'KERNELS = "%s"' % spec.wing
-    if marker not in script:
-        raise BuildError("%s.py must define %s" % (spec.slave_module, marker))
-    entries["resources/%s.py" % spec.slave_module] = script.replace(marker, 'KERNELS = "%s"' % bundle).encode()
+    for marker, name in (('KERNELS = "%s"' % spec.wing, bundle), ('COMMON = "%s"' % COMMON, common)):
+        if marker not in script:
+            raise BuildError("%s.py must define %s" % (spec.slave_module, marker))
+        script = script.replace(marker, marker.split("=")[0] + '= "%s"' % name)
+    entries["resources/%s.py" % spec.slave_module] = script.encode()
     entries["resources/slavemodule.txt"] = spec.slave_module.encode()
     for path in _wing_files(spec):
         if path.stem != spec.slave_module:
-            entries["resources/%s/%s" % (bundle, path.name)] = path.read_bytes()
+            entries["resources/%s/%s" % (bundle, path.name)] = _renamed(path.read_text(encoding="utf-8"),
+                                                                        common).encode()
+    for path in _common_files():
+        entries["resources/%s/%s" % (common, path.name)] = _renamed(path.read_text(encoding="utf-8"), common).encode()
     for path in _pythonfmu_files():
         entries["resources/pythonfmu/%s" % path.name] = path.read_bytes()
 

@@ -5,6 +5,8 @@ import math
 import numbers
 from dataclasses import dataclass, replace
 
+from fmu_common.checks import finite_number as _finite_number
+
 
 class RobotParameterError(ValueError):
     """An invalid robot parameter; the message names the parameter and its value."""
@@ -55,14 +57,3 @@ class RobotParams:
 
     def replaced(self, **changes) -> "RobotParams":
         return replace(self, **changes)
-
-
-def _finite_number(value) -> bool:
-    """A real number (not a bool; numpy scalars count) that is finite as a float; huge
-    integers are not."""
-    if isinstance(value, bool) or type(value).__name__ == "bool_" or not isinstance(value, numbers.Real):
-        return False
-    try:
-        return math.isfinite(float(value))
-    except OverflowError:
-        return False

@@ -6,23 +6,22 @@ kernel over the step, writes the outputs. Invalid parameters and non-finite inpu
 return a discard with the reason logged, and the robot stays fallen.
 """
 import importlib
-import json
 import math
 import operator
 
-import numpy as np
-
-from pythonfmu import Boolean, Fmi2Causality, Fmi2Slave, Fmi2Variability, Integer, Real
-from pythonfmu.enums import Fmi2Status
 
 KERNELS = "robot_fmu"
 """Package holding the kernels; the build bundles them under a name unique to this FMU."""
+COMMON = "fmu_common"
+"""Package holding the shell base; bundled the same way."""
 
 params_mod = importlib.import_module(KERNELS + ".params")
 dyn = importlib.import_module(KERNELS + ".dynamics")
 stepper = importlib.import_module(KERNELS + ".stepper")
+shell = importlib.import_module(COMMON + ".shell")
+_all_finite = importlib.import_module(COMMON + ".checks").all_finite
 
-STATUS_OK, STATUS_DISCARD, STATUS_ERROR = 0, 2, 3
+STATUS_OK, STATUS_DISCARD, STATUS_ERROR = shell.STATUS_OK, shell.STATUS_DISCARD, shell.STATUS_ERROR
 _P = params_mod.RobotParams()
 
 # name, causality, type, unit, description, (min, max); "status" first: value reference 0
@@ -83,27 +82,18 @@ _REAL_OUTPUTS = tuple(v[0] for v in VARIABLES if v[1] == "output" and v[2] == "R
 _INPUTS = ("tau", "F_g", "dF_dy", "dF_dvy", "dtau_dgamma", "dtau_dgamma_dot")
 _READ_INPUTS, _READ_OUTPUTS = operator.attrgetter(*_INPUTS), operator.attrgetter(*_REAL_OUTPUTS)
 
-
-def _all_finite(values) -> bool:
-    """All of `values` are finite numbers (the per-step check, in one C-level pass; the caller
-    names the culprit on the slow path)."""
-    try:
-        return all(map(math.isfinite, values))
-    except TypeError:
-        return False
 MAX_SUBSTEPS = 10 ** 6
 """Most RK4 substeps one doStep may take (20 s of simulated time at the default max_substep):
 a larger step is refused instead of hanging the host."""
 
 
-class RobotSlave(Fmi2Slave):
-    author = "deformable-hopper"
+class RobotSlave(shell.Shell):
+    PRIVATE_STATE = ("_robot",)
     description = "Two-mass hopping robot with a springy leg and hip torque (eqs. 11-15)"
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
         self.modelName = "robot"
-        self.status = STATUS_OK
         self.tau = self.F_g = self.dF_dy = self.dF_dvy = self.dtau_dgamma = self.dtau_dgamma_dot = 0.0
         for name in ("x", "y", "vx", "vy", "foot_x", "foot_y", "foot_vx", "foot_vy", "gamma", "gamma_dot",
                      "l", "l_dot", "F_friction", "E_damp", "E_mech", "E_act", "E_impact", "W_ground", "tau_applied", "L2"):
@@ -118,24 +108,8 @@ class RobotSlave(Fmi2Slave):
         self.max_substep_flight = 5e-4
         self.state = None
         self.params = None
-        self._t_start = None  # start time of setupExperiment, s
-        self._t_next = None   # end time of the last step, s (None before the first)
-        for name, causality, vtype, _unit, description, _range in VARIABLES:
-            kind = {"Real": Real, "Integer": Integer, "Boolean": Boolean}[vtype]
-            if causality == "parameter":
-                var = Fmi2Variability.fixed
-            elif vtype == "Real":
-                var = Fmi2Variability.continuous
-            else:
-                var = Fmi2Variability.discrete
-            self.register_variable(kind(name, causality=getattr(Fmi2Causality, causality), variability=var,
-                                        description=description))
-        self._names_by_type = {kind.__name__: {vr: v.local_name for vr, v in self.vars.items() if isinstance(v, kind)}
-                               for kind in (Real, Integer)}
+        self.register(VARIABLES)
         self._write_outputs_from(dyn.apex_state(self.x0, self.y0, self.vx0, self.gamma0, _P), _P)
-
-    def setup_experiment(self, start_time, stop_time=None, tolerance=None):
-        self._t_start = start_time if isinstance(start_time, (int, float)) and math.isfinite(start_time) else None
 
     def exit_initialization_mode(self):
         try:
@@ -172,14 +146,10 @@ class RobotSlave(Fmi2Slave):
         if step_size > MAX_SUBSTEPS * self.max_substep:
             return self._fail("robot doStep step_size = %r: more than %d substeps of max_substep = %r s"
                               % (step_size, MAX_SUBSTEPS, self.max_substep))
-        reason = _step_problem(current_time, step_size, self._t_next)
-        if reason:
-            return self._fail("robot doStep: " + reason)
-        self._t_next = current_time + step_size
-        if self.state.fallen:
-            self.status = STATUS_DISCARD
-            self.log("robot has fallen: %s" % self.state.fallen, Fmi2Status.discard)
+        if self._check_step("robot", current_time, step_size) is not None:
             return False
+        if self.state.fallen:
+            return self._discard("robot has fallen: %s" % self.state.fallen)
         ground = stepper.GroundInput(max(self.F_g, 0.0), self.dF_dy, self.dF_dvy)
         torque = stepper.TorqueInput(self.tau, self.dtau_dgamma, self.dtau_dgamma_dot)
         try:
@@ -196,9 +166,7 @@ class RobotSlave(Fmi2Slave):
             return self._fail("robot output %s = %r is not finite after the step from t = %r (inputs %s)"
                               % (bad[0], getattr(self, bad[0]), current_time, self._inputs_text()))
         if self.state.fallen:
-            self.status = STATUS_DISCARD
-            self.log("robot fell in the step from t = %r: %s" % (current_time, self.state.fallen), Fmi2Status.discard)
-            return False
+            return self._discard("robot fell in the step from t = %r: %s" % (current_time, self.state.fallen))
         return True
 
     def _inputs_text(self):
@@ -223,112 +191,22 @@ class RobotSlave(Fmi2Slave):
         self.gamma, self.gamma_dot, self.l, self.l_dot = lg.gamma, lg.gamma_dot, lg.l, lg.l_dot
         self.E_mech = dyn.mechanical_energy(z, p, lg.l)
 
-    # --- value access: registered variables read and written as plain attributes (pythonfmu's
-    # generic loop goes through a closure and a type check per variable; the status shim has
-    # checked references and types already). A reference of another type falls back to it.
-    def get_real(self, vrs):
-        names = self._names_by_type["Real"]
-        try:
-            return [float(getattr(self, names[vr])) for vr in vrs]
-        except KeyError:
-            return super().get_real(vrs)
-
-    def set_real(self, vrs, values):
-        names = self._names_by_type["Real"]
-        if all(vr in names for vr in vrs):
-            for vr, value in zip(vrs, values):
-                setattr(self, names[vr], value)
-        else:
-            super().set_real(vrs, values)
-
-    def get_integer(self, vrs):
-        names = self._names_by_type["Integer"]
-        try:
-            return [int(getattr(self, names[vr])) for vr in vrs]
-        except KeyError:
-            return super().get_integer(vrs)
-
-    def _fail(self, message):
-        self.status = STATUS_ERROR
-        self.log(message, Fmi2Status.error)
-        return False
-
-    # --- FMU state: registered variables plus the integrator state ------------------------
-    def _get_fmu_state(self):
-        state = super()._get_fmu_state()
+    # --- FMU state: the shell's registered variables plus the integrator state ------------
+    def _private_state(self):
         s = self.state
-        state["_robot"] = None if s is None else {
+        return {"_robot": None if s is None else {
             "z": [float(v) for v in s.z], "held": s.held, "E_damp": s.E_damp, "E_act": s.E_act,
-            "E_impact": s.E_impact, "W_ground": s.W_ground, "fallen": s.fallen, "L2": s.L2}
-        state["_t_next"] = self._t_next
-        return state
+            "E_impact": s.E_impact, "W_ground": s.W_ground, "fallen": s.fallen, "L2": s.L2}}
 
-    _fmu_state_from_bytes = staticmethod(lambda data: _state_from_bytes(data))
-
-    def _set_fmu_state(self, state):
-        problem = _state_problem(self, state, ("_robot", "_t_next"))
-        if problem:
-            return self._fail(problem)
-        try:
-            state = dict(state)
-            robot = state.pop("_robot", None)
-            t_next = state.pop("_t_next", None)
-            super()._set_fmu_state(state)
-            self._t_next = None if t_next is None else float(t_next)
-            if robot is None:
-                self.state = self.params = None
-                return
-            self.params = params_mod.RobotParams(**{n: getattr(self, n) for n in _PHYSICAL})
-            z = np.array(robot["z"], dtype=float)
-            if z.shape != (8,):
-                raise ValueError("robot state z has shape %r, expected (8,)" % (z.shape,))
-            self.state = stepper.RobotState([float(v) for v in z], bool(robot["held"]), float(robot["E_damp"]),
-                                            float(robot["E_act"]), float(robot["E_impact"]), float(robot["W_ground"]),
-                                            robot["fallen"], float(robot.get("L2", 0.0)))
-        except (ArithmeticError, LookupError, TypeError, ValueError) as exc:
-            self._fail("FMU state rejected: %s: %s" % (type(exc).__name__, exc))
-
-
-def _step_problem(current_time, step_size, t_next):
-    """Why doStep(current_time, step_size) cannot run (None if it can): a time that is not
-    finite, or a step that starts before the previous one ended (steps backwards in time; an
-    earlier time is reached by restoring an FMU state)."""
-    if not (isinstance(current_time, (int, float)) and math.isfinite(current_time)
-            and math.isfinite(current_time + step_size)):
-        return "current_time = %r, step_size = %r: the step must start and end at finite times" % (
-            current_time, step_size)
-    if t_next is not None and current_time < t_next - 1e-9 * max(1.0, abs(t_next)):
-        return "current_time = %r is before the end of the previous step, t = %r: steps backwards in time " \
-               "are refused" % (current_time, t_next)
-    return None
-
-
-def _state_problem(slave, state, private):
-    """Why a deserialized or restored FMU state cannot be set (None if it can): not a table,
-    unknown keys, or values of the wrong type for the registered variables."""
-    if not isinstance(state, dict):
-        return "FMU state is not a table"
-    if "_invalid" in state:
-        return state["_invalid"]
-    kinds = {v.name: type(v).__name__ for v in slave.vars.values()}
-    unknown = sorted(set(state) - set(kinds) - set(private))
-    if unknown:
-        return "FMU state has an unknown key %r" % unknown[0]
-    for name, value in state.items():
-        kind = kinds.get(name)
-        ok = {"Real": lambda v: isinstance(v, (int, float)) and not isinstance(v, bool),
-              "Integer": lambda v: isinstance(v, int) and not isinstance(v, bool),
-              "Boolean": lambda v: isinstance(v, bool), "String": lambda v: isinstance(v, str)}.get(kind)
-        if ok is not None and not ok(value):
-            return "FMU state: %s = %r is not a %s" % (name, value, kind)
-    return None
-
-
-def _state_from_bytes(data):
-    """The FMU state in serialized bytes (JSON, never code); a malformed blob gives a table
-    that _set_fmu_state refuses with the reason, instead of an exception (fmi2Fatal)."""
-    try:
-        state = json.loads(bytes(data).decode("utf-8"))
-    except (ValueError, UnicodeDecodeError, TypeError, RecursionError) as exc:
-        return {"_invalid": "serialized FMU state is not JSON: %s: %s" % (type(exc).__name__, exc)}
-    return state if isinstance(state, dict) else {"_invalid": "serialized FMU state is not a table"}
+    def _restore_private(self, private):
+        robot = private["_robot"]
+        if robot is None:
+            self.state = self.params = None
+            return
+        self.params = params_mod.RobotParams(**{n: getattr(self, n) for n in _PHYSICAL})
+        z = [float(v) for v in robot["z"]]
+        if len(z) != 8:
+            raise ValueError("robot state z has %d entries, expected 8" % len(z))
+        self.state = stepper.RobotState(z, bool(robot["held"]), float(robot["E_damp"]), float(robot["E_act"]),
+                                        float(robot["E_impact"]), float(robot["W_ground"]), robot["fallen"],
+                                        float(robot.get("L2", 0.0)))

@@ -10,6 +10,8 @@ import math
 import numbers
 from dataclasses import dataclass, fields, replace
 
+from fmu_common.checks import finite_number as _finite_number
+
 YE_RULE_EXACT = 0
 """y_e from force continuity at maximum compression, valid for any n (PHYSICS.md erratum)."""
 YE_RULE_PAPER = 1
@@ -93,14 +95,3 @@ def _require(params, name, predicate, rule):
 
 def field_names() -> tuple[str, ...]:
     return tuple(f.name for f in fields(TerrainParams))
-
-
-def _finite_number(value) -> bool:
-    """A real number (not a bool; numpy scalars count) that is finite as a float; huge
-    integers are not."""
-    if isinstance(value, bool) or type(value).__name__ == "bool_" or not isinstance(value, numbers.Real):
-        return False
-    try:
-        return math.isfinite(float(value))
-    except OverflowError:
-        return False

@@ -32,7 +32,9 @@ try:
 except ModuleNotFoundError:  # Python < 3.11
     import tomli as tomllib
 
-from .params import MATERIAL_KEYS, TerrainParameterError, TerrainParams, _finite_number
+from fmu_common.checks import finite_number as _finite_number
+
+from .params import MATERIAL_KEYS, TerrainParameterError, TerrainParams
 
 SEGMENT_KEYS = ("name", "x_end") + MATERIAL_KEYS
 MAX_SEGMENTS = 10_000

@@ -10,17 +10,19 @@ import json
 import math
 from dataclasses import asdict
 
-from pythonfmu import Boolean, Fmi2Causality, Fmi2Slave, Fmi2Variability, Integer, Real, String
 from pythonfmu.enums import Fmi2Status
 
 KERNELS = "terrain_fmu"
 """Package holding the kernels; the build bundles them under a name unique to this FMU."""
+COMMON = "fmu_common"
+"""Package holding the shell base; bundled the same way."""
 
 params_mod = importlib.import_module(KERNELS + ".params")
 profile_mod = importlib.import_module(KERNELS + ".profile")
 contact_mod = importlib.import_module(KERNELS + ".contact")
+shell = importlib.import_module(COMMON + ".shell")
 
-STATUS_OK, STATUS_DISCARD, STATUS_ERROR = 0, 2, 3
+STATUS_OK, STATUS_DISCARD, STATUS_ERROR = shell.STATUS_OK, shell.STATUS_DISCARD, shell.STATUS_ERROR
 
 # name, causality, type, unit, description, (min, max): the build writes units and ranges.
 # "status" comes first: value reference 0 is what the status shim reads.
@@ -55,8 +57,8 @@ VARIABLES = (
 _DEFAULTS = params_mod.TerrainParams()
 
 
-class TerrainSlave(Fmi2Slave):
-    author = "deformable-hopper"
+class TerrainSlave(shell.Shell):
+    PRIVATE_STATE = ("_terrain", "_profile_params")
     description = "Viscoplastic terrain (Hunt-Crossley base, permanent deformation and compaction, eqs. 4-10)"
 
     def __init__(self, **kwargs):
@@ -87,27 +89,10 @@ class TerrainSlave(Fmi2Slave):
         self.lambda_c_fixed = 0.0
         self.lambda_r_fixed = 0.0
         self.memory_capacity = 1024
-        self.status = STATUS_OK
         self.terrain = None
-        self._t_start = None  # start time of setupExperiment, s
-        self._t_next = None   # end time of the last step, s (None before the first)
-        for name, causality, vtype, _unit, description, _range in VARIABLES:
-            kind = {"Real": Real, "Integer": Integer, "Boolean": Boolean, "String": String}[vtype]
-            cz = getattr(Fmi2Causality, causality)
-            if causality == "parameter":
-                var = Fmi2Variability.fixed
-            elif vtype == "Real":
-                var = Fmi2Variability.continuous
-            else:
-                var = Fmi2Variability.discrete
-            self.register_variable(kind(name, causality=cz, variability=var, description=description))
-        self._names_by_type = {kind.__name__: {vr: v.local_name for vr, v in self.vars.items() if isinstance(v, kind)}
-                               for kind in (Real, Integer)}
+        self.register(VARIABLES)
 
     # --- lifecycle ------------------------------------------------------------------
-    def setup_experiment(self, start_time, stop_time=None, tolerance=None):
-        self._t_start = start_time if isinstance(start_time, (int, float)) and math.isfinite(start_time) else None
-
     def exit_initialization_mode(self):
         try:
             base = params_mod.TerrainParams(
@@ -140,9 +125,8 @@ class TerrainSlave(Fmi2Slave):
                 return self._fail("terrain input %s = %r at t = %r: must be finite" % (name, value, current_time))
         if not (math.isfinite(step_size) and step_size > 0):
             return self._fail("terrain doStep step_size = %r: must be positive and finite" % (step_size,))
-        reason = _step_problem(current_time, step_size, self._t_next)
-        if reason:
-            return self._fail("terrain doStep: " + reason)
+        if self._check_step("terrain", current_time, step_size) is not None:
+            return False
         try:
             sampled = self._sample(current_time + step_size)
         except ArithmeticError as exc:   # 1e300-sized inputs overflow the force law
@@ -151,7 +135,6 @@ class TerrainSlave(Fmi2Slave):
         if not sampled:
             return self._fail("terrain outputs are not finite at t = %r for foot_x = %r, foot_y = %r, foot_vy = %r"
                               % (current_time + step_size, self.foot_x, self.foot_y, self.foot_vy))
-        self._t_next = current_time + step_size
         return True
 
     def _sample(self, t):
@@ -167,64 +150,18 @@ class TerrainSlave(Fmi2Slave):
         self.dF_dy, self.dF_dvy = r.dF_dy, r.dF_dvy
         return True
 
-    # --- value access: registered variables read and written as plain attributes (pythonfmu's
-    # generic loop goes through a closure and a type check per variable; the status shim has
-    # checked references and types already). A reference of another type falls back to it.
-    def get_real(self, vrs):
-        names = self._names_by_type["Real"]
-        try:
-            return [float(getattr(self, names[vr])) for vr in vrs]
-        except KeyError:
-            return super().get_real(vrs)
+    # --- FMU state: the shell's registered variables plus the contact memory ---------------
+    def _private_state(self):
+        if self.terrain is None:
+            return {"_terrain": None, "_profile_params": None}
+        return {"_terrain": json.dumps(self.terrain.get_state()), "_profile_params": _profile_data(self.terrain.profile)}
 
-    def set_real(self, vrs, values):
-        names = self._names_by_type["Real"]
-        if all(vr in names for vr in vrs):
-            for vr, value in zip(vrs, values):
-                setattr(self, names[vr], value)
-        else:
-            super().set_real(vrs, values)
-
-    def get_integer(self, vrs):
-        names = self._names_by_type["Integer"]
-        try:
-            return [int(getattr(self, names[vr])) for vr in vrs]
-        except KeyError:
-            return super().get_integer(vrs)
-
-    def _fail(self, message):
-        self.status = STATUS_ERROR
-        self.log(message, Fmi2Status.error)
-        return False
-
-    # --- FMU state: registered variables plus the contact memory --------------------------
-    def _get_fmu_state(self):
-        state = super()._get_fmu_state()
-        state["_terrain"] = None if self.terrain is None else json.dumps(self.terrain.get_state())
-        state["_profile_params"] = None if self.terrain is None else _profile_data(self.terrain.profile)
-        state["_t_next"] = self._t_next
-        return state
-
-    _fmu_state_from_bytes = staticmethod(lambda data: _state_from_bytes(data))
-
-    def _set_fmu_state(self, state):
-        problem = _state_problem(self, state, ("_terrain", "_profile_params", "_t_next"))
-        if problem:
-            return self._fail(problem)
-        try:
-            state = dict(state)
-            memory = state.pop("_terrain", None)
-            prof = state.pop("_profile_params", None)
-            t_next = state.pop("_t_next", None)
-            super()._set_fmu_state(state)
-            self._t_next = None if t_next is None else float(t_next)
-            if memory is None:
-                self.terrain = None
-                return
-            self.terrain = contact_mod.Terrain(_profile_from(prof), capacity=self.memory_capacity)
-            self.terrain.set_state(json.loads(memory))
-        except (ArithmeticError, LookupError, TypeError, ValueError) as exc:
-            self._fail("FMU state rejected: %s: %s" % (type(exc).__name__, exc))
+    def _restore_private(self, private):
+        if private["_terrain"] is None:
+            self.terrain = None
+            return
+        self.terrain = contact_mod.Terrain(_profile_from(private["_profile_params"]), capacity=self.memory_capacity)
+        self.terrain.set_state(json.loads(private["_terrain"]))
 
 
 def _profile_data(profile):
@@ -234,48 +171,3 @@ def _profile_data(profile):
 def _profile_from(data):
     return profile_mod.Profile(tuple(profile_mod.Segment(name, float(x_end), params_mod.TerrainParams(**p))
                                      for name, x_end, p in data))
-
-
-def _step_problem(current_time, step_size, t_next):
-    """Why doStep(current_time, step_size) cannot run (None if it can): a time that is not
-    finite, or a step that starts before the previous one ended (steps backwards in time; an
-    earlier time is reached by restoring an FMU state)."""
-    if not (isinstance(current_time, (int, float)) and math.isfinite(current_time)
-            and math.isfinite(current_time + step_size)):
-        return "current_time = %r, step_size = %r: the step must start and end at finite times" % (
-            current_time, step_size)
-    if t_next is not None and current_time < t_next - 1e-9 * max(1.0, abs(t_next)):
-        return "current_time = %r is before the end of the previous step, t = %r: steps backwards in time " \
-               "are refused" % (current_time, t_next)
-    return None
-
-
-def _state_problem(slave, state, private):
-    """Why a deserialized or restored FMU state cannot be set (None if it can): not a table,
-    unknown keys, or values of the wrong type for the registered variables."""
-    if not isinstance(state, dict):
-        return "FMU state is not a table"
-    if "_invalid" in state:
-        return state["_invalid"]
-    kinds = {v.name: type(v).__name__ for v in slave.vars.values()}
-    unknown = sorted(set(state) - set(kinds) - set(private))
-    if unknown:
-        return "FMU state has an unknown key %r" % unknown[0]
-    for name, value in state.items():
-        kind = kinds.get(name)
-        ok = {"Real": lambda v: isinstance(v, (int, float)) and not isinstance(v, bool),
-              "Integer": lambda v: isinstance(v, int) and not isinstance(v, bool),
-              "Boolean": lambda v: isinstance(v, bool), "String": lambda v: isinstance(v, str)}.get(kind)
-        if ok is not None and not ok(value):
-            return "FMU state: %s = %r is not a %s" % (name, value, kind)
-    return None
-
-
-def _state_from_bytes(data):
-    """The FMU state in serialized bytes (JSON, never code); a malformed blob gives a table
-    that _set_fmu_state refuses with the reason, instead of an exception (fmi2Fatal)."""
-    try:
-        state = json.loads(bytes(data).decode("utf-8"))
-    except (ValueError, UnicodeDecodeError, TypeError, RecursionError) as exc:
-        return {"_invalid": "serialized FMU state is not JSON: %s: %s" % (type(exc).__name__, exc)}
-    return state if isinstance(state, dict) else {"_invalid": "serialized FMU state is not a table"}
