@@ -20,10 +20,10 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 
-from orchestrator import build
-from orchestrator.cosim import run_cosim
-from orchestrator.runs import run_reference
-from orchestrator.scenario import load_scenario
+from orchestrator.packaging import build
+from orchestrator.runs.wiring import run_cosim
+from orchestrator.runs.reference_run import run_reference
+from orchestrator.runs.spec import load_scenario
 
 ROOT = Path(__file__).resolve().parent.parent
 SCHEMES = (("gauss-seidel", "jacobian"), ("gauss-seidel", "zoh"), ("gauss-seidel", "extrapolation"),

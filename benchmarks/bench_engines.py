@@ -13,9 +13,9 @@ import tempfile
 import time
 from pathlib import Path
 
-from orchestrator import ssp
-from orchestrator.cosim import run_cosim
-from orchestrator.scenario import load_scenario
+from orchestrator.interop import foreign, ssp
+from orchestrator.runs.wiring import run_cosim
+from orchestrator.runs.spec import load_scenario
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -38,8 +38,8 @@ def main():
         path = ssp.export_ssp(spec, os.path.join(tmp, "fig7.ssp"))
         for _ in range(args.repeat):
             for name, fn in (("ours (jacobi)", lambda: run_cosim(spec, tmp, progress=False)),
-                             ("ecos", lambda: ssp.run_ecos(spec, tmp, ssp_path=path)),
-                             ("fmpy simulate_ssp", lambda: ssp.run_fmpy_ssp(spec, tmp, ssp_path=path)),
+                             ("ecos", lambda: foreign.run_ecos(spec, tmp, ssp_path=path)),
+                             ("fmpy simulate_ssp", lambda: foreign.run_fmpy_ssp(spec, tmp, ssp_path=path)),
                              ("ours, default scheme", lambda: run_cosim(shipped, tmp, progress=False))):
                 t0 = time.perf_counter()
                 res = fn()

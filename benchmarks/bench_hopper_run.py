@@ -11,7 +11,7 @@ import sys
 import tempfile
 import time
 
-from orchestrator import build
+from orchestrator.packaging import build
 
 
 def main():
@@ -23,7 +23,7 @@ def main():
     for _ in range(args.repeat):
         with tempfile.TemporaryDirectory() as out:
             t0 = time.perf_counter()
-            res = subprocess.run([sys.executable, "-m", "orchestrator.cli", "run", "--quiet", "--out", out],
+            res = subprocess.run([sys.executable, "-m", "orchestrator.app.cli", "run", "--quiet", "--out", out],
                                  capture_output=True, text=True)
             walls.append(time.perf_counter() - t0)
             if res.returncode != 0:

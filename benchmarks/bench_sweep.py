@@ -24,8 +24,8 @@ import time
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
 
-from orchestrator.sweep import parse_sweep  # noqa: E402
-from orchestrator.sweep_run import run_sweep  # noqa: E402
+from orchestrator.studies.sweep import parse_sweep  # noqa: E402
+from orchestrator.studies.sweep_run import run_sweep  # noqa: E402
 
 
 def sweep(hops: int):

@@ -364,7 +364,7 @@ class Runner:
     """Executes one case on a fresh instance and judges it."""
 
     def __init__(self, fmu_dir, folder):
-        from orchestrator.fmu import Fmu
+        from orchestrator.engine.fmu import Fmu
         self.fmus = {name: Fmu(os.path.join(fmu_dir, "%s.fmu" % name)) for name in FMUS}
         self.files = Files(folder)
         self.count = 0
@@ -503,7 +503,7 @@ class Runner:
                 raw.freeInstance()
             except Exception:
                 pass
-            from orchestrator import fmu as fmu_mod
+            from orchestrator.engine import fmu as fmu_mod
             fmu_mod._SINKS.pop(s.name, None)
         return verdict.result()
 
@@ -663,7 +663,7 @@ def main(argv=None):
         fmu_dir = args.fmus
         if fmu_dir is None:
             sys.path.insert(0, str(ROOT))
-            from orchestrator import build
+            from orchestrator.packaging import build
             build.build_all(tmp)
             fmu_dir = tmp
         cases = generate(args.cases, args.seed)

@@ -37,7 +37,7 @@ def require_ecos():
 @pytest.fixture(scope="session")
 def fmu_dir(tmp_path_factory):
     """The three FMUs built once per test session into a temporary folder."""
-    from orchestrator import build
+    from orchestrator.packaging import build
     out = tmp_path_factory.mktemp("fmus")
     build.build_all(out)
     return out

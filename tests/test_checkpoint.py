@@ -11,12 +11,17 @@ from pathlib import Path
 
 import pytest
 
-from orchestrator import checkpoint, cli, runs
-from orchestrator.checkpoint import CheckpointError
-from orchestrator.cosim import run_cosim
-from orchestrator.master import Connection, Master
-from orchestrator.observers import HopsObserver, Recorder
-from orchestrator.scenario import load_scenario, parse_scenario, run_spec_data, run_spec_from_data
+from orchestrator.runs import checkpoint, resume
+
+from orchestrator.app import cli
+
+from orchestrator.runs import execute as runs
+from orchestrator.runs.checkpoint import CheckpointError
+from orchestrator.runs.wiring import run_cosim
+from orchestrator.engine.master import Connection, Master
+from orchestrator.runs.hops import HopsObserver
+from orchestrator.engine.observers import Recorder
+from orchestrator.runs.spec import load_scenario, parse_scenario, run_spec_data, run_spec_from_data
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -131,7 +136,7 @@ def test_interrupted_run_keeps_what_it_had_and_a_checkpoint_mid_stance(runs_done
 
 def test_resumed_in_a_new_process_the_outputs_are_byte_identical(runs_done):
     a, b = runs_done["A"], runs_done["B"]
-    proc = subprocess.run([sys.executable, "-m", "orchestrator.cli", "resume", str(b), "--quiet"], cwd=ROOT,
+    proc = subprocess.run([sys.executable, "-m", "orchestrator.app.cli", "resume", str(b), "--quiet"], cwd=ROOT,
                           capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stdout + proc.stderr
     for name in FILES:
@@ -148,7 +153,7 @@ def test_resume_of_finished_runs_rewrites_the_same_files(runs_done, tmp_path):
         pytest.skip("needs the resumed run of the previous test")
     (tmp_path / "checkpoint").mkdir()
     (tmp_path / "checkpoint" / "xmp.json").write_bytes(src.read_bytes())
-    results = checkpoint.resume_dir(str(tmp_path), progress=False)
+    results = resume.resume_dir(str(tmp_path), progress=False)
     assert [r.name for r in results] == ["xmp"]
     for name in FILES:
         assert (tmp_path / name).read_bytes() == (runs_done["A"] / name).read_bytes(), name

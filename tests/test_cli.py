@@ -6,8 +6,8 @@ import sys
 
 import pytest
 
-from orchestrator import cli
-from orchestrator.experiments import FIG4_COLUMNS, FIG5_COLUMNS
+from orchestrator.app import cli
+from orchestrator.reference.experiments import FIG4_COLUMNS, FIG5_COLUMNS
 
 
 def read_csv(path):
@@ -27,7 +27,7 @@ def test_reference_fig4_writes_csv_and_png(tmp_path):
 @pytest.mark.slow
 def test_reference_fig5_through_the_console_script(tmp_path):
     exe = os.path.join(os.path.dirname(sys.executable), "hopper")
-    cmd = [exe] if os.path.exists(exe) else [sys.executable, "-m", "orchestrator.cli"]
+    cmd = [exe] if os.path.exists(exe) else [sys.executable, "-m", "orchestrator.app.cli"]
     out = subprocess.run(cmd + ["reference", "fig5", "--out", str(tmp_path)], capture_output=True, text=True,
                          check=True).stdout
     assert "fig5:" in out

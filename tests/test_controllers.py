@@ -15,9 +15,9 @@ from controller.params import ControllerParams
 from controller.stance_model import BodyState, NominalModel, predict_apex, stance_rhs, ground_reaction
 from controller.xmp import (HoppingController, Sensors, desired_energy, identify_consistent, identify_paper,
                             liftoff_energy, stance_torque)
-from orchestrator.report import region_stats, regions
-from orchestrator.runs import run_scenario
-from orchestrator.scenario import load_scenario
+from orchestrator.runs.metrics import region_stats, regions
+from orchestrator.runs.execute import run_scenario
+from orchestrator.runs.spec import load_scenario
 
 ROOT = Path(__file__).resolve().parent.parent
 NOMINAL = NominalModel(M=4.0, L=0.30, k=12000.0, b=3.0, g=9.81)

@@ -3,9 +3,9 @@ coupling scheme, and the shipped Fig. 7 run (the default scheme: contact-adaptiv
 against the accuracy target of the performance work."""
 import pytest
 
-from orchestrator.cosim import run_cosim
-from orchestrator.runs import run_reference
-from orchestrator.scenario import parse_scenario
+from orchestrator.runs.wiring import run_cosim
+from orchestrator.runs.reference_run import run_reference
+from orchestrator.runs.spec import parse_scenario
 
 pytestmark = pytest.mark.slow
 
@@ -55,7 +55,7 @@ def test_running_first_four_hops(tmp_path, algorithm, coupling, steps, tol_h):
 
 def test_fig5_drop_cosimulated_matches_the_reference(tmp_path):
     from pathlib import Path
-    from orchestrator.scenario import load_scenario
+    from orchestrator.runs.spec import load_scenario
     spec = load_scenario(str(Path(__file__).resolve().parent.parent / "scenarios" / "fig5.toml")).runs[0]
     co, ref = run_cosim(spec, str(tmp_path), progress=False), run_reference(spec, str(tmp_path), progress=False)
     assert co.hops[-1]["hop"] == ref.hops[-1]["hop"] == 1
@@ -69,7 +69,7 @@ def test_energy_residual_monitors_the_coupling_error(tmp_path):
     """Per hop, the ground's work on the robot and the terrain's absorbed energy cancel exactly
     in the monolithic solution; in co-simulation the residual is the coupling error, and it
     grows when the coupling gets coarser."""
-    from orchestrator.observers import add_residuals
+    from orchestrator.runs.hops import add_residuals
     data = {"run": {"t_end": 2.0, "max_hops": 3}, "robot": {"vx0": 1.0}, "terrain": {"k_g": 4e5, "a": 0.5},
             "controller": {"mode": 2, "gamma_td_fixed": 0.14, "tau_s_fixed": -1.0}}
     fine = parse_scenario(data).runs[0]
@@ -89,7 +89,7 @@ def test_fig7_xmp_as_shipped_meets_the_accuracy_target(tmp_path):
     every apex within 0.5 mm in height and 0.005 m/s in speed, the same number of hops, and
     no long flight step that ended in a contact."""
     from pathlib import Path
-    from orchestrator.scenario import load_scenario
+    from orchestrator.runs.spec import load_scenario
     spec = next(r for r in load_scenario(str(Path(__file__).resolve().parent.parent / "scenarios" / "fig7.toml")).runs
                 if r.name == "xmp")
     co, ref = run_cosim(spec, str(tmp_path), progress=False), run_reference(spec, str(tmp_path), progress=False)

@@ -18,10 +18,11 @@ from fmpy.validation import validate_fmu
 
 from controller.params import MODE_FIXED, ControllerParams
 from controller.xmp import GaitController
-from orchestrator import build, experiments
-from orchestrator.fmu import Fmu, FmuCallError
-from orchestrator.plants import RobotPlant
-from orchestrator.reference import ReferenceEngine, stop_after_hops
+from orchestrator.packaging import build
+from orchestrator.reference import experiments
+from orchestrator.engine.fmu import Fmu, FmuCallError
+from orchestrator.reference.plants import RobotPlant
+from orchestrator.reference.engine import ReferenceEngine, stop_after_hops
 from robot_fmu import dynamics as rd
 from robot_fmu.params import RobotParams
 from terrain_fmu.params import TerrainParams

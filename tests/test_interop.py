@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from orchestrator import build
+from orchestrator.packaging import build
 
 ROOT = Path(__file__).resolve().parent.parent
 

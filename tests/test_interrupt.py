@@ -29,7 +29,7 @@ tau_s_fixed = 0.0
 
 def start(args):
     env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
-    return subprocess.Popen([sys.executable, "-m", "orchestrator.cli", "run"] + args, cwd=str(ROOT), env=env,
+    return subprocess.Popen([sys.executable, "-m", "orchestrator.app.cli", "run"] + args, cwd=str(ROOT), env=env,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True)
 
 

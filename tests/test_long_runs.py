@@ -6,10 +6,10 @@ import math
 
 import pytest
 
-from orchestrator.cosim import run_cosim
-from orchestrator.monitor import RunMonitor, energy_balance
-from orchestrator.observers import add_residuals
-from orchestrator.scenario import parse_scenario
+from orchestrator.runs.wiring import run_cosim
+from orchestrator.runs.monitor import RunMonitor, energy_balance
+from orchestrator.runs.hops import add_residuals
+from orchestrator.runs.spec import parse_scenario
 
 HOPS = 60
 CAPACITY = 16

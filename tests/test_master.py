@@ -6,8 +6,8 @@ against Jacobi, failures reported with who/when/why, and every slave freed whate
 """
 import pytest
 
-from orchestrator.master import Connection, Master
-from orchestrator.observers import Recorder
+from orchestrator.engine.master import Connection, Master
+from orchestrator.engine.observers import Recorder
 
 
 class Msg:

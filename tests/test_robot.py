@@ -9,8 +9,8 @@ import math
 import numpy as np
 import pytest
 
-from orchestrator.plants import RobotPlant
-from orchestrator.reference import ReferenceEngine, stop_after_hops
+from orchestrator.reference.plants import RobotPlant
+from orchestrator.reference.engine import ReferenceEngine, stop_after_hops
 from controller.params import MODE_FIXED, ControllerParams
 from controller.xmp import GaitController
 from robot_fmu import dynamics as rd

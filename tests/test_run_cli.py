@@ -3,9 +3,9 @@ import csv
 
 import pytest
 
-from orchestrator import cli
-from orchestrator.observers import HOPS_COLUMNS
-from orchestrator.scenario import ScenarioError, parse_scenario
+from orchestrator.app import cli
+from orchestrator.runs.hops import HOPS_COLUMNS
+from orchestrator.runs.spec import ScenarioError, parse_scenario
 
 SHORT = """
 name = "short"
@@ -107,7 +107,7 @@ def test_bad_scenarios_are_rejected_naming_the_key(tmp_path, capsys, text, words
 
 
 def test_setpoint_schedule_by_hop_and_time():
-    from orchestrator.scenario import setpoints_at
+    from orchestrator.runs.spec import setpoints_at
     spec = parse_scenario({"setpoints": {"h_des": 0.32, "change": [{"hop": 3, "h_des": 0.33},
                                                                    {"t": 2.0, "vx_des": 0.5}]}}).runs[0]
     assert setpoints_at(spec, 0, 0.0) == {"h_des": 0.32, "vx_des": 0.8}

@@ -7,8 +7,8 @@ docstrings (e.g. masses and stiffnesses positive, step in [1e-7, 0.1] s).
 """
 import pytest
 
-from orchestrator import cli
-from orchestrator.scenario import ScenarioError, load_scenario, parse_scenario
+from orchestrator.app import cli
+from orchestrator.runs.spec import ScenarioError, load_scenario, parse_scenario
 
 BAD = [
     # unknown keys, level by level

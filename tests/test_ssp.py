@@ -8,9 +8,11 @@ from pathlib import Path
 import pytest
 from fmpy.ssp.ssd import read_ssd, read_ssv
 
-from orchestrator import cli, ssp
-from orchestrator.cosim import connections, run_cosim
-from orchestrator.scenario import load_scenario
+from orchestrator.app import cli
+
+from orchestrator.interop import foreign, ssp
+from orchestrator.runs.wiring import connections, run_cosim
+from orchestrator.runs.spec import load_scenario
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -53,8 +55,8 @@ def engines(tmp_path_factory):
     path = ssp.export_ssp(spec, str(work / "fig7.ssp"))
     ours = run_cosim(spec, str(work), progress=False)
     out = {"ours": ours}
-    out["fmpy"] = ssp.run_fmpy_ssp(spec, str(work), ssp_path=path)
-    out["ecos"] = ssp.run_ecos(spec, str(work), ssp_path=path)
+    out["fmpy"] = foreign.run_fmpy_ssp(spec, str(work), ssp_path=path)
+    out["ecos"] = foreign.run_ecos(spec, str(work), ssp_path=path)
     return out
 
 

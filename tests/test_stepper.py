@@ -6,8 +6,8 @@ import pytest
 
 from controller.params import MODE_FIXED, ControllerParams
 from controller.xmp import GaitController, Sensors
-from orchestrator.plants import RobotPlant
-from orchestrator.reference import ReferenceEngine, stop_after_hops
+from orchestrator.reference.plants import RobotPlant
+from orchestrator.reference.engine import ReferenceEngine, stop_after_hops
 from robot_fmu import dynamics as rd
 from robot_fmu.params import RobotParams
 from robot_fmu.stepper import GroundInput, RobotState, advance, ground_force

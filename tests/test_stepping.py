@@ -4,9 +4,9 @@ import math
 
 import pytest
 
-from orchestrator.master import Connection, Master
-from orchestrator.observers import Recorder
-from orchestrator.stepping import ContactAdaptiveStep, clear_ticks
+from orchestrator.engine.master import Connection, Master
+from orchestrator.engine.observers import Recorder
+from orchestrator.engine.stepping import ContactAdaptiveStep, clear_ticks
 from test_master import MockSlave, clock_law
 
 

@@ -9,13 +9,13 @@ import pyarrow.parquet as pq
 import pytest
 from distributed import LocalCluster
 
-from orchestrator import cli
-from orchestrator.cosim import ORDER, run_cosim
-from orchestrator.fmu import Fmu
-from orchestrator.master import Outcome
-from orchestrator.scenario import parse_scenario
-from orchestrator.sweep import RESULT_COLUMNS, STANDARD_INPUTS, SweepError, parse_sweep, run_id, run_row
-from orchestrator.sweep_run import FmuPlugin, _WORKER_FMUS, run_sweep, run_task
+from orchestrator.app import cli
+from orchestrator.runs.wiring import ORDER, run_cosim
+from orchestrator.engine.fmu import Fmu
+from orchestrator.engine.master import Outcome
+from orchestrator.runs.spec import parse_scenario
+from orchestrator.studies.sweep import RESULT_COLUMNS, STANDARD_INPUTS, SweepError, parse_sweep, run_id, run_row
+from orchestrator.studies.sweep_run import FmuPlugin, _WORKER_FMUS, run_sweep, run_task
 
 BASE = {"run": {"step": 2e-4, "t_end": 3.0, "max_hops": 3, "decimation": 5},
         "robot": {"max_substep": 4e-5, "y0": 0.33, "vx0": 1.0},
@@ -193,7 +193,7 @@ def test_an_exception_in_a_task_becomes_a_row_with_its_message():
 
 # --- the per-worker FMU cache ---------------------------------------------------------------------
 def test_runs_on_cached_fmus_equal_a_fresh_run_and_leave_the_extraction(tmp_path):
-    from orchestrator import build
+    from orchestrator.packaging import build
     spec = parse_scenario({**BASE, "run": {**BASE["run"], "max_hops": 1}}).runs[0]
     fresh = run_cosim(spec, str(tmp_path), progress=False)
     paths = build.ensure_built()
@@ -243,7 +243,7 @@ def test_a_four_run_sweep_on_a_local_cluster_writes_the_table_and_resumes(tmp_pa
     assert cli.main(["sweep", str(path), "--workers", "2", "--out", str(out), "--quiet"]) == 0
     assert "4 runs (4 ran now, 0 already" in capsys.readouterr().out
 
-    from orchestrator.sweep import load_sweep
+    from orchestrator.studies.sweep import load_sweep
     sweep = load_sweep(str(path))
     ids = [s.name for s in sweep.specs]
     table = pq.read_table(out / "runs.parquet")
@@ -304,7 +304,7 @@ def test_ctrl_c_stops_the_sweep_and_keeps_what_was_written(tmp_path):
     root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
     env = dict(os.environ, PYTHONPATH=root + os.pathsep + os.environ.get("PYTHONPATH", ""))
     log = open(tmp_path / "log.txt", "w")      # a file, not a pipe nobody reads while it runs
-    proc = subprocess.Popen([sys.executable, "-m", "orchestrator.cli", "sweep", str(path), "--workers", "1",
+    proc = subprocess.Popen([sys.executable, "-m", "orchestrator.app.cli", "sweep", str(path), "--workers", "1",
                              "--out", str(out), "--quiet"], cwd=root, env=env, stdout=log, stderr=log)
     def written():
         return {p.stem for p in (out / "runs").glob("*.json")} if (out / "runs").exists() else set()

@@ -14,11 +14,13 @@ from pathlib import Path
 
 import pytest
 
-from orchestrator import archive, build
-from orchestrator.archive import ArchiveError, Limits
-from orchestrator.fmu import Fmu
-from orchestrator.scenario import MAX_FILE_BYTES as SCENARIO_MAX, ScenarioError, load_scenario
-from orchestrator.ssp import check_ssp
+from orchestrator.packaging import archive
+
+from orchestrator.packaging import build
+from orchestrator.packaging.archive import ArchiveError, Limits
+from orchestrator.engine.fmu import Fmu
+from orchestrator.runs.spec import MAX_FILE_BYTES as SCENARIO_MAX, ScenarioError, load_scenario
+from orchestrator.interop.ssp import check_ssp
 from terrain_fmu.params import TerrainParams
 from terrain_fmu.profile import MAX_FILE_BYTES as PROFILE_MAX, ProfileError, load_profile
 

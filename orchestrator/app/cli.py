@@ -6,9 +6,11 @@ import os
 import sys
 import time
 
+from .. import paths
+
 
 def _reference(args) -> int:
-    from . import experiments as ex
+    from ..reference import experiments as ex
     from .plots import plot_fig4, plot_fig5
 
     os.makedirs(args.out, exist_ok=True)
@@ -39,7 +41,7 @@ DEFAULT_SCENARIO = "fig7.toml"
 
 def _scenario_path(name):
     from pathlib import Path
-    scenarios = Path(__file__).resolve().parent.parent / "scenarios"
+    scenarios = paths.SCENARIOS
     if name is None:
         return str(scenarios / DEFAULT_SCENARIO)
     if not os.path.exists(name) and (scenarios / name).exists():
@@ -51,7 +53,7 @@ def _scenario_path(name):
 
 def _load(name):
     """The scenario by file or name, or None after printing why it cannot run."""
-    from .scenario import ScenarioError, load_scenario
+    from ..runs.spec import ScenarioError, load_scenario
 
     try:
         return load_scenario(_scenario_path(name))
@@ -61,7 +63,7 @@ def _load(name):
 
 
 def _run(args) -> int:
-    from .runs import run_scenario
+    from ..runs.execute import run_scenario
 
     scenario = _load(args.scenario)
     if scenario is None:
@@ -83,7 +85,8 @@ def _run(args) -> int:
 
 def _finish(results, out, t0) -> int:
     from .plots import plot_runs
-    from .runs import exit_code, summary_table
+    from ..runs.execute import exit_code
+    from .summary import summary_table
 
     plots = plot_runs(results, out)
     print(summary_table(results))
@@ -94,7 +97,8 @@ def _finish(results, out, t0) -> int:
 
 
 def _resume(args) -> int:
-    from .checkpoint import CheckpointError, describe, resume_dir
+    from ..runs.checkpoint import CheckpointError, describe
+    from ..runs.resume import resume_dir
 
     t0 = time.perf_counter()
     try:
@@ -109,8 +113,8 @@ def _resume(args) -> int:
 def _report(args) -> int:
     from .plots import plot_runs
     from .report import write_report
-    from .runs import run_scenario
-    from .scenario import load_scenario
+    from ..runs.execute import run_scenario
+    from ..runs.spec import load_scenario
 
     os.makedirs(args.out, exist_ok=True)
     folders = {}
@@ -129,7 +133,7 @@ def _report(args) -> int:
 
 
 def _export_ssp(args) -> int:
-    from .ssp import export_ssp
+    from ..interop.ssp import export_ssp
 
     scenario = _load(args.scenario)
     if scenario is None:
@@ -144,7 +148,7 @@ def _export_ssp(args) -> int:
 
 
 def _compare(args) -> int:
-    from .runs import compare
+    from ..runs.results import compare
 
     print(compare(args.dir_a, args.dir_b))
     return 0
@@ -152,7 +156,7 @@ def _compare(args) -> int:
 
 def _sweep_path(name):
     from pathlib import Path
-    sweeps = Path(__file__).resolve().parent.parent / "sweeps"
+    sweeps = paths.SWEEPS
     for cand in (name, sweeps / name, sweeps / (name + ".toml")):
         if os.path.exists(cand):
             return str(cand)
@@ -160,8 +164,8 @@ def _sweep_path(name):
 
 
 def _sweep(args) -> int:
-    from .sweep import SweepError, load_sweep
-    from .sweep_run import run_sweep
+    from ..studies.sweep import SweepError, load_sweep
+    from ..studies.sweep_run import run_sweep
 
     try:
         sweep = load_sweep(_sweep_path(args.sweep))
@@ -205,9 +209,9 @@ def _plot_sweep(args) -> int:
 
 
 def _build(args) -> int:
-    from .build import build_all, ensure_built
+    from ..packaging.build import build_all, ensure_built
 
-    from .build import FMU_DIR
+    from ..packaging.build import FMU_DIR
 
     out = args.out or FMU_DIR
     paths = build_all(out) if args.force else ensure_built(out)

@@ -17,7 +17,7 @@ import os
 
 import numpy as np
 
-from .sweep_run import read_table
+from ..studies.sweep_run import read_table
 
 MAX_CELLS = 12
 BINS = 8

@@ -9,13 +9,14 @@ do_step, get outputs)* -> terminate -> free; `free` is safe to call at any point
 """
 from __future__ import annotations
 
+import atexit
 import os
 import shutil
 import tempfile
 from ctypes import byref
 from dataclasses import dataclass
 
-from . import archive
+from ..packaging import archive
 
 from fmpy import read_model_description
 from fmpy.fmi1 import FMICallException
@@ -299,3 +300,27 @@ def _unique_name(name: str) -> str:
     while "%s#%d" % (name, k) in _SINKS:
         k += 1
     return "%s#%d" % (name, k)
+
+
+# --- extracted FMUs, once per process ------------------------------------------------------
+_EXTRACTED: dict = {}
+
+
+def extracted(path: str) -> Fmu:
+    """The FMU at `path`, extracted once per process while the file stays the same (path,
+    size and modification time); the extracted copies are removed at exit."""
+    st = os.stat(path)
+    key = (os.path.abspath(path), st.st_size, st.st_mtime_ns)
+    fmu = _EXTRACTED.get(key)
+    if fmu is None:
+        for old in [k for k in _EXTRACTED if k[0] == key[0]]:   # a rebuilt file: drop the stale copy
+            _EXTRACTED.pop(old).cleanup()
+        if not _EXTRACTED:
+            atexit.register(_cleanup_extracted)
+        fmu = _EXTRACTED[key] = Fmu(path)
+    return fmu
+
+
+def _cleanup_extracted():
+    while _EXTRACTED:
+        _EXTRACTED.popitem()[1].cleanup()

@@ -19,13 +19,14 @@ import signal
 import sys
 import threading
 
+from . import fmu
+
 RETRY_S = 0.002
 
 
 def _in_fmu(frame) -> bool:
     """The frame, or one that called it, is FMU code: a slave unpacked from an FMU, or the
     pythonfmu package its slaves build on (the host's own copy once it is imported here)."""
-    from . import fmu
     dirs = [os.path.join(d, "") for d in fmu.EXTRACTED]
     if "pythonfmu" in sys.modules and getattr(sys.modules["pythonfmu"], "__file__", None):
         dirs.append(os.path.join(os.path.dirname(os.path.abspath(sys.modules["pythonfmu"].__file__)), ""))

@@ -30,9 +30,11 @@ from xml.etree.ElementTree import Element, SubElement, tostring
 
 import pythonfmu
 
-ROOT = Path(__file__).resolve().parent.parent
-FMU_DIR = ROOT / "fmus"
-SHIM_SOURCE = Path(__file__).resolve().parent / "fmu_status_shim.c"
+from .. import paths
+
+ROOT = paths.SOURCE_ROOT
+FMU_DIR = paths.fmu_dir()
+SHIM_SOURCE = paths.SHIM_SOURCE
 BUILD_FORMAT = "5"
 """Bumped when the build's own output changes, so older FMUs count as stale."""
 

@@ -1,6 +1,8 @@
 """Checkpoints of co-simulation runs: write one every N communication steps, resume in a new
 process, continue bit for bit.
 
+The format and its writer; `runs.resume` continues from it.
+
 `hopper run SCENARIO --checkpoint-every N` keeps, for each run, `DIR/checkpoint/<run>.json`
 (written after initialization and then after every N-th communication step, each time
 replaced atomically: a temporary file in the same folder, then os.replace). `hopper resume DIR`
@@ -48,11 +50,12 @@ import os
 import sys
 import tempfile
 
-from . import plaindata as pd
-from .fmu import FmuCallError
-from .master import Outcome
-from .observers import Recorder
-from .scenario import ScenarioError, run_spec_data, run_spec_from_data
+from ..engine import plaindata as pd
+from ..engine.fmu import FmuCallError
+from ..engine.master import Outcome
+from ..engine.observers import Recorder
+from .hops import HopsObserver
+from .spec import ScenarioError, run_spec_data, run_spec_from_data
 
 FORMAT = "hopper-checkpoint"
 VERSION = 1
@@ -161,7 +164,7 @@ def check(data) -> None:
         for name in SLAVES:
             pd.table(states[name], "fmu_states.%s" % name)
     else:
-        _outcome(finished)
+        outcome_of(finished)
         if data["fmu_states"] is not None:
             raise pd.DataError("fmu_states: must be null in a finished checkpoint")
 
@@ -203,7 +206,7 @@ def _check_master(m, spec) -> None:
                 pd.number(v, "%s.stamp.%s[%d]" % (w, name, i))
 
 
-def _outcome(d) -> Outcome:
+def outcome_of(d) -> Outcome:
     pd.table(d, "finished", keys=OUTCOME_FIELDS)
     reason = pd.string(d["reason"], "finished.reason")
     if reason not in FINAL:
@@ -335,11 +338,9 @@ class CheckpointWriter:
             print("warning: checkpoint %s: cannot mark the run finished: %s" % (self.path, exc), file=sys.stderr)
 
 
-# --- hopper resume DIR -----------------------------------------------------------------------------
+# --- the observers a checkpoint carries ---------------------------------------------------------
 def saved_observers(data: dict):
     """The Recorder and HopsObserver of a checkpoint, rebuilt from its data (validated)."""
-    from .observers import HopsObserver
-
     saved = {ob["type"]: ob["data"] for ob in data["observers"]}
     if [ob["type"] for ob in data["observers"]] != ["Recorder", "HopsObserver"]:
         raise pd.DataError("observers: %s, expected Recorder and HopsObserver" % [ob["type"] for ob in data["observers"]])
@@ -354,56 +355,6 @@ def saved_observers(data: dict):
     hops = HopsObserver(data["run"], None)
     hops.load_data(saved["HopsObserver"], "observers[1].data")
     return recorder, hops
-
-
-def finished_result(data: dict):
-    """The RunResult of a finished checkpoint (what the run recorded to its end)."""
-    from .cosim import RunResult
-
-    recorder, hops = saved_observers(data)
-    return RunResult(data["run"], _outcome(data["finished"]), recorder.header, recorder.array(), hops.rows)
-
-
-def resume_dir(out_dir: str, jobs: int | None = None, progress=True) -> list:
-    """Continue every unfinished run checkpointed in out_dir to its end; write the results of
-    every run of the scenario (as run_scenario does) and return them in the scenario's order."""
-    from .runs import run_tasks, write_results
-
-    paths = sorted(glob.glob(os.path.join(folder(out_dir), "*.json")))
-    if not paths:
-        raise CheckpointError("%s: no checkpoint to resume (hopper run --checkpoint-every N writes them)"
-                              % folder(out_dir))
-    loaded = {}
-    for path in paths:
-        data = load(path)
-        if os.path.basename(path) != "%s.json" % data["run"]:
-            raise CheckpointError("checkpoint %s: holds run %r (expected in %s.json)" % (path, data["run"], data["run"]))
-        loaded[data["run"]] = (path, data)
-    first = next(iter(loaded.values()))[1]
-    for path, data in loaded.values():
-        if (data["scenario"], data["runs"]) != (first["scenario"], first["runs"]):
-            raise CheckpointError("checkpoint %s: belongs to scenario %r with runs %s, not %r with %s" % (
-                path, data["scenario"], data["runs"], first["scenario"], first["runs"]))
-    missing = [r for r in first["runs"] if r not in loaded]
-    if missing:
-        raise CheckpointError("%s: no checkpoint of run %s of scenario %r" % (folder(out_dir), ", ".join(missing),
-                                                                              first["scenario"]))
-    todo = [(run_spec_from_data(data["spec"]), out_dir, "cosim", progress, Plan(path, resume=path))
-            for path, data in loaded.values() if data["finished"] is None]
-    if any(spec.engine != "cosim" for spec, *_ in todo):
-        raise CheckpointError("only co-simulation runs resume")
-    if todo:
-        from . import build
-        build.ensure_built(log=lambda msg: print(msg, file=sys.stderr))
-    done = {res.name: res for res in run_tasks(todo, jobs)}
-    results = []
-    for name in first["runs"]:
-        if name in done:
-            results.append(done[name])
-            continue
-        results.append(finished_result(loaded[name][1]))   # checked by load
-    write_results(results, out_dir)
-    return results
 
 
 def describe(out_dir: str) -> str:

@@ -23,12 +23,15 @@ import numpy as np
 from terrain_fmu.params import TerrainParams
 from terrain_fmu.profile import load_profile, parse_profile, uniform
 
-from . import build
-from .fmu import Fmu
-from .master import Connection, Master, Outcome
-from .stepping import ContactAdaptiveStep
-from .observers import HopsObserver, Recorder
-from .scenario import RunSpec, changes_due, setpoints_at
+from ..packaging import build
+from ..engine.fmu import extracted
+from ..engine.master import Connection, Master, Outcome
+from ..engine.stepping import ContactAdaptiveStep
+from ..engine.observers import Recorder
+from ..engine.progress import ProgressObserver
+from .hops import HopsObserver
+from .results import RunResult
+from .spec import RunSpec, changes_due, setpoints_at
 
 ORDER = ("robot", "terrain", "controller")
 SENSORS = ("y", "vx", "vy", "gamma", "gamma_dot", "l", "l_dot", "foot_y", "foot_vx", "foot_vy")
@@ -126,66 +129,6 @@ class SetpointEvents:
                 master.set_external("controller", var, value)
 
 
-class Progress:
-    """Progress on stderr for runs longer than a second: a bar redrawn in place, or, when
-    several runs share the terminal (`lines`), a line every few seconds per run."""
-
-    def __init__(self, label: str, t_end: float, stream=sys.stderr, lines: bool = False):
-        self.label, self.t_end, self.stream, self.lines = label, t_end, stream, lines
-        self.t_start = time.perf_counter()
-        self.last = self.t_start
-        self.shown = False
-
-    def after_step(self, master):
-        now = time.perf_counter()
-        if now - self.last >= (5.0 if self.lines else 0.5) and now - self.t_start >= 1.0:
-            self.last = now
-            self.shown = True
-            frac = min(1.0, master.t / self.t_end)
-            hops = int(master.values.get("controller", {}).get("hop", 0))
-            text = "%-8s [%-30s] t = %6.2f s  %3.0f%%  hop %3d  rtf %.2f" % (
-                self.label, "#" * int(30 * frac), master.t, 100 * frac, hops, master.t / (now - self.t_start))
-            self.stream.write(text + "\n" if self.lines else "\r" + text)
-            self.stream.flush()
-
-    def finish(self, master, outcome):
-        if self.shown and not self.lines:
-            self.stream.write("\n")
-
-
-@dataclass
-class RunResult:
-    name: str
-    outcome: Outcome
-    header: list
-    samples: np.ndarray
-    hops: list
-    late_contacts: int = 0      # long steps that ended in contact (orchestrator.stepping)
-
-
-_EXTRACTED: dict = {}
-
-
-def extracted(path: str) -> Fmu:
-    """The FMU at `path`, extracted once per process while the file stays the same (path,
-    size and modification time); the extracted copies are removed at exit."""
-    st = os.stat(path)
-    key = (os.path.abspath(path), st.st_size, st.st_mtime_ns)
-    fmu = _EXTRACTED.get(key)
-    if fmu is None:
-        for old in [k for k in _EXTRACTED if k[0] == key[0]]:   # a rebuilt file: drop the stale copy
-            _EXTRACTED.pop(old).cleanup()
-        if not _EXTRACTED:
-            atexit.register(_cleanup_extracted)
-        fmu = _EXTRACTED[key] = Fmu(path)
-    return fmu
-
-
-def _cleanup_extracted():
-    while _EXTRACTED:
-        _EXTRACTED.popitem()[1].cleanup()
-
-
 def run_cosim(spec: RunSpec, work_dir: str, fmu_dir=None, progress=True, fmus=None, plan=None) -> RunResult:
     """Co-simulate one run; returns what it recorded even when it failed.
 
@@ -227,7 +170,8 @@ def run_cosim(spec: RunSpec, work_dir: str, fmu_dir=None, progress=True, fmus=No
         hops = HopsObserver(spec.name, profile, g=spec.robot.get("g", 9.81))
         observers = [recorder, hops]
         if progress:
-            observers.append(_ProgressObserver(spec.name, spec.t_end, lines=progress == "lines"))
+            observers.append(ProgressObserver(spec.name, spec.t_end, lines=progress == "lines",
+                                               counter=("controller", "hop")))
         n_max = int(math.floor(spec.t_end / spec.step + 1e-9))
         stop = (lambda m: hops.hops >= spec.max_hops) if spec.max_hops else None
         params = {"robot": spec.robot, "terrain": terrain_params, "controller": {"meters": 1, **spec.controller}}
@@ -243,16 +187,3 @@ def run_cosim(spec: RunSpec, work_dir: str, fmu_dir=None, progress=True, fmus=No
                      getattr(policy, "late_contacts", 0))
 
 
-class _ProgressObserver:
-    def __init__(self, label, t_end, lines=False):
-        self.p = Progress(label, t_end, lines=lines)
-
-    def start(self, master):
-        pass
-
-    def after_step(self, master):
-        if master.step_index % 50 == 0:
-            self.p.after_step(master)
-
-    def finish(self, master, outcome):
-        self.p.finish(master, outcome)

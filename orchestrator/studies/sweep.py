@@ -55,12 +55,14 @@ from controller.params import ControllerParams
 from robot_fmu.params import RobotParams
 from terrain_fmu.params import TerrainParams
 
-from . import report
-from .runs import ROBOT_PHYSICAL
-from .scenario import (CONTROLLER_KEYS, MAX_FILE_BYTES, ROBOT_KEYS, RUN_KEYS, TERRAIN_KEYS, RunSpec, ScenarioError,
+from .. import paths
+from ..runs import metrics as report
+from ..runs.reference_run import ROBOT_PHYSICAL
+from ..runs.wiring import terrain_profile
+from ..runs.spec import (CONTROLLER_KEYS, MAX_FILE_BYTES, ROBOT_KEYS, RUN_KEYS, TERRAIN_KEYS, RunSpec, ScenarioError,
                        parse_scenario, tomllib)
 
-SCENARIOS_DIR = Path(__file__).resolve().parent.parent / "scenarios"
+SCENARIOS_DIR = paths.SCENARIOS
 AXIS_KEYS = {
     "robot": set(ROBOT_KEYS),
     "terrain": set(TERRAIN_KEYS) - {"segment"},
@@ -320,7 +322,6 @@ def _resolve(base_raw, base_path, point, where) -> RunSpec:
         spec = parse_scenario(raw, base_path).runs[0]
         if spec.engine not in SWEEP_ENGINES:
             raise SweepError("%s: run.engine = %r: a sweep runs %s" % (where, spec.engine, " or ".join(SWEEP_ENGINES)))
-        from .cosim import terrain_profile
         terrain_profile(spec)                                   # terrain ranges, regions included
         RobotParams(**{k: v for k, v in spec.robot.items() if k in ROBOT_PHYSICAL})
         ControllerParams(**spec.controller)

@@ -32,9 +32,12 @@ from dataclasses import dataclass
 
 from distributed.diagnostics.plugin import WorkerPlugin
 
-from .sweep import RESULT_COLUMNS, Sweep, failure_row, inputs_of, run_row
+from ..engine.fmu import Fmu
+from ..packaging import build
+from ..runs.reference_run import run_reference
+from ..runs.wiring import ORDER, run_cosim
+from .sweep import RESULT_COLUMNS, SWEEP_ENGINES, Sweep, failure_row, inputs_of, run_id, run_row
 
-ORDER = ("robot", "terrain", "controller")
 _WORKER_FMUS: dict = {}
 """Per worker process: plugin key -> {name: Fmu}, filled by FmuPlugin.setup."""
 
@@ -51,7 +54,6 @@ class FmuPlugin(WorkerPlugin):
         self.folder = None
 
     def setup(self, worker=None):
-        from .fmu import Fmu
         self.folder = tempfile.mkdtemp(prefix="hopper_worker_fmus_")
         fmus = {}
         for name, data in self.archives.items():
@@ -82,10 +84,8 @@ def run_task(spec, engine: str, key: str | None = None) -> dict:
     try:
         with tempfile.TemporaryDirectory(prefix="hopper_run_") as work:
             if engine == "reference":
-                from .runs import run_reference
                 res = run_reference(spec, work, progress=False)
             else:
-                from .cosim import run_cosim
                 if key not in _WORKER_FMUS:
                     raise RuntimeError("this worker has no FMUs %r (the FmuPlugin did not run here)" % key)
                 res = run_cosim(spec, work, progress=False, fmus=_WORKER_FMUS[key])
@@ -204,7 +204,6 @@ def run_sweep(sweep: Sweep, out_dir: str, scheduler: str | None = None, workers:
     start = time.perf_counter()
     specs = list(sweep.specs)
     if engine is not None:
-        from .sweep import SWEEP_ENGINES, run_id
         if engine not in SWEEP_ENGINES:
             raise ValueError("engine = %r: must be one of %s" % (engine, ", ".join(SWEEP_ENGINES)))
         specs = [_with_engine(s, engine, run_id) for s in specs]
@@ -294,7 +293,6 @@ def _execute(sweep, todo, out_dir, scheduler, workers, progress, client, n_done,
 
 def client_fmus(client) -> str:
     """Build the FMUs if needed and register them with every worker (FmuPlugin); their key."""
-    from . import build
     paths = build.ensure_built(log=lambda msg: print(msg, file=sys.stderr))
     archives = {p.stem: p.read_bytes() for p in paths}
     plugin = FmuPlugin(archives)

@@ -1,0 +1,34 @@
+"""Where things are, in a source checkout and in an installed package alike (a leaf module:
+it imports nothing of the project).
+
+- SOURCE_ROOT: the folder holding the wings (terrain_fmu/, robot_fmu/, controller/) and
+  fmu_common/, which the build bundles into the FMUs: the repository root in a checkout,
+  site-packages once installed.
+- SCENARIOS, SWEEPS: the shipped scenario and sweep files (scenarios/, sweeps/ of the
+  repository; installed as package data orchestrator/scenarios, orchestrator/sweeps).
+- FMU_DIR: where `hopper build` puts the FMUs and `hopper run` looks for them: $HOPPER_FMU_DIR
+  if set, else fmus/ of the checkout, else a per-user cache folder
+  ($XDG_CACHE_HOME or ~/.cache)/deformable-hopper/fmus for an installed package.
+"""
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+PACKAGE = Path(__file__).resolve().parent
+SOURCE_ROOT = PACKAGE.parent
+CHECKOUT = (SOURCE_ROOT / "pyproject.toml").is_file() and (SOURCE_ROOT / "scenarios").is_dir()
+SCENARIOS = SOURCE_ROOT / "scenarios" if CHECKOUT else PACKAGE / "scenarios"
+SWEEPS = SOURCE_ROOT / "sweeps" if CHECKOUT else PACKAGE / "sweeps"
+SHIM_SOURCE = PACKAGE / "packaging" / "fmu_status_shim.c"
+
+
+def fmu_dir() -> Path:
+    """The default FMU folder (see the module docstring); read when asked, so a test or a user
+    can point HOPPER_FMU_DIR elsewhere."""
+    if os.environ.get("HOPPER_FMU_DIR"):
+        return Path(os.environ["HOPPER_FMU_DIR"])
+    if CHECKOUT:
+        return SOURCE_ROOT / "fmus"
+    cache = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return Path(cache) / "deformable-hopper" / "fmus"

@@ -1,0 +1,91 @@
+"""What a run produced, for every engine: RunResult, the files of a results folder
+(DIR/<run>.csv, DIR/<run>.outcome.txt, DIR/hops.csv) written and read back, and the per-hop
+comparison of two folders."""
+from __future__ import annotations
+
+import csv
+import os
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..engine.master import Outcome
+from .hops import HOPS_COLUMNS, add_residuals
+
+
+@dataclass
+class RunResult:
+    name: str
+    outcome: Outcome
+    header: list
+    samples: np.ndarray
+    hops: list
+    late_contacts: int = 0      # long steps that ended in contact (orchestrator.stepping)
+
+
+def failed(name: str, reason: str, message: str) -> RunResult:
+    """The result of a run that produced nothing (it failed or was stopped before its first step)."""
+    return RunResult(name, Outcome(reason, 0.0, 0, message=message), ["time"], np.zeros((0, 1)), [])
+
+
+def write_results(results, out_dir: str) -> None:
+    for res in results:
+        add_residuals(res.hops)
+        with open(os.path.join(out_dir, "%s.csv" % res.name), "w", newline="") as f:
+            w = csv.writer(f)
+            w.writerow(res.header)
+            w.writerows([["%.10g" % v for v in row] for row in res.samples])
+        with open(os.path.join(out_dir, "%s.outcome.txt" % res.name), "w") as f:
+            f.write(res.outcome.describe() + "\n")
+    with open(os.path.join(out_dir, "hops.csv"), "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=HOPS_COLUMNS)
+        w.writeheader()
+        for res in results:
+            for row in res.hops:
+                w.writerow({k: ("%.10g" % v if isinstance(v, float) else v) for k, v in row.items()})
+
+
+def read_hops(path: str) -> list[dict]:
+    with open(path, newline="") as f:
+        rows = list(csv.DictReader(f))
+    for r in rows:
+        for k, v in r.items():
+            if k != "run":
+                r[k] = int(v) if k == "hop" else float(v)
+    return rows
+
+
+def compare(dir_a: str, dir_b: str) -> str:
+    """Per-hop differences of two result folders (hops.csv), run by run."""
+    a, b = read_hops(os.path.join(dir_a, "hops.csv")), read_hops(os.path.join(dir_b, "hops.csv"))
+    lines = ["%-8s %4s %12s %12s %12s %12s" % ("run", "hop", "d_apex [mm]", "d_vx [m/s]", "d_t [s]", "d_x [m]")]
+    worst = {"apex": 0.0, "vx": 0.0}
+    for run in sorted({r["run"] for r in a} & {r["run"] for r in b}):
+        ra = {r["hop"]: r for r in a if r["run"] == run}
+        rb = {r["hop"]: r for r in b if r["run"] == run}
+        for hop in sorted(set(ra) & set(rb)):
+            da = (ra[hop]["apex_height"] - rb[hop]["apex_height"]) * 1e3
+            dv = ra[hop]["apex_vx"] - rb[hop]["apex_vx"]
+            worst["apex"], worst["vx"] = max(worst["apex"], abs(da)), max(worst["vx"], abs(dv))
+            lines.append("%-8s %4d %12.4f %12.5f %12.5f %12.5f" % (run, hop, da, dv, ra[hop]["t"] - rb[hop]["t"],
+                                                                   ra[hop]["x"] - rb[hop]["x"]))
+        for hop in sorted(set(ra) ^ set(rb)):
+            lines.append("%-8s %4d   only in %s" % (run, hop, dir_a if hop in ra else dir_b))
+    lines.append("max |d_apex| = %.4f mm, max |d_vx| = %.5f m/s" % (worst["apex"], worst["vx"]))
+    return "\n".join(lines)
+
+
+def load_results(folder: str) -> list:
+    """Results written by write_results, read back (for plots and reports of finished runs)."""
+    hops = read_hops(os.path.join(folder, "hops.csv"))
+    out = []
+    for name in dict.fromkeys(r["run"] for r in hops):
+        with open(os.path.join(folder, "%s.csv" % name), newline="") as f:
+            reader = csv.reader(f)
+            header = next(reader)
+            samples = np.array([[float(v) for v in row] for row in reader]) if header else np.zeros((0, 1))
+        text = open(os.path.join(folder, "%s.outcome.txt" % name)).read().strip()
+        reason = text.split(":")[0] if not text.startswith("finished") else "t_end"
+        out.append(RunResult(name, Outcome(reason, float(samples[-1, 0]) if len(samples) else 0.0, len(samples),
+                                           message=text), header, samples, [r for r in hops if r["run"] == name]))
+    return out
