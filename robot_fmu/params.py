@@ -8,6 +8,17 @@ from dataclasses import dataclass, replace
 from fmu_common.checks import finite_number as _finite_number
 
 
+@dataclass(frozen=True)
+class InitialState:
+    """The initial apex: body at (x0, y0) in m with forward speed vx0 in m/s and vertical
+    velocity 0, the leg at free length and angle gamma0 in rad (foot ahead > 0)."""
+
+    x0: float = 0.0
+    y0: float = 0.32
+    vx0: float = 1.0
+    gamma0: float = 0.0
+
+
 class RobotParameterError(ValueError):
     """An invalid robot parameter; the message names the parameter and its value."""
 

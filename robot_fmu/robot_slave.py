@@ -77,7 +77,7 @@ VARIABLES = (
 )
 _PHYSICAL = ("M", "m", "L", "k", "b", "g", "tau_max", "F_stick", "y_fall", "gamma_fall")
 _SUBSTEPS = ("max_substep", "max_substep_flight")
-_INITIAL = {"x0": 0.0, "y0": 0.32, "vx0": 1.0, "gamma0": 0.0}
+_INITIAL = vars(params_mod.InitialState())
 _REAL_OUTPUTS = tuple(v[0] for v in VARIABLES if v[1] == "output" and v[2] == "Real")
 _INPUTS = ("tau", "F_g", "dF_dy", "dF_dvy", "dtau_dgamma", "dtau_dgamma_dot")
 _READ_INPUTS, _READ_OUTPUTS = operator.attrgetter(*_INPUTS), operator.attrgetter(*_REAL_OUTPUTS)

@@ -34,6 +34,66 @@ def require_ecos():
         pytest.skip(why)
 
 
+# --- shared fakes -------------------------------------------------------------------------
+class Msg:
+    def __init__(self, status, text):
+        self.status, self.text = status, text
+
+
+class MockSlave:
+    """A slave with Real variables in a dict; `law(self, t, h)` runs in do_step."""
+
+    def __init__(self, name, variables, law=None, fail_at=None, fail_status=2, message="mock failure"):
+        self.name = name
+        self.values = dict(variables)
+        self.names = list(variables)
+        self.law = law
+        self.fail_at, self.fail_status, self.message = fail_at, fail_status, message
+        self.calls = []
+        self.freed = False
+        self.messages = []
+        self.steps = 0
+
+    def refs(self, names):
+        return [self.names.index(n) for n in names]
+
+    def enter_initialization(self, parameters, t0):
+        self.calls.append(("initialize", t0))
+        self.values.update(parameters)
+
+    def exit_initialization(self):
+        self.calls.append(("exit_initialization",))
+
+    def set_real(self, vrs, values):
+        self.calls.append(("set", tuple(values)))
+        for vr, v in zip(vrs, values):
+            self.values[self.names[vr]] = v
+
+    def get_real(self, vrs):
+        return [self.values[self.names[vr]] for vr in vrs]
+
+    get_integer = get_boolean = get_real
+
+    def get_values(self, names):
+        return {n: self.values[n] for n in names}
+
+    def do_step(self, t, h):
+        self.calls.append(("step", t, h))
+        if self.fail_at is not None and self.steps == self.fail_at:
+            self.messages.append(Msg(self.fail_status, self.message))
+            return self.fail_status
+        self.steps += 1
+        if self.law:
+            self.law(self, t, h)
+        return 0
+
+    def errors(self):
+        return [m for m in self.messages if m.status >= 2]
+
+    def free(self):
+        self.freed = True
+
+
 @pytest.fixture(scope="session")
 def fmu_dir(tmp_path_factory):
     """The three FMUs built once per test session into a temporary folder."""

@@ -33,8 +33,7 @@ import math
 import time
 from dataclasses import dataclass, field
 
-
-STATUS_LABELS = ("ok", "warning", "discard", "error", "fatal", "pending")
+from .fmu import STATUS_LABELS
 
 
 def _known(snapshot):
@@ -125,17 +124,21 @@ class Master:
     outputs: name -> {var: type} to keep in `values` (read by refresh() unless watched);
     watch: name -> {var: type} read after every step (what events, stop rules, observers and
     the step policy look at each step; default: all of `outputs`); connection sources are
-    always watched."""
+    always watched.
+    terminal: name -> (Boolean output, reason): a discard from that slave while its output
+    reads true ends the run with that reason (e.g. the robot's `fallen` -> "fall"); any other
+    failed step ends it as "fmu_error"."""
 
     def __init__(self, slaves: dict, connections, order, algorithm: str = "gauss-seidel",
                  outputs: dict | None = None, external_inputs: dict | None = None,
-                 watch: dict | None = None, extrapolate: bool = False):
+                 watch: dict | None = None, extrapolate: bool = False, terminal: dict | None = None):
         if algorithm not in ("gauss-seidel", "jacobi"):
             raise ValueError("algorithm = %r: must be 'gauss-seidel' or 'jacobi'" % (algorithm,))
         self.slaves = slaves
         self.connections = list(connections)
         self.order = list(order)
         self.algorithm = algorithm
+        self.terminal = dict(terminal or {})
         self.external = {name: dict(v) for name, v in (external_inputs or {}).items()}
         hot = {name: dict(v) for name, v in ((outputs if watch is None else watch) or {}).items()}
         for c in self.connections:
@@ -391,6 +394,12 @@ class Master:
         slave = self.slaves[who]
         errors = [m.text for m in slave.errors()] if hasattr(slave, "errors") else []
         message = errors[-1] if errors else "doStep returned %s" % STATUS_LABELS[status]
-        fallen = status == 2 and ("fell" in message or "fallen" in message)
-        return Outcome("fall" if fallen else "fmu_error", t, self.step_index, who=who, status=status,
-                       message=message)
+        reason = "fmu_error"
+        if status == 2 and who in self.terminal:
+            flag, terminal_reason = self.terminal[who]
+            try:
+                if slave.get_values([flag])[flag]:
+                    reason = terminal_reason
+            except Exception:   # the flag cannot be read: the failure stays an FMU error
+                pass
+        return Outcome(reason, t, self.step_index, who=who, status=status, message=message)

@@ -165,7 +165,7 @@ def run_cosim(spec: RunSpec, work_dir: str, fmu_dir=None, progress=True, fmus=No
     try:   # until the master owns the instances (it frees them whatever happens in run)
         master = Master(slaves, connections(spec.coupling), ORDER, spec.algorithm, outputs=record,
                         external_inputs={"controller": setpoints_at(spec, 0, 0.0)}, watch=WATCH,
-                        extrapolate=spec.coupling == "extrapolation")
+                        extrapolate=spec.coupling == "extrapolation", terminal={"robot": ("fallen", "fall")})
         recorder = Recorder([(c, v) for c in ORDER for v in record[c]], spec.decimation)
         hops = HopsObserver(spec.name, profile, g=spec.robot.get("g", 9.81))
         observers = [recorder, hops]

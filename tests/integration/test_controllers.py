@@ -19,7 +19,7 @@ from orchestrator.runs.metrics import region_stats, regions
 from orchestrator.runs.execute import run_scenario
 from orchestrator.runs.spec import load_scenario
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 NOMINAL = NominalModel(M=4.0, L=0.30, k=12000.0, b=3.0, g=9.81)
 
 

@@ -24,7 +24,7 @@ from orchestrator.interop.ssp import check_ssp
 from terrain_fmu.params import TerrainParams
 from terrain_fmu.profile import MAX_FILE_BYTES as PROFILE_MAX, ProfileError, load_profile
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 
 
 def make_zip(path, members):

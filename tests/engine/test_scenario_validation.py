@@ -95,7 +95,7 @@ def test_bad_scenario_is_refused_naming_the_key(tmp_path, text, words):
 
 def test_the_shipped_scenarios_are_valid():
     from pathlib import Path
-    for path in sorted((Path(__file__).resolve().parent.parent / "scenarios").glob("*.toml")):
+    for path in sorted((Path(__file__).resolve().parents[2] / "scenarios").glob("*.toml")):
         assert load_scenario(str(path)).runs
 
 

@@ -6,64 +6,9 @@ against Jacobi, failures reported with who/when/why, and every slave freed whate
 """
 import pytest
 
+from conftest import MockSlave
 from orchestrator.engine.master import Connection, Master
 from orchestrator.engine.observers import Recorder
-
-
-class Msg:
-    def __init__(self, status, text):
-        self.status, self.text = status, text
-
-
-class MockSlave:
-    """A slave with Real variables in a dict; `law(self, t, h)` runs in do_step."""
-
-    def __init__(self, name, variables, law=None, fail_at=None, fail_status=2, message="mock failure"):
-        self.name = name
-        self.values = dict(variables)
-        self.names = list(variables)
-        self.law = law
-        self.fail_at, self.fail_status, self.message = fail_at, fail_status, message
-        self.calls = []
-        self.freed = False
-        self.messages = []
-        self.steps = 0
-
-    def refs(self, names):
-        return [self.names.index(n) for n in names]
-
-    def enter_initialization(self, parameters, t0):
-        self.calls.append(("initialize", t0))
-        self.values.update(parameters)
-
-    def exit_initialization(self):
-        self.calls.append(("exit_initialization",))
-
-    def set_real(self, vrs, values):
-        self.calls.append(("set", tuple(values)))
-        for vr, v in zip(vrs, values):
-            self.values[self.names[vr]] = v
-
-    def get_real(self, vrs):
-        return [self.values[self.names[vr]] for vr in vrs]
-
-    get_integer = get_boolean = get_real
-
-    def do_step(self, t, h):
-        self.calls.append(("step", t, h))
-        if self.fail_at is not None and self.steps == self.fail_at:
-            self.messages.append(Msg(self.fail_status, self.message))
-            return self.fail_status
-        self.steps += 1
-        if self.law:
-            self.law(self, t, h)
-        return 0
-
-    def errors(self):
-        return [m for m in self.messages if m.status >= 2]
-
-    def free(self):
-        self.freed = True
 
 
 def clock_law(s, t, h):
@@ -117,9 +62,11 @@ def test_gauss_seidel_passes_this_steps_values_jacobi_the_previous_ones(algorith
 
 def test_a_failing_slave_stops_the_run_naming_who_when_and_why_and_all_are_freed():
     a = MockSlave("a", {"y": 0.0}, counter_law)
-    b = MockSlave("b", {"u": 0.0, "seen": 0.0}, echo_law, fail_at=4, fail_status=2, message="robot fell: body too low")
+    b = MockSlave("b", {"u": 0.0, "seen": 0.0, "down": 1.0}, echo_law, fail_at=4, fail_status=2,
+                  message="body too low")
     rec = Recorder([("b", "seen")])
-    m = Master({"a": a, "b": b}, [Connection("a", "y", "b", "u")], ["a", "b"], outputs={"b": {"seen": "Real"}})
+    m = Master({"a": a, "b": b}, [Connection("a", "y", "b", "u")], ["a", "b"], outputs={"b": {"seen": "Real"}},
+               terminal={"b": ("down", "fall")})
     out = m.run({}, 0.0, 0.5, 100, observers=[rec])
     assert out.reason == "fall" and out.who == "b" and out.status == 2
     assert out.t == pytest.approx(2.0) and out.steps == 4, "the step from t = 2.0 failed"
@@ -129,6 +76,16 @@ def test_a_failing_slave_stops_the_run_naming_who_when_and_why_and_all_are_freed
     err = MockSlave("c", {"y": 0.0}, fail_at=0, fail_status=3, message="input tau = nan: must be finite")
     out = Master({"c": err}, [], ["c"]).run({}, 0.0, 0.1, 10)
     assert out.reason == "fmu_error" and "tau = nan" in out.message and err.freed
+
+
+def test_a_discard_is_terminal_only_when_the_slave_says_so_by_its_flag_not_by_its_log_text():
+    """The robot's `fallen` output, not the word "fell" in a message, makes a discard a fall."""
+    for down, expected in ((0.0, "fmu_error"), (1.0, "fall")):
+        b = MockSlave("b", {"down": down}, fail_at=2, fail_status=2, message="robot fell over")
+        out = Master({"b": b}, [], ["b"], terminal={"b": ("down", "fall")}).run({}, 0.0, 0.1, 10)
+        assert out.reason == expected and out.steps == 2 and b.freed
+    b = MockSlave("b", {"down": 1.0}, fail_at=0, fail_status=2, message="robot fell over")
+    assert Master({"b": b}, [], ["b"]).run({}, 0.0, 0.1, 10).reason == "fmu_error", "no flag named: not terminal"
 
 
 def test_an_exception_inside_the_loop_still_frees_every_slave():

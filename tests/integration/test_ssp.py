@@ -14,7 +14,7 @@ from orchestrator.interop import foreign, ssp
 from orchestrator.runs.wiring import connections, run_cosim
 from orchestrator.runs.spec import load_scenario
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 
 
 def fig7_xmp(max_hops=3, t_end=0.9):

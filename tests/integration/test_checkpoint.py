@@ -23,7 +23,7 @@ from orchestrator.runs.hops import HopsObserver
 from orchestrator.engine.observers import Recorder
 from orchestrator.runs.spec import load_scenario, parse_scenario, run_spec_data, run_spec_from_data
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 
 # x-MP on soft ground with permanent deformation (a = 1): the terrain keeps a crater, the
 # controller its estimates; 3 hops, every 4th step recorded

@@ -27,7 +27,7 @@ from robot_fmu import dynamics as rd
 from robot_fmu.params import RobotParams
 from terrain_fmu.params import TerrainParams
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 CONTRACT = ROOT.parent / "shared" / "checks" / "check_contract.py"
 G = 9.81
 

@@ -301,7 +301,7 @@ def test_ctrl_c_stops_the_sweep_and_keeps_what_was_written(tmp_path):
     path.write_text(TINY.replace("max_hops = 3", "max_hops = 12").replace("t_end = 3.0", "t_end = 10.0")
                     .replace('"terrain.k_g" = [4e5, 5e4]', '"terrain.k_g" = [4e5, 2e5, 1e5]'))
     out = tmp_path / "out"
-    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    root = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
     env = dict(os.environ, PYTHONPATH=root + os.pathsep + os.environ.get("PYTHONPATH", ""))
     log = open(tmp_path / "log.txt", "w")      # a file, not a pipe nobody reads while it runs
     proc = subprocess.Popen([sys.executable, "-m", "orchestrator.app.cli", "sweep", str(path), "--workers", "1",

@@ -56,7 +56,7 @@ def test_running_first_four_hops(tmp_path, algorithm, coupling, steps, tol_h):
 def test_fig5_drop_cosimulated_matches_the_reference(tmp_path):
     from pathlib import Path
     from orchestrator.runs.spec import load_scenario
-    spec = load_scenario(str(Path(__file__).resolve().parent.parent / "scenarios" / "fig5.toml")).runs[0]
+    spec = load_scenario(str(Path(__file__).resolve().parents[2] / "scenarios" / "fig5.toml")).runs[0]
     co, ref = run_cosim(spec, str(tmp_path), progress=False), run_reference(spec, str(tmp_path), progress=False)
     assert co.hops[-1]["hop"] == ref.hops[-1]["hop"] == 1
     assert co.hops[-1]["apex_height"] == pytest.approx(ref.hops[-1]["apex_height"], abs=1e-4)
@@ -90,7 +90,7 @@ def test_fig7_xmp_as_shipped_meets_the_accuracy_target(tmp_path):
     no long flight step that ended in a contact."""
     from pathlib import Path
     from orchestrator.runs.spec import load_scenario
-    spec = next(r for r in load_scenario(str(Path(__file__).resolve().parent.parent / "scenarios" / "fig7.toml")).runs
+    spec = next(r for r in load_scenario(str(Path(__file__).resolve().parents[2] / "scenarios" / "fig7.toml")).runs
                 if r.name == "xmp")
     co, ref = run_cosim(spec, str(tmp_path), progress=False), run_reference(spec, str(tmp_path), progress=False)
     assert co.outcome.ok and ref.outcome.ok
