@@ -35,7 +35,7 @@ class _Frame:
 def results_from_series(spec: RunSpec, times, columns: dict, outcome: Outcome) -> RunResult:
     """columns: {"component.variable": array}. Rebuilds the hops rows with HopsObserver."""
     profile, _ = terrain_profile(spec)
-    hops = HopsObserver(spec.name, profile, g=spec.robot.get("g", 9.81))
+    hops = HopsObserver(spec.name, profile, g=spec.robot_params.g)
     frame = _Frame()
     names = sorted(columns)
     data = np.column_stack([np.asarray(times)] + [np.asarray(columns[n], dtype=float) for n in names])

@@ -55,7 +55,7 @@ from ..engine.fmu import FmuCallError
 from ..engine.master import Outcome
 from ..engine.observers import Recorder
 from .hops import HopsObserver
-from .spec import ScenarioError, run_spec_data, run_spec_from_data
+from .spec import COMPONENTS as SLAVES, ScenarioError, run_spec_data, run_spec_from_data
 
 FORMAT = "hopper-checkpoint"
 VERSION = 1
@@ -66,7 +66,6 @@ FINAL = ("t_end", "stop", "fall", "fmu_error")
 """Outcomes that end a run for good: resuming would only repeat them."""
 FIELDS = ("format", "version", "run", "runs", "scenario", "every", "spec", "master", "observers", "fmu_states",
           "finished")
-SLAVES = ("robot", "terrain", "controller")
 OUTCOME_FIELDS = ("reason", "t", "steps", "who", "status", "message", "wall")
 
 

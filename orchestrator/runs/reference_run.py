@@ -7,10 +7,8 @@ import time
 
 import numpy as np
 
-from controller.params import ControllerParams
 from controller.xmp import make_controller
 from robot_fmu import dynamics as rd
-from robot_fmu.params import RobotParams
 
 from ..engine.master import Outcome
 from ..reference.engine import ReferenceEngine, stop_after_hops
@@ -20,12 +18,9 @@ from .results import RunResult
 from .spec import RunSpec, setpoints_at
 from .wiring import terrain_profile
 
-ROBOT_PHYSICAL = ("M", "m", "L", "k", "b", "g", "tau_max", "F_stick", "y_fall", "gamma_fall")
-
-
 def run_reference(spec: RunSpec, work_dir: str, progress: bool = True, plan=None):
     """The same run on the monolithic reference engine, recorded like a co-simulation."""
-    p = RobotParams(**{k: v for k, v in spec.robot.items() if k in ROBOT_PHYSICAL})
+    p = spec.robot_params
     profile, _ = terrain_profile(spec)
     engine = None
 
@@ -34,10 +29,10 @@ def run_reference(spec: RunSpec, work_dir: str, progress: bool = True, plan=None
         sp = setpoints_at(spec, hop, t, x)
         return sp["h_des"], sp["vx_des"]
 
-    ctrl = make_controller(ControllerParams(**spec.controller), setpoints=setpoints)
+    ctrl = make_controller(spec.controller_params, setpoints=setpoints)
     engine = ReferenceEngine(RobotPlant(p), profile, ctrl)
-    z0 = rd.apex_state(spec.robot.get("x0", 0.0), spec.robot.get("y0", 0.32), spec.robot.get("vx0", 1.0),
-                       spec.robot.get("gamma0", 0.0), p)
+    s0 = spec.initial_state
+    z0 = rd.apex_state(s0.x0, s0.y0, s0.vx0, s0.gamma0, p)
     stop = stop_after_hops(spec.max_hops) if spec.max_hops else None
     wall = time.perf_counter()
     r = engine.run(z0, spec.t_end, stop=stop)

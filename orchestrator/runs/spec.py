@@ -54,8 +54,9 @@ from dataclasses import dataclass, field
 import re
 
 from controller.params import ControllerParameterError, ControllerParams
-from robot_fmu.params import RobotParameterError, RobotParams
-from terrain_fmu.params import TerrainParameterError, TerrainParams, _finite_number
+from robot_fmu.params import InitialState, RobotParameterError, RobotParams
+from fmu_common.checks import finite_number as _finite_number
+from terrain_fmu.params import TerrainParameterError, TerrainParams
 from terrain_fmu.profile import load_profile, parse_profile
 
 try:
@@ -114,6 +115,21 @@ class RunSpec:
     max_hops: int = 0
     record: list = field(default_factory=list)
     decimation: int = 10
+
+    # the components' frozen parameter classes, defaults from the kernels (never literals here);
+    # the dicts above hold what the scenario gave, which is what the FMUs are told
+    @property
+    def robot_params(self) -> RobotParams:
+        return RobotParams(**{k: v for k, v in self.robot.items() if k in RobotParams.__dataclass_fields__})
+
+    @property
+    def initial_state(self) -> InitialState:
+        return InitialState(**{k: v for k, v in self.robot.items() if k in InitialState.__dataclass_fields__})
+
+    @property
+    def controller_params(self) -> ControllerParams:
+        return ControllerParams(**{k: v for k, v in self.controller.items()
+                                   if k in ControllerParams.__dataclass_fields__})
 
 
 @dataclass
@@ -216,29 +232,36 @@ def _check_parameters(comps, where):
         raise ScenarioError("%s: [terrain] %s" % (where, exc)) from None
 
 
-def _no_unknown(table, allowed, where):
+KIND_WORDS = {float: "a finite number", int: "an integer", str: "a string", bool: "a boolean", list: "a list"}
+
+
+def no_unknown(table, allowed, where, error=None):
+    """A TOML table with only `allowed` keys, or `error` (ScenarioError) naming the first other."""
+    error = error or ScenarioError
     if not isinstance(table, dict):
-        raise ScenarioError("%s: expected a table, got %r" % (where, table))
+        raise error("%s: expected a table, got %r" % (where, table))
     unknown = sorted(set(table) - set(allowed))
     if unknown:
-        raise ScenarioError("%s: unknown key %r (allowed: %s)" % (where, unknown[0], ", ".join(sorted(allowed))))
+        raise error("%s: unknown key %r (allowed: %s)" % (where, unknown[0], ", ".join(sorted(allowed))))
 
 
-def _typed(table, key, kind, where, default=None):
+def typed(table, key, kind, where, default=None, error=None):
+    """table[key] checked to be of `kind` (float: any finite number, returned as float; int: an
+    integer, not a bool), `default` when absent, or `error` (ScenarioError) naming key and value."""
+    error = error or ScenarioError
     if key not in table:
         return default
     value = table[key]
     if kind is float:
         if not _finite_number(value):
-            raise ScenarioError("%s: %s = %r: must be a finite number" % (where, key, value))
+            raise error("%s: %s = %r: must be a finite number" % (where, key, value))
         return float(value)
-    if kind is int:
-        if isinstance(value, bool) or not isinstance(value, int):
-            raise ScenarioError("%s: %s = %r: must be an integer" % (where, key, value))
-        return value
     if not isinstance(value, kind) or (kind is not bool and isinstance(value, bool)):
-        raise ScenarioError("%s: %s = %r: must be a %s" % (where, key, value, kind.__name__))
+        raise error("%s: %s = %r: must be %s" % (where, key, value, KIND_WORDS.get(kind, "a " + kind.__name__)))
     return value
+
+
+_no_unknown, _typed = no_unknown, typed
 
 
 def _component(table, comp, where, base_dir):

@@ -31,9 +31,10 @@ from ..engine.observers import Recorder
 from ..engine.progress import ProgressObserver
 from .hops import HopsObserver
 from .results import RunResult
-from .spec import RunSpec, changes_due, setpoints_at
+from .spec import COMPONENTS, RunSpec, changes_due, setpoints_at
 
-ORDER = ("robot", "terrain", "controller")
+ORDER = COMPONENTS
+"""The components in Gauss-Seidel order (robot, terrain, controller)."""
 SENSORS = ("y", "vx", "vy", "gamma", "gamma_dot", "l", "l_dot", "foot_y", "foot_vx", "foot_vy")
 METERS = ("E_act", "W_ground", "L2")
 """The robot's energy meters the controller reads (its gait integrals, exact at any step)."""
@@ -83,7 +84,7 @@ def step_policy(spec: RunSpec):
     k_stance = int(round(spec.step_stance / spec.step)) if spec.step_stance else 1
     if k_flight == 1 and k_stance == 1:
         return None
-    return ContactAdaptiveStep(k_flight, k_stance, g=spec.robot.get("g", 9.81))
+    return ContactAdaptiveStep(k_flight, k_stance, g=spec.robot_params.g)
 
 
 def terrain_profile(spec: RunSpec):
@@ -167,7 +168,7 @@ def run_cosim(spec: RunSpec, work_dir: str, fmu_dir=None, progress=True, fmus=No
                         external_inputs={"controller": setpoints_at(spec, 0, 0.0)}, watch=WATCH,
                         extrapolate=spec.coupling == "extrapolation", terminal={"robot": ("fallen", "fall")})
         recorder = Recorder([(c, v) for c in ORDER for v in record[c]], spec.decimation)
-        hops = HopsObserver(spec.name, profile, g=spec.robot.get("g", 9.81))
+        hops = HopsObserver(spec.name, profile, g=spec.robot_params.g)
         observers = [recorder, hops]
         if progress:
             observers.append(ProgressObserver(spec.name, spec.t_end, lines=progress == "lines",

@@ -52,14 +52,13 @@ from pathlib import Path
 import numpy as np
 
 from controller.params import ControllerParams
-from robot_fmu.params import RobotParams
+from robot_fmu.params import InitialState, RobotParams
 from terrain_fmu.params import TerrainParams
 
 from .. import paths
 from ..runs import metrics as report
-from ..runs.reference_run import ROBOT_PHYSICAL
 from ..runs.wiring import terrain_profile
-from ..runs.spec import (CONTROLLER_KEYS, MAX_FILE_BYTES, ROBOT_KEYS, RUN_KEYS, TERRAIN_KEYS, RunSpec, ScenarioError,
+from ..runs.spec import (no_unknown, typed, CONTROLLER_KEYS, MAX_FILE_BYTES, ROBOT_KEYS, RUN_KEYS, TERRAIN_KEYS, RunSpec, ScenarioError,
                        parse_scenario, tomllib)
 
 SCENARIOS_DIR = paths.SCENARIOS
@@ -74,7 +73,7 @@ BASE_TABLES = ("run", "robot", "terrain", "controller", "setpoints")
 SWEEP_ENGINES = ("cosim", "reference")
 MATERIAL_KEYS = ("k_g", "c_a", "n", "a", "beta")
 MAX_RUNS = 100_000
-INITIAL_STATE = {"x0": 0.0, "y0": 0.32, "vx0": 1.0, "gamma0": 0.0}
+INITIAL_STATE = vars(InitialState())
 """The robot's initial apex state when a scenario leaves it out (INTERFACES.md defaults)."""
 CONTROLLER_NAMES = {0: "MP", 1: "x-MP", 2: "fixed"}
 
@@ -323,8 +322,7 @@ def _resolve(base_raw, base_path, point, where) -> RunSpec:
         if spec.engine not in SWEEP_ENGINES:
             raise SweepError("%s: run.engine = %r: a sweep runs %s" % (where, spec.engine, " or ".join(SWEEP_ENGINES)))
         terrain_profile(spec)                                   # terrain ranges, regions included
-        RobotParams(**{k: v for k, v in spec.robot.items() if k in ROBOT_PHYSICAL})
-        ControllerParams(**spec.controller)
+        _ = (spec.robot_params, spec.controller_params)   # their checks
     except SweepError:
         raise
     except (ScenarioError, ValueError, TypeError) as exc:
@@ -347,10 +345,7 @@ def _check_material_axis(terrain, var, key, where):
 
 
 def _no_unknown(table, allowed, where):
-    _no_table(table, where)
-    unknown = sorted(set(table) - set(allowed))
-    if unknown:
-        raise SweepError("%s: unknown key %r (allowed: %s)" % (where, unknown[0], ", ".join(sorted(allowed))))
+    no_unknown(table, allowed, where, error=SweepError)
 
 
 def _no_table(table, where):
@@ -359,12 +354,7 @@ def _no_table(table, where):
 
 
 def _typed(table, key, kind, where, default=None):
-    if key not in table:
-        return default
-    v = table[key]
-    if isinstance(v, bool) or not isinstance(v, kind):
-        raise SweepError("%s: %s = %r: must be %s" % (where, key, v, "an integer" if kind is int else "a string"))
-    return v
+    return typed(table, key, kind, where, default, error=SweepError)
 
 
 def _pair(value, where, what):
