@@ -9,7 +9,7 @@ from __future__ import annotations
 import os
 
 from ..runs.results import read_hops
-from ..runs.metrics import region_stats, regions
+from ..runs.metrics import LAST, SETTLE_H, SETTLE_V, region_stats, regions
 
 # the paper's words (Section V), by scenario, region order and controller
 CLAIMS = {
