@@ -1,4 +1,4 @@
-"""FMU documentation generated from modelDescription.xml (orchestrator.fmu_docs).
+"""FMU documentation generated from modelDescription.xml (orchestrator.packaging.fmu_docs).
 
 The parser is checked against a small handwritten model description whose expected values are
 written out by hand; the HTML against xml.etree and html.parser; docs/fmus.md against the FMUs
@@ -18,7 +18,7 @@ from xml.etree import ElementTree as ET
 
 import pytest
 
-from orchestrator import fmu_docs
+from orchestrator.packaging import fmu_docs
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -194,7 +194,7 @@ def _models(fmu_dir):
 def test_docs_fmus_md_is_current(fmu_dir):
     expected = fmu_docs.markdown(_models(fmu_dir))
     shipped = (ROOT / "docs" / "fmus.md").read_text(encoding="utf-8")
-    assert shipped == expected, "docs/fmus.md is not current: run python -m orchestrator.fmu_docs"
+    assert shipped == expected, "docs/fmus.md is not current: run python -m orchestrator.packaging.fmu_docs"
 
 
 def test_built_descriptions_document_every_variable_with_its_unit(fmu_dir):
@@ -279,7 +279,7 @@ def test_check_reports_a_stale_file_in_one_line(fmu_dir, tmp_path, monkeypatch):
 def test_script_refuses_a_file_as_fmu_dir(tmp_path):
     not_a_dir = tmp_path / "plain.txt"
     not_a_dir.write_text("x")
-    res = subprocess.run([sys.executable, "-m", "orchestrator.fmu_docs", str(not_a_dir), "--check"],
+    res = subprocess.run([sys.executable, "-m", "orchestrator.packaging.fmu_docs", str(not_a_dir), "--check"],
                          cwd=ROOT, capture_output=True, text=True)
     assert res.returncode == 2
     assert "is not a folder" in res.stderr and "Traceback" not in res.stderr
