@@ -30,7 +30,8 @@ _CHECKED_METERED = _CHECKED + _METERS
 _READERS = {names: operator.attrgetter(*names) for names in (_CHECKED, _CHECKED_METERED)}
 """The inputs checked at every step (one C-level read; the culprit is named on the slow path)."""
 _PARAM_NAMES = ("mode", "gamma_td_fixed", "tau_s_fixed", "kp", "kd", "F_contact", "gamma_max", "tau_max",
-                "M", "m", "L", "k", "b", "g", "ident")
+                "M", "m", "L", "k", "b", "g", "ident", "meters", "servo_loss", "apex_target", "apex_correction",
+                "td_friction")
 
 # name, causality, type, unit, description, (min, max); "status" first: value reference 0
 VARIABLES = (
@@ -76,6 +77,17 @@ VARIABLES = (
                                           "closed forms (eqs. 16, 18-20)", (0, 1)),
     ("meters", "parameter", "Integer", "", "gait integrals: 0 = trapezoidal sums of the sensor samples (default), 1 = the "
                                            "energy-meter inputs E_act, W_ground, L2 (exact at any step)", (0, 1)),
+    ("servo_loss", "parameter", "Integer", "", "x-MP, eq. 25: 1 = minus the flight servo's work over the last flight "
+                                               "counts as a loss of the gait (default), 0 = as published (E_gdis + E_damp)",
+     (0, 1)),
+    ("apex_target", "parameter", "Integer", "", "x-MP, eq. 25: 1 = the liftoff energy is aimed at E_des plus what the "
+                                                "last flight lost before its apex (default), 0 = as published (E_des)",
+     (0, 1)),
+    ("apex_correction", "parameter", "Integer", "", "x-MP, eq. 1: 1 = the touchdown angle aims at h_des minus the last "
+                                                    "gait's apex prediction error (default), 0 = as published (h_des)",
+     (0, 1)),
+    ("td_friction", "parameter", "Integer", "", "eq. 21: 1 = E_gdis includes the touchdown friction loss 1/2 m "
+                                                "vx_ft^2 (default), 0 = as published", (0, 1)),
 )
 
 
@@ -90,7 +102,6 @@ class ControllerSlave(Fmi2Slave):
         for name in SENSORS:
             setattr(self, name, 0.0)
         self.E_act = self.W_ground = self.L2 = 0.0
-        self.meters = 0
         self.tau_law = self.dtau_dgamma = self.dtau_dgamma_dot = 0.0
         self.h_des, self.vx_des = 0.32, 0.8
         self.tau = self.gamma_td = self.tau_s = self.E_gdis = self.E_dampgait = 0.0
@@ -123,9 +134,6 @@ class ControllerSlave(Fmi2Slave):
             p = params_mod.ControllerParams(**{n: getattr(self, n) for n in _PARAM_NAMES})
         except params_mod.ControllerParameterError as exc:
             return self._fail(str(exc))
-        if self.meters not in (0, 1) or isinstance(self.meters, bool):
-            return self._fail("controller parameter meters = %r: must be 0 (sums of samples) or 1 (meter inputs)"
-                              % (self.meters,))
         if not self._inputs_finite(0.0):
             return False
         self.ctl = xmp.make_controller(p)

@@ -287,6 +287,9 @@ class HoppingController(GaitController):
         self.due_prediction = None    # the prediction the coming apex answers
         self.apex_bias = 0.0          # measured minus predicted apex height of the last gait, m
         self.flight_loss = 0.0        # E_lo at a liftoff minus eq. (24) at the apex after it, J
+        self.plan_losses = None       # the losses of eq. (25) in the last plan, J (None: nominal)
+        self.plan_offset = 0.0        # the apex-target term added to E_des in the last plan, J
+        self.h_aim = math.nan         # the apex height the last plan solved eq. (1) for, m
 
     def model(self) -> NominalModel:
         return NominalModel(self.p.M, self.p.L, self.k_est, self.b_est, self.p.g)
@@ -342,7 +345,9 @@ class HoppingController(GaitController):
     def on_liftoff(self, t, s):
         p = self.p
         dt_s = t - self.t_td
-        self.E_gdis = abs(self.W - self.W_td) + 0.5 * p.m * self.foot_vx_td ** 2
+        # eq. (21), plus (td_friction) the foot's horizontal kinetic energy that static friction
+        # took at touchdown: a ground-interaction loss the integral of F_g y_ft_dot does not see
+        self.E_gdis = abs(self.W - self.W_td) + (0.5 * p.m * self.foot_vx_td ** 2 if p.td_friction else 0.0)
         self.E_dampgait = p.b * (self.L2 - self.L2_lo)
         self.L2_lo, self.A_lo = self.L2, self.A
         if p.mode == MODE_XMP and self.prediction is not None and self.prediction.ok and dt_s > 0:
@@ -352,6 +357,9 @@ class HoppingController(GaitController):
             else:
                 k, b = identify_consistent(self.k_est, self.prediction.stance_time, self.prediction.l_dot_sq,
                                            dt_s, loss)
+            # guard rails, not the paper's: k' within [0.1 k, 10 k] and b' within
+            # [0, 100 max(b, 1)], so that one odd gait (a stance cut short by a contact dip, a
+            # sensor glitch) cannot hand the planner a model it cannot solve
             self.k_est = min(max(k, 0.1 * p.k), 10.0 * p.k)
             self.b_est = min(max(b, 0.0), 100.0 * max(p.b, 1.0))
         super().on_liftoff(t, s)
@@ -367,8 +375,9 @@ class HoppingController(GaitController):
         self.E_lo_last = math.nan if first else E_lo
         sweep = None if first else s.gamma - self.gamma_td_meas
         if p.mode == MODE_XMP and not first:
-            # the flight servo's work (negative: it brakes the swing) is lost to the gait too
-            losses = self.E_gdis + self.E_dampgait - self.E_servo
+            # eq. (25)'s losses; with servo_loss, the flight servo's work (negative: it brakes
+            # the swing) is lost to the gait too
+            losses = self.E_gdis + self.E_dampgait - (self.E_servo if p.servo_loss else 0.0)
         elif self.prediction is not None and self.prediction.ok:
             losses = self.b_est * self.prediction.l_dot_sq   # what the nominal model predicts
         else:
@@ -378,7 +387,7 @@ class HoppingController(GaitController):
         # x-MP: aim the liftoff energy at E_des plus what the last flight lost before its apex
         # (residual foot oscillation, the end of the contact below F_contact), so that the apex,
         # where (23) is defined, gets E_des (a departure from eq. 25, see PHYSICS notes in docs)
-        offset = self.flight_loss if p.mode == MODE_XMP else 0.0
+        offset = self.flight_loss if p.mode == MODE_XMP and p.apex_target else 0.0
 
         def plan(gamma):
             E_m = desired_energy(self.h_des, self.vx_des, gamma, p.M, p.m, p.L, p.g) + offset - E_lo
@@ -397,7 +406,8 @@ class HoppingController(GaitController):
         # x-MP: the nominal model's apex prediction is biased against the two-mass plant (after
         # liftoff the body is not ballistic while the foot oscillates); aim off by the error the
         # last gait's prediction made (response feedback, like k' and b')
-        h_aim = self.h_des - (self.apex_bias if p.mode == MODE_XMP else 0.0)
+        h_aim = self.h_des - (self.apex_bias if p.mode == MODE_XMP and p.apex_correction else 0.0)
+        self.plan_losses, self.plan_offset, self.h_aim = losses, offset, h_aim   # the terms, for tests and logs
 
         def miss(gamma):
             pred, _ = plan(gamma)

@@ -29,7 +29,9 @@ Format (all values SI; every key is optional unless marked)::
     [terrain]      # terrain FMU parameters (k_g, c_a, n, a, beta, ye_rule, footprint, profile);
                    # `profile` is a path relative to the scenario file, or [[terrain.segment]]
                    # tables inline (the format of terrain_fmu/profile.py)
-    [controller]   # controller FMU parameters (mode, gamma_td_fixed, tau_s_fixed, kp, ...)
+    [controller]   # controller FMU parameters (mode, gamma_td_fixed, tau_s_fixed, kp, ...); the
+                   # x-MP's switches ident, meters, servo_loss, apex_target, apex_correction,
+                   # td_friction (0 or 1; controller/params.py says what each changes)
 
     [setpoints]
     h_des = 0.32
@@ -71,8 +73,10 @@ ROBOT_KEYS = ("M", "m", "L", "k", "b", "g", "tau_max", "F_stick", "y_fall", "gam
 TERRAIN_KEYS = ("k_g", "c_a", "n", "a", "beta", "ye_rule", "footprint", "profile", "segment", "lambda_c_fixed",
                 "lambda_r_fixed", "memory_capacity")
 CONTROLLER_KEYS = ("mode", "gamma_td_fixed", "tau_s_fixed", "kp", "kd", "F_contact", "gamma_max", "tau_max",
-                   "M", "m", "L", "k", "b", "g", "ident", "meters")
-INTEGER_PARAMS = {"ye_rule", "memory_capacity", "mode", "ident", "meters"}
+                   "M", "m", "L", "k", "b", "g", "ident", "meters", "servo_loss", "apex_target", "apex_correction",
+                   "td_friction")
+INTEGER_PARAMS = {"ye_rule", "memory_capacity", "mode", "ident", "meters", "servo_loss", "apex_target",
+                  "apex_correction", "td_friction"}
 COUPLINGS = ("jacobian", "zoh", "extrapolation")
 MAX_FILE_BYTES = 1_000_000
 ENGINES = ("cosim", "reference", "ecos", "fmpy-ssp")
