@@ -114,7 +114,7 @@ def _report(args) -> int:
 
     os.makedirs(args.out, exist_ok=True)
     folders = {}
-    for name in ("fig7", "fig8"):
+    for name in ("fig7", "fig8", "fig7_paper", "fig8_paper"):
         folder = os.path.join(args.out, name)
         if args.rerun or not os.path.exists(os.path.join(folder, "hops.csv")):
             scenario = load_scenario(_scenario_path(name))
@@ -248,7 +248,8 @@ def build_parser() -> argparse.ArgumentParser:
     res.add_argument("--jobs", type=int, default=None, help="parallel processes for several runs")
     res.add_argument("--quiet", action="store_true", help="no progress bar")
     res.set_defaults(func=_resume)
-    rep = sub.add_parser("report", help="run Figs. 7 and 8 (if not done yet) and write a Markdown report")
+    rep = sub.add_parser("report", help="run Figs. 7 and 8, ours and as published (if not done yet), and write a "
+                         "Markdown report")
     rep.add_argument("--out", default="results/report", help="output directory (default: results/report)")
     rep.add_argument("--engine", choices=("cosim", "reference"), default=None)
     rep.add_argument("--rerun", action="store_true", help="run again even if results exist")

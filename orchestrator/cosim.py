@@ -55,17 +55,30 @@ DEFAULT_RECORD = {
 }
 
 
-def connections(coupling: str, meters: bool = True) -> list[Connection]:
+SENSED = ("gamma", "vx", "vy", "foot_vx", "foot_vy", "F_g")
+"""Controller inputs that a run with the robot's sensor model reads from robot.<name>_sensor."""
+
+
+def uses_sensor_model(spec: RunSpec) -> bool:
+    """A run whose [robot] table sets any sensor_* parameter reads the robot's sensor outputs
+    (robot_fmu/sensors.py), even where every noise is zero: the force sensor then reads the
+    ground force the robot integrated over its step, not the terrain's output after it."""
+    return any(k.startswith("sensor_") for k in spec.robot)
+
+
+def connections(coupling: str, meters: bool = True, sensors: bool = False) -> list[Connection]:
     """The wiring of the three FMUs for a coupling scheme ("jacobian", "zoh", "extrapolation");
-    "jacobian" also passes the controller's torque law and its partials."""
+    "jacobian" also passes the controller's torque law and its partials. With `sensors`, the
+    controller reads gamma, the velocities and the foot force from the robot's sensor outputs."""
     out = [Connection("robot", v, "terrain", v) for v in ("foot_x", "foot_y", "foot_vy")]
     out.append(Connection("terrain", "F_g", "robot", "F_g"))
     if coupling == "jacobian":
         out += [Connection("terrain", v, "robot", v) for v in ("dF_dy", "dF_dvy")]
-    out += [Connection("robot", v, "controller", v) for v in SENSORS]
+    out += [Connection("robot", v + "_sensor" if sensors and v in SENSED else v, "controller", v) for v in SENSORS]
     if meters:
         out += [Connection("robot", v, "controller", v) for v in METERS]
-    out.append(Connection("terrain", "F_g", "controller", "F_g"))
+    out.append(Connection("robot", "F_g_sensor", "controller", "F_g") if sensors
+               else Connection("terrain", "F_g", "controller", "F_g"))
     if coupling == "jacobian":   # the law itself: the robot applies it over its step, then the limit
         out.append(Connection("controller", "tau_law", "robot", "tau"))
         out += [Connection("controller", v, "robot", v) for v in ("dtau_dgamma", "dtau_dgamma_dot")]
@@ -220,7 +233,7 @@ def run_cosim(spec: RunSpec, work_dir: str, fmu_dir=None, progress=True, fmus=No
             s.free()
         raise
     try:   # until the master owns the instances (it frees them whatever happens in run)
-        master = Master(slaves, connections(spec.coupling), ORDER, spec.algorithm, outputs=record,
+        master = Master(slaves, connections(spec.coupling, sensors=uses_sensor_model(spec)), ORDER, spec.algorithm, outputs=record,
                         external_inputs={"controller": setpoints_at(spec, 0, 0.0)}, watch=WATCH,
                         extrapolate=spec.coupling == "extrapolation")
         recorder = Recorder([(c, v) for c in ORDER for v in record[c]], spec.decimation)

@@ -15,6 +15,7 @@ import numpy as np
 from controller.xmp import Sensors
 from robot_fmu import dynamics as rd
 from robot_fmu.params import RobotParams
+from robot_fmu.sensors import SensorParams, measure
 
 
 class RobotPlant:
@@ -25,9 +26,10 @@ class RobotPlant:
     n_fall_margins = 3
     has_actuator = True
 
-    def __init__(self, params: RobotParams | None = None):
+    def __init__(self, params: RobotParams | None = None, sensors: SensorParams | None = None):
         self.p = params or RobotParams()
         self.F_stick = self.p.F_stick
+        self.sensor_params = sensors if sensors is not None and not sensors.ideal else None
 
     def foot(self, z):
         """(x_ft, y_ft, vx_ft, vy_ft) of the foot, m and m/s."""
@@ -68,10 +70,20 @@ class RobotPlant:
         lg = rd.leg(z)
         return (z[rd.I.Y] - self.p.y_fall, self.p.gamma_fall - abs(lg.gamma), lg.l - self.p.l_min_ratio * self.p.L)
 
-    def sensors(self, z, F_g) -> Sensors:
+    def sensors(self, z, F_g, t=None) -> Sensors:
+        """What the controller reads: the true signals, or at time t (s) the readings of the
+        robot FMU's sensor model (robot_fmu/sensors.py, the same draws at the same times)."""
         lg = rd.leg(z)
-        return Sensors(z[rd.I.Y], z[rd.I.VX], z[rd.I.VY], lg.gamma, lg.gamma_dot, lg.l, lg.l_dot,
-                       z[rd.I.YF], z[rd.I.VXF], z[rd.I.VYF], F_g)
+        gamma, vx, vy, vxf, vyf = lg.gamma, z[rd.I.VX], z[rd.I.VY], z[rd.I.VXF], z[rd.I.VYF]
+        if self.sensor_params is not None and t is not None:
+            F_g, gamma, vx, vy, vxf, vyf = measure(F_g, gamma, vx, vy, vxf, vyf, t, self.sensor_params)
+        return Sensors(z[rd.I.Y], vx, vy, gamma, lg.gamma_dot, lg.l, lg.l_dot, z[rd.I.YF], vxf, vyf, F_g)
+
+    def force_reading(self, F_g, t):
+        """The foot force sensor's reading of F_g at time t, N."""
+        if self.sensor_params is None:
+            return F_g
+        return measure(F_g, 0.0, 0.0, 0.0, 0.0, 0.0, t, self.sensor_params)[0]
 
 
 @dataclass(frozen=True)
@@ -130,5 +142,8 @@ class BallPlant:
     def fall_margins(self, z):
         return ()
 
-    def sensors(self, z, F_g) -> Sensors:
+    def sensors(self, z, F_g, t=None) -> Sensors:
         return Sensors(z[1], z[2], z[3], 0.0, 0.0, 0.0, 0.0, z[1], z[2], z[3], F_g)
+
+    def force_reading(self, F_g, t):
+        return F_g

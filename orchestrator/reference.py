@@ -138,15 +138,15 @@ class ReferenceEngine:
         s = self.instance.spring
         return law.force(y, y_dot, s), s
 
-    def _torque(self, Y, F):
+    def _torque(self, Y, F, t=None):
         if not self.plant.has_actuator:
             return 0.0
-        return self.plant.saturate(self.controller.torque(self.plant.sensors(Y, F)))
+        return self.plant.saturate(self.controller.torque(self.plant.sensors(Y, F, t)))
 
     def _rhs(self, t, Y):
         z = Y[: self.n]
         F, s = self._ground(Y)
-        tau = self._torque(Y, F)
+        tau = self._torque(Y, F, t)
         out = np.empty_like(Y)
         out[: self.n] = self.plant.derivatives(z, tau, F, self.held)
         _, y, y_dot = self._foot(Y)
@@ -176,13 +176,16 @@ class ReferenceEngine:
             specs.append(("clamp", lambda t, Y: s.stiffness + s.b_g * self._foot(Y)[2], 0))
         if inst is not None:
             force_minus = lambda level: (lambda t, Y: self._ground(Y)[0] - level)
+            # the controller sees the force through the foot force sensor (the true force
+            # unless the robot has a sensor model)
+            read_minus = lambda level: (lambda t, Y: self.plant.force_reading(self._ground(Y)[0], t) - level)
             c = self.controller
             if c.phase == FLIGHT:
-                specs.append(("controller_touchdown", force_minus(c.p.F_contact), 1))
+                specs.append(("controller_touchdown", read_minus(c.p.F_contact), 1))
             elif not self.liftoff_pending:
-                specs.append(("controller_liftoff", force_minus(c.p.F_contact), -1))
+                specs.append(("controller_liftoff", read_minus(c.p.F_contact), -1))
             else:   # contact lost while the body descends: wait for re-contact or for it to rise
-                specs.append(("controller_recontact", force_minus(c.p.F_contact), 1))
+                specs.append(("controller_recontact", read_minus(c.p.F_contact), 1))
             if math.isfinite(self.plant.F_stick):
                 specs.append(("liftoff", force_minus(self.plant.F_stick), -1) if self.held
                              else ("hold", force_minus(self.plant.F_stick), 1))
@@ -238,10 +241,10 @@ class ReferenceEngine:
             if self.held:
                 self.events.append(Event(t, name, info))
                 name, info, self.held = "liftoff", {}, False
-            if self.controller.phase != FLIGHT and self.controller.liftoff_confirmed(self.plant.sensors(Y, 0.0)):
+            if self.controller.phase != FLIGHT and self.controller.liftoff_confirmed(self.plant.sensors(Y, 0.0, t)):
                 self.events.append(Event(t, name, info))
                 self._controller_integrals(Y)
-                self.controller.on_liftoff(t, self.plant.sensors(Y, 0.0))
+                self.controller.on_liftoff(t, self.plant.sensors(Y, 0.0, t))
                 self.liftoff_pending = False
                 name, info = "controller_liftoff", {"hop": self.controller.hop}
             elif self.controller.phase != FLIGHT:
@@ -260,10 +263,10 @@ class ReferenceEngine:
             F, _ = self._ground(Y)
             self._controller_integrals(Y)
             before = self._hold_vx[1] if self._hold_vx[0] == t else None
-            self.controller.on_touchdown(t, self.plant.sensors(Y, F), foot_vx_before=before)
+            self.controller.on_touchdown(t, self.plant.sensors(Y, F, t), foot_vx_before=before)
         elif name == "controller_liftoff":
             F, _ = self._ground(Y)
-            s = self.plant.sensors(Y, F)
+            s = self.plant.sensors(Y, F, t)
             if self.liftoff_pending or self.controller.liftoff_confirmed(s):
                 self._controller_integrals(Y)
                 self.controller.on_liftoff(t, s)
@@ -276,7 +279,7 @@ class ReferenceEngine:
             self.liftoff_pending = False
         elif name == "apex":
             F, _ = self._ground(Y)
-            self.controller.on_apex(t, self.plant.sensors(Y, F))
+            self.controller.on_apex(t, self.plant.sensors(Y, F, t))
             n = self.n
             self.apexes.append({
                 "hop": self.controller.hop, "t": t, "x": Y[0], "y": Y[1], "vx": Y[2],
@@ -321,7 +324,7 @@ class ReferenceEngine:
         rows_t, rows_Y, rows_F, rows_tau, rows_P, rows_I, rows_U = [t0], [Y], [], [], [], [], []
         self._record_mode_columns([Y], rows_F, rows_tau, rows_P, rows_I, rows_U)
         self.current = (t0, Y)
-        self.controller.start(t0, self.plant.sensors(Y, 0.0))
+        self.controller.start(t0, self.plant.sensors(Y, 0.0, t0))
         stopped_by, t, mute_until = "t_end", t0, -math.inf
         for _ in range(1_000_000):
             if t >= t_end:

@@ -17,6 +17,7 @@ from controller.params import ControllerParams
 from controller.xmp import make_controller
 from robot_fmu import dynamics as rd
 from robot_fmu.params import RobotParams
+from robot_fmu.sensors import SensorParams
 
 from . import interrupt
 from .master import Outcome
@@ -43,7 +44,8 @@ def run_reference(spec: RunSpec, work_dir: str, progress: bool = True):
         return sp["h_des"], sp["vx_des"]
 
     ctrl = make_controller(ControllerParams(**spec.controller), setpoints=setpoints)
-    engine = ReferenceEngine(RobotPlant(p), profile, ctrl)
+    sensors = SensorParams(**{k[len("sensor_"):]: v for k, v in spec.robot.items() if k.startswith("sensor_")})
+    engine = ReferenceEngine(RobotPlant(p, sensors), profile, ctrl)
     z0 = rd.apex_state(spec.robot.get("x0", 0.0), spec.robot.get("y0", 0.32), spec.robot.get("vx0", 1.0),
                        spec.robot.get("gamma0", 0.0), p)
     stop = stop_after_hops(spec.max_hops) if spec.max_hops else None

@@ -25,7 +25,9 @@ Format (all values SI; every key is optional unless marked)::
     record = ["robot.y", "terrain.F_g"]   # extra variables to record (component.variable)
     decimation = 10                       # record every n-th step
 
-    [robot]        # robot FMU parameters by their INTERFACES.md names (M, m, L, ..., y0, vx0)
+    [robot]        # robot FMU parameters by their INTERFACES.md names (M, m, L, ..., y0, vx0);
+                   # sensor_* (robot_fmu/sensors.py): any of them makes the controller read the
+                   # robot's sensor outputs (noise, resolution) instead of the true signals
     [terrain]      # terrain FMU parameters (k_g, c_a, n, a, beta, ye_rule, footprint, profile);
                    # `profile` is a path relative to the scenario file, or [[terrain.segment]]
                    # tables inline (the format of terrain_fmu/profile.py)
@@ -57,6 +59,7 @@ import re
 
 from controller.params import ControllerParameterError, ControllerParams
 from robot_fmu.params import RobotParameterError, RobotParams
+from robot_fmu.sensors import SensorParameterError, SensorParams
 from terrain_fmu.params import TerrainParameterError, TerrainParams, _finite_number
 from terrain_fmu.profile import load_profile, parse_profile
 
@@ -69,13 +72,14 @@ COMPONENTS = ("robot", "terrain", "controller")
 RUN_KEYS = {"engine": str, "step": float, "step_flight": float, "step_stance": float, "algorithm": str, "coupling": str, "t_end": float, "max_hops": int,
             "record": list, "decimation": int}
 ROBOT_KEYS = ("M", "m", "L", "k", "b", "g", "tau_max", "F_stick", "y_fall", "gamma_fall", "x0", "y0", "vx0",
-              "gamma0", "max_substep", "max_substep_flight")
+              "gamma0", "max_substep", "max_substep_flight", "sensor_seed", "sensor_period", "sensor_noise_F",
+              "sensor_quant_F", "sensor_noise_gamma", "sensor_quant_gamma", "sensor_noise_v")
 TERRAIN_KEYS = ("k_g", "c_a", "n", "a", "beta", "ye_rule", "footprint", "profile", "segment", "lambda_c_fixed",
                 "lambda_r_fixed", "memory_capacity")
 CONTROLLER_KEYS = ("mode", "gamma_td_fixed", "tau_s_fixed", "kp", "kd", "F_contact", "gamma_max", "tau_max",
                    "M", "m", "L", "k", "b", "g", "ident", "meters", "servo_loss", "apex_target", "apex_correction",
                    "td_friction")
-INTEGER_PARAMS = {"ye_rule", "memory_capacity", "mode", "ident", "meters", "servo_loss", "apex_target",
+INTEGER_PARAMS = {"ye_rule", "memory_capacity", "sensor_seed", "mode", "ident", "meters", "servo_loss", "apex_target",
                   "apex_correction", "td_friction"}
 COUPLINGS = ("jacobian", "zoh", "extrapolation")
 MAX_FILE_BYTES = 1_000_000
@@ -196,6 +200,10 @@ def _check_parameters(comps, where):
     try:
         RobotParams(**{k: v for k, v in robot.items() if k in RobotParams.__dataclass_fields__})
     except RobotParameterError as exc:
+        raise ScenarioError("%s: [robot] %s" % (where, exc)) from None
+    try:
+        SensorParams(**{k[len("sensor_"):]: v for k, v in robot.items() if k.startswith("sensor_")})
+    except SensorParameterError as exc:
         raise ScenarioError("%s: [robot] %s" % (where, exc)) from None
     if "max_substep" in robot and not robot["max_substep"] > 0:
         raise ScenarioError("%s: [robot] max_substep = %r: must be positive" % (where, robot["max_substep"]))

@@ -26,7 +26,7 @@ from xml.etree.ElementTree import Element, SubElement, tostring
 import numpy as np
 
 from . import archive, build
-from .cosim import DEFAULT_RECORD, ORDER, RunResult, connections, terrain_profile, write_inline_profile
+from .cosim import DEFAULT_RECORD, ORDER, RunResult, connections, terrain_profile, uses_sensor_model, write_inline_profile
 from .master import Outcome
 from .observers import HopsObserver
 from .scenario import RunSpec, setpoints_at
@@ -82,7 +82,7 @@ def ssv_xml(values) -> bytes:
 
 
 def ssd_xml(spec: RunSpec, fmu_dir) -> bytes:
-    conns = connections(spec.coupling)
+    conns = connections(spec.coupling, sensors=uses_sensor_model(spec))
     mds = _model_descriptions(fmu_dir)
     root = Element(_q("ssd", "SystemStructureDescription"), {"version": "1.0", "name": spec.name})
     system = SubElement(root, _q("ssd", "System"), {"name": "hopper"})

@@ -21,6 +21,7 @@ KERNELS = "robot_fmu"
 params_mod = importlib.import_module(KERNELS + ".params")
 dyn = importlib.import_module(KERNELS + ".dynamics")
 stepper = importlib.import_module(KERNELS + ".stepper")
+sensors = importlib.import_module(KERNELS + ".sensors")
 
 STATUS_OK, STATUS_DISCARD, STATUS_ERROR = 0, 2, 3
 _P = params_mod.RobotParams()
@@ -58,6 +59,13 @@ VARIABLES = (
                                               "step unless the controller Jacobian is connected)", None),
     ("L2", "output", "Real", "m2/s", "leg encoder meter: cumulative integral of l_dot^2 (E_damp = b L2)", None),
     ("fallen", "output", "Boolean", "", "the robot has fallen; doStep then returns a discard with the reason logged", None),
+    ("F_g_sensor", "output", "Real", "N", "foot force sensor reading: the ground force at the end of the step (the "
+                                         "force input through the terrain Jacobian), with sensor noise and resolution", None),
+    ("gamma_sensor", "output", "Real", "rad", "hip encoder reading of gamma, with sensor noise and resolution", None),
+    ("vx_sensor", "output", "Real", "m/s", "body velocity estimate, horizontal, with sensor noise", None),
+    ("vy_sensor", "output", "Real", "m/s", "body velocity estimate, vertical, with sensor noise", None),
+    ("foot_vx_sensor", "output", "Real", "m/s", "foot velocity estimate (body estimate plus leg motion), horizontal", None),
+    ("foot_vy_sensor", "output", "Real", "m/s", "foot velocity estimate (body estimate plus leg motion), vertical", None),
     ("M", "parameter", "Real", "kg", "body mass", (0.0, None)),
     ("m", "parameter", "Real", "kg", "foot mass", (0.0, None)),
     ("L", "parameter", "Real", "m", "leg free length", (0.0, None)),
@@ -75,7 +83,18 @@ VARIABLES = (
     ("max_substep", "parameter", "Real", "s", "largest RK4 substep inside a communication step", (0.0, None)),
     ("max_substep_flight", "parameter", "Real", "s", "largest RK4 substep in a step without ground force (the foot in the "
                                                     "air); below max_substep it has no effect", (0.0, None)),
+    ("sensor_seed", "parameter", "Integer", "", "seed of the sensor noise (the *_sensor outputs)", (0, None)),
+    ("sensor_period", "parameter", "Real", "s", "sensor sample period: each noise draw is held over one period",
+     (0.0, None)),
+    ("sensor_noise_F", "parameter", "Real", "N", "foot force sensor noise, standard deviation (0 = none)", (0.0, None)),
+    ("sensor_quant_F", "parameter", "Real", "N", "foot force sensor resolution (0 = continuous)", (0.0, None)),
+    ("sensor_noise_gamma", "parameter", "Real", "rad", "hip encoder noise, standard deviation (0 = none)", (0.0, None)),
+    ("sensor_quant_gamma", "parameter", "Real", "rad", "hip encoder resolution (0 = continuous)", (0.0, None)),
+    ("sensor_noise_v", "parameter", "Real", "m/s", "body velocity estimate noise, standard deviation (0 = none)",
+     (0.0, None)),
 )
+_SENSOR_PARAMS = ("sensor_seed", "sensor_period", "sensor_noise_F", "sensor_quant_F", "sensor_noise_gamma",
+                  "sensor_quant_gamma", "sensor_noise_v")
 _PHYSICAL = ("M", "m", "L", "k", "b", "g", "tau_max", "F_stick", "y_fall", "gamma_fall")
 _SUBSTEPS = ("max_substep", "max_substep_flight")
 _INITIAL = {"x0": 0.0, "y0": 0.32, "vx0": 1.0, "gamma0": 0.0}
@@ -115,6 +134,13 @@ class RobotSlave(Fmi2Slave):
         for name, value in _INITIAL.items():
             setattr(self, name, value)
         self.max_substep = 2e-5
+        _S = sensors.SensorParams()
+        for name in _SENSOR_PARAMS:
+            setattr(self, name, getattr(_S, name[len("sensor_"):]))
+        self.F_g_sensor = self.gamma_sensor = self.vx_sensor = self.vy_sensor = 0.0
+        self.foot_vx_sensor = self.foot_vy_sensor = 0.0
+        self.sensor_params = None
+        self._t_now = 0.0
         self.max_substep_flight = 5e-4
         self.state = None
         self.params = None
@@ -147,6 +173,11 @@ class RobotSlave(Fmi2Slave):
             if not (isinstance(value, (int, float)) and math.isfinite(value)) or (name in _SUBSTEPS and value <= 0):
                 return self._fail("robot parameter %s = %r: must be %s" % (
                     name, value, "positive and finite" if name in _SUBSTEPS else "finite"))
+        try:
+            self.sensor_params = sensors.SensorParams(**{n[len("sensor_"):]: getattr(self, n) for n in _SENSOR_PARAMS})
+        except sensors.SensorParameterError as exc:
+            return self._fail(str(exc))
+        self._t_now = self._t_start or 0.0
         z = dyn.apex_state(self.x0, self.y0, self.vx0, self.gamma0, self.params)
         reason = dyn.fall_reason(z, self.params)
         if reason:
@@ -182,6 +213,7 @@ class RobotSlave(Fmi2Slave):
             return False
         ground = stepper.GroundInput(max(self.F_g, 0.0), self.dF_dy, self.dF_dvy)
         torque = stepper.TorqueInput(self.tau, self.dtau_dgamma, self.dtau_dgamma_dot)
+        foot0 = self.state.z[dyn.I.YF], self.state.z[dyn.I.VYF]
         try:
             self.state = stepper.advance(self.state, torque, ground, step_size, self.params, self.max_substep,
                                          self.max_substep_flight)
@@ -189,6 +221,9 @@ class RobotSlave(Fmi2Slave):
             return self._fail("robot step from t = %r failed with %s: %s (inputs %s)"
                               % (current_time, type(exc).__name__, exc, self._inputs_text()))
         self.tau_applied = dyn.saturate(self.tau, self.params)
+        self._t_now = current_time + step_size
+        z1 = self.state.z
+        self._F_end = stepper.linear_force(z1[dyn.I.YF], z1[dyn.I.VYF], foot0[0], foot0[1], ground)
         self._write_outputs()
         bad = [] if _all_finite(_READ_OUTPUTS(self)) else [n for n in _REAL_OUTPUTS
                                                              if not math.isfinite(getattr(self, n))]
@@ -213,6 +248,10 @@ class RobotSlave(Fmi2Slave):
         self.E_damp, self.E_act, self.E_impact, self.W_ground = s.E_damp, s.E_act, s.E_impact, s.W_ground
         self.L2 = s.L2
         self.fallen = bool(s.fallen)
+        if self.sensor_params is not None and _all_finite(s.z):
+            (self.F_g_sensor, self.gamma_sensor, self.vx_sensor, self.vy_sensor, self.foot_vx_sensor,
+             self.foot_vy_sensor) = sensors.measure(getattr(self, "_F_end", 0.0), self.gamma, self.vx, self.vy,
+                                                    self.foot_vx, self.foot_vy, self._t_now, self.sensor_params)
 
     def _write_outputs_from(self, z, p):
         if not _all_finite(z):
@@ -279,13 +318,14 @@ class RobotSlave(Fmi2Slave):
                 self.state = self.params = None
                 return
             self.params = params_mod.RobotParams(**{n: getattr(self, n) for n in _PHYSICAL})
+            self.sensor_params = sensors.SensorParams(**{n[len("sensor_"):]: getattr(self, n) for n in _SENSOR_PARAMS})
             z = np.array(robot["z"], dtype=float)
             if z.shape != (8,):
                 raise ValueError("robot state z has shape %r, expected (8,)" % (z.shape,))
             self.state = stepper.RobotState([float(v) for v in z], bool(robot["held"]), float(robot["E_damp"]),
                                             float(robot["E_act"]), float(robot["E_impact"]), float(robot["W_ground"]),
                                             robot["fallen"], float(robot.get("L2", 0.0)))
-        except (ArithmeticError, LookupError, TypeError, ValueError) as exc:
+        except (ArithmeticError, LookupError, TypeError, ValueError, sensors.SensorParameterError) as exc:
             self._fail("FMU state rejected: %s: %s" % (type(exc).__name__, exc))
 
 
