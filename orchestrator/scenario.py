@@ -73,7 +73,7 @@ RUN_KEYS = {"engine": str, "step": float, "step_flight": float, "step_stance": f
             "record": list, "decimation": int}
 ROBOT_KEYS = ("M", "m", "L", "k", "b", "g", "tau_max", "F_stick", "y_fall", "gamma_fall", "x0", "y0", "vx0",
               "gamma0", "max_substep", "max_substep_flight", "sensor_seed", "sensor_period", "sensor_noise_F",
-              "sensor_quant_F", "sensor_noise_gamma", "sensor_quant_gamma", "sensor_noise_v")
+              "sensor_quant_F", "sensor_noise_gamma", "sensor_quant_gamma", "sensor_noise_v", "sensor_level")
 TERRAIN_KEYS = ("k_g", "c_a", "n", "a", "beta", "ye_rule", "footprint", "profile", "segment", "lambda_c_fixed",
                 "lambda_r_fixed", "memory_capacity")
 CONTROLLER_KEYS = ("mode", "gamma_td_fixed", "tau_s_fixed", "kp", "kd", "F_contact", "gamma_max", "tau_max",

@@ -92,9 +92,11 @@ VARIABLES = (
     ("sensor_quant_gamma", "parameter", "Real", "rad", "hip encoder resolution (0 = continuous)", (0.0, None)),
     ("sensor_noise_v", "parameter", "Real", "m/s", "body velocity estimate noise, standard deviation (0 = none)",
      (0.0, None)),
+    ("sensor_level", "parameter", "Real", "", "multiplies the three sensor noise standard deviations (default 1)",
+     (0.0, None)),
 )
 _SENSOR_PARAMS = ("sensor_seed", "sensor_period", "sensor_noise_F", "sensor_quant_F", "sensor_noise_gamma",
-                  "sensor_quant_gamma", "sensor_noise_v")
+                  "sensor_quant_gamma", "sensor_noise_v", "sensor_level")
 _PHYSICAL = ("M", "m", "L", "k", "b", "g", "tau_max", "F_stick", "y_fall", "gamma_fall")
 _SUBSTEPS = ("max_substep", "max_substep_flight")
 _INITIAL = {"x0": 0.0, "y0": 0.32, "vx0": 1.0, "gamma0": 0.0}

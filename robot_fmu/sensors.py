@@ -35,7 +35,9 @@ class SensorParams:
     """seed: integer seed of the noise (>= 0). period: sensor sample period, s (> 0; the noise is
     held over it). noise_F, quant_F: foot force sensor noise (standard deviation) and resolution,
     N. noise_gamma, quant_gamma: hip encoder noise and resolution, rad. noise_v: body velocity
-    estimate noise, m/s. All noises and resolutions >= 0; zero means an ideal channel."""
+    estimate noise, m/s. All noises and resolutions >= 0; zero means an ideal channel.
+    level: multiplies the three noise standard deviations (not the resolutions), >= 0: one knob
+    for studies of the noise level (sweeps/noise.toml)."""
 
     seed: int = 0
     period: float = 1e-3
@@ -44,12 +46,13 @@ class SensorParams:
     noise_gamma: float = 0.0
     quant_gamma: float = 0.0
     noise_v: float = 0.0
+    level: float = 1.0
 
     def __post_init__(self):
         if isinstance(self.seed, bool) or not isinstance(self.seed, numbers.Integral) or not 0 <= self.seed <= M64:
             raise SensorParameterError("robot parameter sensor_seed = %r: must be an integer in [0, 2^64)"
                                        % (self.seed,))
-        for name in ("period", "noise_F", "quant_F", "noise_gamma", "quant_gamma", "noise_v"):
+        for name in ("period", "noise_F", "quant_F", "noise_gamma", "quant_gamma", "noise_v", "level"):
             value = getattr(self, name)
             ok = (not isinstance(value, bool) and isinstance(value, numbers.Real) and math.isfinite(value)
                   and (value > 0 if name == "period" else value >= 0))
@@ -60,7 +63,7 @@ class SensorParams:
     @property
     def ideal(self) -> bool:
         """Every channel reads the true value."""
-        return not (self.noise_F or self.quant_F or self.noise_gamma or self.quant_gamma or self.noise_v)
+        return not (self.level * (self.noise_F or self.noise_gamma or self.noise_v) or self.quant_F or self.quant_gamma)
 
 
 def _mix(x: int) -> int:
@@ -97,8 +100,9 @@ def measure(F_g: float, gamma: float, vx: float, vy: float, foot_vx: float, foot
     if p.ideal:
         return F_g, gamma, vx, vy, foot_vx, foot_vy
     k = sample_index(t, p.period)
-    F = F_g + p.noise_F * standard_normal(p.seed, CH_F, k) if p.noise_F else F_g
-    g = gamma + p.noise_gamma * standard_normal(p.seed, CH_GAMMA, k) if p.noise_gamma else gamma
-    dvx = p.noise_v * standard_normal(p.seed, CH_VX, k) if p.noise_v else 0.0
-    dvy = p.noise_v * standard_normal(p.seed, CH_VY, k) if p.noise_v else 0.0
+    sF, sg, sv = p.level * p.noise_F, p.level * p.noise_gamma, p.level * p.noise_v
+    F = F_g + sF * standard_normal(p.seed, CH_F, k) if sF else F_g
+    g = gamma + sg * standard_normal(p.seed, CH_GAMMA, k) if sg else gamma
+    dvx = sv * standard_normal(p.seed, CH_VX, k) if sv else 0.0
+    dvy = sv * standard_normal(p.seed, CH_VY, k) if sv else 0.0
     return (quantize(F, p.quant_F), quantize(g, p.quant_gamma), vx + dvx, vy + dvy, foot_vx + dvx, foot_vy + dvy)
