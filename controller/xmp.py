@@ -183,7 +183,8 @@ class GaitController:
     # --- memory as plain data (FMU states) ------------------------------------------------
     def to_data(self) -> dict:
         """Everything the controller remembers, as JSON-safe data."""
-        return {k: _encode(v) for k, v in vars(self).items() if k not in ("p", "setpoints")}
+        # parameters are not memory: `ident` is the identification form chosen at construction
+        return {k: _encode(v) for k, v in vars(self).items() if k not in ("p", "setpoints", "ident")}
 
     def load_data(self, data: dict) -> None:
         for k, v in data.items():
