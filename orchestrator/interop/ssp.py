@@ -23,7 +23,7 @@ import numpy as np
 
 from ..packaging import archive, build
 from ..runs.spec import RunSpec, setpoints_at
-from ..runs.wiring import DEFAULT_RECORD, ORDER, connections, terrain_profile, write_inline_profile
+from ..runs.wiring import DEFAULT_RECORD, ORDER, connections, terrain_profile, uses_sensor_model, write_inline_profile
 
 NS = {
     "ssd": "http://ssp-standard.org/SSP1/SystemStructureDescription",
@@ -76,7 +76,7 @@ def ssv_xml(values) -> bytes:
 
 
 def ssd_xml(spec: RunSpec, fmu_dir) -> bytes:
-    conns = connections(spec.coupling)
+    conns = connections(spec.coupling, sensors=uses_sensor_model(spec))
     mds = _model_descriptions(fmu_dir)
     root = Element(_q("ssd", "SystemStructureDescription"), {"version": "1.0", "name": spec.name})
     system = SubElement(root, _q("ssd", "System"), {"name": "hopper"})

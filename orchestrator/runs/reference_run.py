@@ -9,6 +9,7 @@ import numpy as np
 
 from controller.xmp import make_controller
 from robot_fmu import dynamics as rd
+from robot_fmu.sensors import SensorParams
 
 from ..engine.master import Outcome
 from ..reference.engine import ReferenceEngine, stop_after_hops
@@ -30,7 +31,8 @@ def run_reference(spec: RunSpec, work_dir: str, progress: bool = True, plan=None
         return sp["h_des"], sp["vx_des"]
 
     ctrl = make_controller(spec.controller_params, setpoints=setpoints)
-    engine = ReferenceEngine(RobotPlant(p), profile, ctrl)
+    sensors = SensorParams(**{k[len("sensor_"):]: v for k, v in spec.robot.items() if k.startswith("sensor_")})
+    engine = ReferenceEngine(RobotPlant(p, sensors), profile, ctrl)
     s0 = spec.initial_state
     z0 = rd.apex_state(s0.x0, s0.y0, s0.vx0, s0.gamma0, p)
     stop = stop_after_hops(spec.max_hops) if spec.max_hops else None
