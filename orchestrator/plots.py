@@ -1,6 +1,8 @@
 """Plots of results people look at (PNG, matplotlib without a display)."""
 from __future__ import annotations
 
+import math
+
 import matplotlib
 
 matplotlib.use("Agg")
@@ -80,6 +82,32 @@ def plot_fig5(result, path: str) -> None:
 
 
 # --- co-simulation runs -------------------------------------------------------------------
+SHADES = ("#f2f2f2", "#dde8f5", "#f7e6d5", "#e3f2e1", "#efe0f3", "#f5f0d0")
+STRONG = ("#b9b9b9", "#9dbbe0", "#e6b98f", "#a9d6a3", "#cfa8dc", "#ddd08a")
+"""Region colours, by region index: SHADES behind curves, STRONG where the ground is drawn."""
+
+
+def region_color(k: int, strong: bool = False) -> str:
+    return (STRONG if strong else SHADES)[k % len(SHADES)]
+
+
+def _num(v: float) -> str:
+    """4e5 for 400000, 8e4, 1.5e5, 12 (no '+0')."""
+    if not math.isfinite(v):
+        return "?"
+    text = "%.3g" % v
+    if "e" in text:
+        mantissa, exponent = text.split("e")
+        return "%se%d" % (mantissa, int(exponent))
+    return text
+
+
+def region_label(k_g: float, a: float) -> str:
+    """The label of a region of ground everywhere (figures, animation): stiffness and max
+    lambda = 1 + a (eq. 8), as the report's tables give them."""
+    return "k_g = %s, max λ = %s" % (_num(k_g), _num(1.0 + a) if math.isfinite(a) else "?")
+
+
 def _regions(rows):
     """Spans of consecutive hops on the same terrain (k_g, a): [(hop0, hop1, label)]."""
     spans = []
@@ -89,7 +117,22 @@ def _regions(rows):
             spans[-1][1] = r["hop"]
         else:
             spans.append([r["hop"], r["hop"], key])
-    return [(a, b, "k_g=%.3g, a=%g" % key) for a, b, key in spans]
+    return [(a, b, region_label(*key)) for a, b, key in spans]
+
+
+def shade_hop_regions(axes, rows, label_ax=None) -> None:
+    """Shade the regions of ground (consecutive hops with the same k_g, a) of hops rows on
+    every axis of `axes`, labelled above `label_ax` (default the first)."""
+    label_ax = label_ax or axes[0]
+    spans = _regions([r for r in rows if r["hop"] >= 1])
+    total = (spans[-1][1] - spans[0][0] + 1) if spans else 1
+    for k, (a, b, label) in enumerate(spans):
+        for axis in axes:
+            axis.axvspan(a - 0.5, b + 0.5, color=region_color(k), zorder=0, lw=0)
+        if (b - a + 1) / total < 0.25:   # a narrow region: the label on two lines
+            label = label.replace(", ", "\n")
+        label_ax.text((a + b) / 2, 1.01, label, transform=label_ax.get_xaxis_transform(), ha="center",
+                      va="bottom", fontsize=8, linespacing=1.1)
 
 
 def plot_hops(results, path: str) -> None:
@@ -97,12 +140,8 @@ def plot_hops(results, path: str) -> None:
     regions (of the first run) shaded."""
     fig, (ax, bx, cx) = plt.subplots(3, 1, figsize=(9, 8.5), sharex=True,
                                      gridspec_kw={"height_ratios": [3, 3, 2]})
-    shades = ("#f2f2f2", "#dde8f5", "#f7e6d5", "#e3f2e1", "#efe0f3", "#f5f0d0")
     first = results[0].hops if results and results[0].hops else []
-    for k, (a, b, label) in enumerate(_regions(first)):
-        for axis in (ax, bx, cx):
-            axis.axvspan(a - 0.5, b + 0.5, color=shades[k % len(shades)], zorder=0)
-        ax.text((a + b) / 2, 1.0, label, transform=ax.get_xaxis_transform(), ha="center", va="bottom", fontsize=7)
+    shade_hop_regions((ax, bx, cx), first)
     for res in results:
         hops = [r["hop"] for r in res.hops]
         ax.plot(hops, [r["apex_height"] for r in res.hops], "o-", ms=3, label=res.name)
@@ -128,40 +167,101 @@ def _col(res, name):
     return res.samples[:, res.header.index(name)] if name in res.header else None
 
 
+def _hop_index(res):
+    """Hop of every sample: k for the samples after apex k-1 up to apex k (hops.csv's apexes;
+    the stance of hop k is the one its row's tau_s, k_g and a belong to); 0 before any."""
+    apex_t = np.array([r["t"] for r in res.hops if r["hop"] >= 1])
+    hop_no = np.array([r["hop"] for r in res.hops if r["hop"] >= 1])
+    out = np.full(len(res.samples), -1)
+    j = np.searchsorted(apex_t, res.samples[:, 0], side="left")
+    inside = j < len(hop_no)
+    out[inside] = hop_no[j[inside]]
+    return out
+
+
+def _stance(res):
+    """Samples in stance: the controller's phase where recorded, else F_g >= 5 N."""
+    phase = _col(res, "controller.phase")
+    if phase is not None:
+        return phase == 1
+    F = _col(res, "terrain.F_g")
+    return F >= 5.0 if F is not None else np.zeros(len(res.samples), bool)
+
+
 def plot_torque(results, path: str) -> None:
-    fig, ax = plt.subplots(figsize=(9, 3.5))
-    for res in results:
+    """Hip torque per hop: the stance torque (the controller's tau_s, constant over a stance)
+    and, below, the band the flight servo's torque spans in each hop (min to max, saturating
+    at tau_max), regions shaded."""
+    fig, (ax, bx) = plt.subplots(2, 1, figsize=(9, 6), sharex=True, gridspec_kw={"height_ratios": [3, 2]})
+    first = results[0].hops if results and results[0].hops else []
+    shade_hop_regions((ax, bx), first)
+    for k, res in enumerate(results):
+        color = "C%d" % k
+        rows = [r for r in res.hops if r["hop"] >= 1]
+        ax.plot([r["hop"] for r in rows], [r["tau_s"] for r in rows], "o-", ms=3, color=color, label=res.name)
         tau = _col(res, "robot.tau_applied")
-        if tau is not None and len(tau):
-            ax.plot(res.samples[:, 0], tau, lw=0.8, label=res.name)
-    ax.set_xlabel("time [s]")
-    ax.set_ylabel("hip torque [N m]")
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=8)
+        if tau is None or not len(tau) or not rows:
+            continue
+        hop, flight = _hop_index(res), ~_stance(res)
+        hops, lo, hi = [], [], []
+        for r in rows:
+            sel = flight & (hop == r["hop"])
+            if sel.any():
+                hops.append(r["hop"])
+                lo.append(tau[sel].min())
+                hi.append(tau[sel].max())
+        bx.fill_between(hops, lo, hi, step="mid", color=color, alpha=0.1, lw=0)
+        bx.step(hops, lo, where="mid", color=color, lw=1.2, label=res.name)
+        bx.step(hops, hi, where="mid", color=color, lw=1.2)
+    ax.axhline(0.0, color="0.3", lw=0.6)
+    ax.set_ylabel("stance torque tau_s [N m]")
+    ax.set_title("hip torque per hop", fontsize=10, pad=16)
+    bx.set_ylabel("flight torque [N m]\n(min to max per hop)")
+    bx.set_xlabel("hop")
+    for axis in (ax, bx):
+        axis.grid(alpha=0.3)
+        axis.legend(fontsize=8, ncol=2)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
 
 
-def plot_force_penetration(results, path: str, n_impacts: int = 3) -> None:
-    """Force against penetration for the first, a middle and the last contact of each run."""
-    fig, axes = plt.subplots(1, len(results), figsize=(5 * len(results), 4), squeeze=False)
+LINES = ("tab:gray", "tab:blue", "tab:orange", "tab:green", "tab:purple", "tab:olive")
+"""Line colours of the regions, by region index (the saturated SHADES)."""
+
+
+def plot_force_penetration(results, path: str) -> None:
+    """Force against penetration (from the undeformed surface) of one contact per region of
+    ground: the last contact landed there (the settled gait), labelled with the ground and hop."""
+    fig, axes = plt.subplots(1, len(results), figsize=(5.5 * len(results), 4.5), squeeze=False)
     for ax, res in zip(axes[0], results):
         F, yf = _col(res, "terrain.F_g"), _col(res, "robot.foot_y")
-        if F is None or yf is None or not len(F):
+        ax.set_title(res.name)
+        if F is None or yf is None or not len(F) or not res.hops:
             continue
+        t = res.samples[:, 0]
         on = F > 0
         starts = np.flatnonzero(on & ~np.r_[False, on[:-1]])
         ends = np.flatnonzero(on & ~np.r_[on[1:], False])
-        picks = sorted({0, len(starts) // 2, len(starts) - 1}) if len(starts) else []
-        for k in picks[:n_impacts]:
-            sl = slice(starts[k], ends[k] + 1)
-            ax.plot(-yf[sl] * 1e3, F[sl], label="contact %d" % (k + 1))
-        ax.set_title(res.name)
-        ax.set_xlabel("penetration [mm]")
-        ax.set_ylabel("F_g [N]")
+        rows = [r for r in res.hops if r["hop"] >= 1]
+        apex_t = np.array([r["t"] for r in rows])
+        spans = _regions(rows)
+        last = {}   # region index -> (contact, hop): the last contact of each region
+        for k, (i0, i1) in enumerate(zip(starts, ends)):
+            j = int(np.searchsorted(apex_t, t[i0]))
+            if j >= len(rows):
+                continue           # no apex after it: the run ended in this contact's gait
+            hop = rows[j]["hop"]
+            region = next(n for n, (a, b, _) in enumerate(spans) if a <= hop <= b)
+            last[region] = (i0, i1, hop)
+        for region, (i0, i1, hop) in sorted(last.items()):
+            sl = slice(i0, i1 + 1)
+            ax.plot(-yf[sl] * 1e3, F[sl], color=LINES[region % len(LINES)], lw=1.5,
+                    label="%s (hop %d)" % (spans[region][2], hop))
+        ax.set_xlabel("penetration below the undeformed surface [mm]")
+        ax.set_ylabel("ground force F_g [N]")
         ax.grid(alpha=0.3)
-        ax.legend(fontsize=8)
+        ax.legend(fontsize=8, title="last contact on each ground", title_fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
@@ -169,26 +269,47 @@ def plot_force_penetration(results, path: str, n_impacts: int = 3) -> None:
 
 ENERGY_FLOWS = (("E_act", "actuator work"), ("E_damp", "leg damping"), ("E_impact", "touchdown loss"),
                 ("E_terrain_damping", "terrain damping"), ("E_terrain_plastic", "terrain plastic"))
+LOSS_COLORS = ("tab:orange", "tab:green", "tab:red", "tab:brown")
 
 
 def plot_energy(results, path: str) -> None:
-    """Energy flows per hop (differences of the cumulative values between apexes)."""
-    fig, axes = plt.subplots(len(results), 1, figsize=(9, 3.2 * len(results)), squeeze=False)
+    """Energy flows per hop (differences of the cumulative values between apexes): the losses
+    stacked, the actuator's work as a line over them (in a steady gait it covers them). The
+    scale is set by hops 2 on: the first hop (which brakes or lifts the body from its initial
+    height) and any other value beyond it is clipped and written beside its hop."""
+    fig, axes = plt.subplots(len(results), 1, figsize=(9, 3.4 * len(results) + 0.6), squeeze=False)
     for ax, res in zip(axes[:, 0], results):
         rows = res.hops
+        ax.set_title(res.name, fontsize=9, loc="left")
         if len(rows) < 2:
             continue
-        hops = [r["hop"] for r in rows[1:]]
-        width = 0.8 / len(ENERGY_FLOWS)
-        for k, (key, label) in enumerate(ENERGY_FLOWS):
-            vals = [b[key] - a[key] for a, b in zip(rows, rows[1:])]
-            ax.bar(np.array(hops) + (k - 2) * width, vals, width, label=label)
-        ax.set_title(res.name, fontsize=9)
+        shade_hop_regions((ax,), rows)
+        hops = np.array([r["hop"] for r in rows[1:]])
+        flows = {key: np.array([b[key] - a[key] for a, b in zip(rows, rows[1:])]) for key, _ in ENERGY_FLOWS}
+        bottom = np.zeros(len(hops))
+        for (key, label), color in zip(ENERGY_FLOWS[1:], LOSS_COLORS):
+            ax.bar(hops, flows[key], 0.85, bottom=bottom, color=color, label=label, zorder=2)
+            bottom = bottom + flows[key]
+        ax.plot(hops, flows["E_act"], "k.-", lw=1, ms=4, label="actuator work (in)", zorder=3)
+        later = hops >= 2
+        ref = np.r_[flows["E_act"][later], bottom[later], 0.0] if later.any() else np.r_[flows["E_act"], bottom, 0.0]
+        lo, hi = float(np.min(ref)), float(np.max(ref))
+        pad = 0.12 * (hi - lo or 1.0)
+        lo, hi = lo - pad, hi + pad
+        ax.set_ylim(lo, hi)
+        for h, v in zip(hops, flows["E_act"]):
+            if not lo <= v <= hi:
+                edge = hi if v > hi else lo
+                ax.plot(h, edge, "v" if v < lo else "^", color="k", ms=6, clip_on=False, zorder=4)
+                ax.annotate("hop %d: %+.2f J, off scale" % (h, v), (h, edge), xytext=(8, -14 if v > hi else 5),
+                            textcoords="offset points", fontsize=8, zorder=4)
+        ax.axhline(0.0, color="0.3", lw=0.6)
         ax.set_ylabel("energy per hop [J]")
-        ax.grid(alpha=0.3)
-        ax.legend(fontsize=7, ncol=3)
+        ax.grid(alpha=0.3, zorder=0)
     axes[-1, 0].set_xlabel("hop")
-    fig.tight_layout()
+    handles, labels = axes[0, 0].get_legend_handles_labels()
+    fig.legend(handles[::-1], labels[::-1], loc="lower center", ncol=5, fontsize=8, frameon=False)
+    fig.tight_layout(rect=(0, 0.05, 1, 1))
     fig.savefig(path, dpi=120)
     plt.close(fig)
 
