@@ -127,20 +127,29 @@ def plot(folder: str, names: list, runs=None, x=None, out=None) -> str:
     loaded = rs.load(folder, runs)
     first = loaded[0]
     hcols = hops_columns(first)
-    resolved, unknown = [], []
-    for n in names:
-        r = resolve(n, first.header, hcols)
-        (unknown.append(n) if r is None else resolved.append(r))
+    resolved, unknown, ambiguous = [], [], []
+
+    def look_up(n, label):
+        try:
+            r = resolve(n, first.header, hcols)
+        except PlotError as exc:
+            ambiguous.append(str(exc))
+            return None
+        if r is None:
+            unknown.append(label)
+        return r
+
+    resolved = [look_up(n, n) for n in names]
+    xr = look_up(x, "--x " + x) if x is not None else None
+    if ambiguous and not unknown:
+        raise PlotError("; ".join(ambiguous))
     if x is None:
-        xr = "hops.hop" if all(r.startswith("hops.") for r in resolved) and resolved else "time"
-    else:
-        xr = resolve(x, first.header, hcols)
-        if xr is None:
-            unknown.append("--x " + x)
+        xr = "hops.hop" if all(r and r.startswith("hops.") for r in resolved) else "time"
     if unknown:
-        raise PlotError("unknown variable%s %s in %s; recorded (run %s): %s; per hop: %s" % (
+        raise PlotError("unknown variable%s %s in %s; recorded (run %s): %s; per hop: %s%s" % (
             "s" if len(unknown) > 1 else "", ", ".join(unknown), folder, first.name, ", ".join(first.header),
-            ", ".join("hops." + c for c in hcols) or "none (no hops.csv)"))
+            ", ".join("hops." + c for c in hcols) or "none (no hops.csv)",
+            "".join("; " + a for a in ambiguous)))
     for name in resolved:   # mixing per-sample and per-hop: checked before drawing anything
         _series(first, name, xr)
     unit = units(first.header)

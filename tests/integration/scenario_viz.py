@@ -1,0 +1,48 @@
+"""A short x-MP run for the viewing commands: two hops on stiff ground without permanent
+deformation (max lambda 1), then soft ground with max lambda 2 (a = 1), where craters stay."""
+
+SCENARIO = """
+name = "viz"
+[run]
+step = 2e-4
+step_stance = 2e-3
+step_flight = 1e-2
+t_end = 1.6
+max_hops = 7
+decimation = 20
+[robot]
+max_substep = 4e-4
+max_substep_flight = 5e-4
+y0 = 0.32
+vx0 = 0.8
+[terrain]
+beta = 1.0
+[[terrain.segment]]
+name = "stiff"
+x_end = 0.3
+k_g = 4e5
+a = 0.0
+[[terrain.segment]]
+name = "soft"
+k_g = 8e4
+a = 1.0
+[setpoints]
+h_des = 0.32
+vx_des = 0.8
+[[runs]]
+name = "xmp"
+controller = { mode = 1 }
+[[runs]]
+name = "mp"
+controller = { mode = 0 }
+"""
+
+
+def make_results(tmp_path_factory):
+    from orchestrator import cli
+    d = tmp_path_factory.mktemp("viz")
+    path = d / "viz.toml"
+    path.write_text(SCENARIO)
+    out = d / "out"
+    assert cli.main(["run", str(path), "--out", str(out), "--quiet"]) == 0
+    return out
