@@ -426,12 +426,16 @@ class Renderer:
         return frame
 
 
-def _writer(path: str, fps: int, size):
-    """A function taking RGB frames (None to finish) that writes `path` (.gif or .mp4)."""
+def _writer(path: str, fps: int, size, samples=None):
+    """A function taking RGB frames (None to finish) that writes `path` (.gif or .mp4).
+    A GIF has one palette for all its frames, from `samples()` (a few RGB frames spread over
+    the animation): colours stay the same from frame to frame and the light region shades
+    are kept, which a per-frame octree palette merges into white."""
     ext = os.path.splitext(path)[1].lower()
     if ext == ".gif":
         from PIL import Image
         frames = []
+        palette = None
 
         def add(rgb):
             if rgb is None:
@@ -439,8 +443,12 @@ def _writer(path: str, fps: int, size):
                     frames[0].save(path, save_all=True, append_images=frames[1:], duration=1000.0 / fps, loop=0,
                                    optimize=False, disposal=1)
                 return
-            frames.append(Image.fromarray(rgb).quantize(colors=96, method=Image.Quantize.FASTOCTREE,
-                                                        dither=Image.Dither.NONE))
+            nonlocal palette
+            if palette is None:
+                sheet = np.concatenate([rgb] + (samples() if samples else []), axis=0)
+                palette = Image.fromarray(sheet).quantize(colors=128, method=Image.Quantize.MEDIANCUT,
+                                                          dither=Image.Dither.NONE)
+            frames.append(Image.fromarray(rgb).quantize(palette=palette, dither=Image.Dither.NONE))
         return add
     if ext == ".mp4":
         exe = _ffmpeg()
@@ -509,8 +517,15 @@ def animate(folder: str, run_name=None, t_from=None, t_to=None, speed: float = 1
     rend = Renderer(sig, "run %s of %s   (speed x%g)" % (run.name, os.path.basename(os.path.normpath(folder)),
                                                          speed))
     w, h = rend.canvas.get_width_height()
-    add = _writer(out, fps, (w, h))
     times = frame_times(t_from, t_to, speed, fps)
+
+    def samples():   # frames for the palette: spread over the window, some in stance
+        stance = sig.t[(sig.t >= t_from) & (sig.t <= t_to) & sig.stance]
+        picks = list(np.linspace(t_from, t_to, 5)) + list(stance[np.linspace(0, len(stance) - 1, 3).astype(int)]
+                                                         if len(stance) else [])
+        return [rend.draw(float(t)).copy() for t in picks]
+
+    add = _writer(out, fps, (w, h), samples)
     t_png = None
     if frame_png is not None:
         t_png = times[int(np.argmin(np.abs(times - frame_png[1])))]

@@ -9,7 +9,7 @@ step_stance = 2e-3
 step_flight = 1e-2
 t_end = 1.6
 max_hops = 7
-decimation = 20
+decimation = 5
 [robot]
 max_substep = 4e-4
 max_substep_flight = 5e-4
