@@ -6,7 +6,8 @@ import os
 import sys
 import time
 
-from .. import paths
+from .. import __version__, paths
+from ..runs.engines import ENGINES
 
 
 def _reference(args) -> int:
@@ -62,12 +63,19 @@ def _load(name):
         return None
 
 
+def _bind_engines(names) -> None:
+    """Import the package that implements each engine named (interop for the foreign ones)."""
+    if any(ENGINES[name].provider == "orchestrator.interop" for name in names if name in ENGINES):
+        from .. import interop  # noqa: F401  (binds the foreign engines)
+
+
 def _run(args) -> int:
     from ..runs.execute import run_scenario
 
     scenario = _load(args.scenario)
     if scenario is None:
         return 2
+    _bind_engines([args.engine] if args.engine else [spec.engine for spec in scenario.runs])
     out = args.out or os.path.join("results", scenario.name)
     if args.checkpoint_every < 0:
         print("error: --checkpoint-every = %d: must be >= 0 (communication steps)" % args.checkpoint_every,
@@ -228,6 +236,8 @@ def _table(columns, rows) -> str:
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="hopper", description=__doc__)
+    parser.add_argument("--version", action="version", version="hopper (deformable-hopper) %s" % __version__,
+                        help="print the version and exit")
     sub = parser.add_subparsers(dest="command", required=True)
     ref = sub.add_parser("reference", help="the paper's impact experiments on the monolithic reference engine")
     ref.add_argument("experiment", choices=("fig4", "fig5", "all"))
@@ -237,7 +247,7 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("scenario", nargs="?", default=None,
                      help="scenario file or name in scenarios/ (default: %s)" % DEFAULT_SCENARIO)
     run.add_argument("--out", default=None, help="output directory (default: results/<scenario name>)")
-    run.add_argument("--engine", "--master", dest="engine", choices=("cosim", "reference", "ecos", "fmpy-ssp"),
+    run.add_argument("--engine", "--master", dest="engine", choices=tuple(ENGINES),
                      default=None, help="cosim: the FMUs through our master (default); reference: the monolithic "
                      "engine; ecos, fmpy-ssp: the scenario exported as SSP and run in that engine")
     run.add_argument("--jobs", type=int, default=None, help="parallel processes for several runs")

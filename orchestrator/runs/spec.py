@@ -64,6 +64,8 @@ from fmu_common.checks import finite_number as _finite_number
 from terrain_fmu.params import TerrainParameterError, TerrainParams
 from terrain_fmu.profile import load_profile, parse_profile
 
+from .engines import ENGINES
+
 try:
     import tomllib
 except ModuleNotFoundError:  # Python < 3.11
@@ -84,7 +86,6 @@ INTEGER_PARAMS = {"ye_rule", "memory_capacity", "sensor_seed", "mode", "ident", 
                   "apex_correction", "td_friction"}
 COUPLINGS = ("jacobian", "zoh", "extrapolation")
 MAX_FILE_BYTES = 1_000_000
-ENGINES = ("cosim", "reference", "ecos", "fmpy-ssp")
 SAFE_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,99}$")
 """Scenario and run names become file names (DIR/<run>.csv): no separators, no '..'."""
 

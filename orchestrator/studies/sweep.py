@@ -57,6 +57,7 @@ from terrain_fmu.params import TerrainParams
 
 from .. import paths
 from ..runs import metrics as report
+from ..runs.engines import ENGINES
 from ..runs.wiring import terrain_profile
 from ..runs.spec import (no_unknown, typed, CONTROLLER_KEYS, MAX_FILE_BYTES, ROBOT_KEYS, RUN_KEYS, TERRAIN_KEYS, RunSpec, ScenarioError,
                        parse_scenario, tomllib)
@@ -70,7 +71,7 @@ AXIS_KEYS = {
     "run": set(RUN_KEYS) - {"record"},
 }
 BASE_TABLES = ("run", "robot", "terrain", "controller", "setpoints")
-SWEEP_ENGINES = ("cosim", "reference")
+SWEEP_ENGINES = tuple(name for name, engine in ENGINES.items() if engine.sweeps)
 MATERIAL_KEYS = ("k_g", "c_a", "n", "a", "beta")
 MAX_RUNS = 100_000
 INITIAL_STATE = vars(InitialState())

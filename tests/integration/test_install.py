@@ -1,0 +1,66 @@
+"""The package as a new user gets it: the wheel built from this checkout, installed into a fresh
+virtual environment (dependencies from the package index), then `hopper` run from a folder
+that is not the checkout: --version, build, and a shipped scenario found by name (package
+data), its results written. Nothing may come from the checkout itself."""
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import zipfile
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+@pytest.fixture(scope="module")
+def wheel(tmp_path_factory):
+    out = tmp_path_factory.mktemp("wheel")
+    subprocess.run([sys.executable, "-m", "pip", "wheel", "--no-deps", "--quiet",
+                    "-w", str(out), str(ROOT)], check=True, cwd=str(out))
+    (path,) = out.glob("deformable_hopper-*.whl")
+    return path
+
+
+def test_the_wheel_carries_the_code_the_scenarios_the_sweeps_and_the_shim_source(wheel):
+    names = set(zipfile.ZipFile(wheel).namelist())
+    for expected in ("orchestrator/scenarios/fig7.toml", "orchestrator/scenarios/fig5.toml",
+                     "orchestrator/sweeps/stability.toml", "orchestrator/packaging/fmu_status_shim.c",
+                     "orchestrator/engine/master.py", "fmu_common/shell.py", "terrain_fmu/terrain_slave.py",
+                     "robot_fmu/robot_slave.py", "controller/controller_slave.py"):
+        assert expected in names, expected
+    assert not any(n.startswith(("tests/", "benchmarks/", "fmus/")) for n in names)
+
+
+def test_a_fresh_venv_installs_the_wheel_and_runs_hopper_from_another_folder(wheel, tmp_path):
+    venv = tmp_path / "venv"
+    subprocess.run([sys.executable, "-m", "venv", str(venv)], check=True)
+    py, hopper = venv / "bin" / "python", venv / "bin" / "hopper"
+    subprocess.run([str(py), "-m", "pip", "install", "--quiet", "--disable-pip-version-check", str(wheel)],
+                   check=True, timeout=1200)
+    work = tmp_path / "elsewhere"
+    work.mkdir()
+    env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "VIRTUAL_ENV")}
+    env["XDG_CACHE_HOME"] = str(tmp_path / "cache")   # where an installed hopper keeps its FMUs
+
+    def hop(*args, timeout=600):
+        return subprocess.run([str(hopper), *args], cwd=str(work), env=env, capture_output=True, text=True,
+                              timeout=timeout)
+
+    where = subprocess.run([str(py), "-c", "import orchestrator, terrain_fmu; print(orchestrator.__file__); "
+                            "print(terrain_fmu.__file__)"], cwd=str(work), env=env, capture_output=True, text=True)
+    assert where.returncode == 0, where.stderr
+    assert all(line.startswith(str(venv)) for line in where.stdout.split()), where.stdout
+    version = hop("--version")
+    assert version.returncode == 0 and version.stdout.startswith("hopper (deformable-hopper) ")
+    built = hop("build")
+    assert built.returncode == 0, built.stderr
+    fmus = tmp_path / "cache" / "deformable-hopper" / "fmus"
+    assert sorted(p.name for p in fmus.glob("*.fmu")) == ["controller.fmu", "robot.fmu", "terrain.fmu"]
+    run = hop("run", "fig5", "--out", "out", "--quiet")
+    assert run.returncode == 0, run.stdout + run.stderr
+    written = sorted(os.listdir(work / "out"))
+    assert "hops.csv" in written and "fig5.csv" in written and "fig5.outcome.txt" in written, written
+    assert not (work / "fmus").exists(), "the FMUs go to the user's cache, not the working folder"
