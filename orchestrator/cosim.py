@@ -87,7 +87,7 @@ def terrain_profile(spec: RunSpec):
     """The terrain profile a run uses (for the tables and plots), and the FMU parameters."""
     params = {k: v for k, v in spec.terrain.items() if k != "segment"}
     base = TerrainParams(**{k: v for k, v in params.items() if k in ("k_g", "c_a", "n", "a", "beta", "ye_rule",
-                                                                     "footprint")})
+                                                                     "footprint", "model")})
     if "segment" in spec.terrain:
         return parse_profile({"segment": spec.terrain["segment"]}, base, source="scenario [[terrain.segment]]"), params
     if params.get("profile"):

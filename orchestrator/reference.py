@@ -173,7 +173,7 @@ class ReferenceEngine:
             specs.append(("recompression", lambda t, Y: self._foot(Y)[2], 1))
             specs.append(("end_of_restitution", lambda t, Y: self._foot(Y)[1] - inst.y_end, -1))
             s = inst.spring
-            specs.append(("clamp", lambda t, Y: s.stiffness + s.b_g * self._foot(Y)[2], 0))
+            specs.append(("clamp", lambda t, Y: law.clamp_margin(*self._foot(Y)[1:], s), 0))
         if inst is not None:
             force_minus = lambda level: (lambda t, Y: self._ground(Y)[0] - level)
             c = self.controller
@@ -361,6 +361,8 @@ class ReferenceEngine:
             self._muted = set()
             for j in fired:
                 Y_e = self._apply(specs[j][0], t_e, Y_e)
+            if self.events[-1].name == "touchdown":
+                Y_e = self._apply_jumps(t_e, Y_e)
             t, Y = t_e, Y_e
             # record the post-event state so the samples show discrete changes
             rows_t.append(t)
@@ -377,6 +379,20 @@ class ReferenceEngine:
             self.plant.name, np.array(rows_t), Z[:, : self.n], Z[:, self.n:], np.array(rows_F),
             np.array(rows_tau), np.array(rows_P), np.array(rows_I), np.array(rows_U),
             self.events, self.impacts, self.apexes, stopped_by, self.fall)
+
+    JUMP_EVENTS = ("hold", "controller_touchdown")
+    """Force-level events a discontinuous force can cross at an event instead of between
+    events: a Kelvin-Voigt contact starts at F = b_g y_dot, possibly above F_stick and F_contact."""
+
+    def _apply_jumps(self, t, Y):
+        """Carry out the force-level events whose threshold the force jumped over at a touchdown
+        (hold first, so the controller sees the foot speed it lost). Elsewhere the force is
+        continuous and these events are located as crossings."""
+        for name in self.JUMP_EVENTS:
+            for spec_name, g, direction in self._event_specs():
+                if spec_name == name and direction == 1 and g(t, Y) > 0.0:
+                    Y = self._apply(name, t, Y)
+        return Y
 
     def _ties(self, specs, k, t_e, Y_e):
         """Other events of the same mode that cross zero at t_e too (within ~10 ns)."""

@@ -26,7 +26,8 @@ Format (all values SI; every key is optional unless marked)::
     decimation = 10                       # record every n-th step
 
     [robot]        # robot FMU parameters by their INTERFACES.md names (M, m, L, ..., y0, vx0)
-    [terrain]      # terrain FMU parameters (k_g, c_a, n, a, beta, ye_rule, footprint, profile);
+    [terrain]      # terrain FMU parameters (k_g, c_a, n, a, beta, ye_rule, footprint, profile,
+                   # model: 0 viscoplastic, 1 Hunt-Crossley, 2 Kelvin-Voigt);
                    # `profile` is a path relative to the scenario file, or [[terrain.segment]]
                    # tables inline (the format of terrain_fmu/profile.py)
     [controller]   # controller FMU parameters (mode, gamma_td_fixed, tau_s_fixed, kp, ...)
@@ -69,10 +70,10 @@ RUN_KEYS = {"engine": str, "step": float, "step_flight": float, "step_stance": f
 ROBOT_KEYS = ("M", "m", "L", "k", "b", "g", "tau_max", "F_stick", "y_fall", "gamma_fall", "x0", "y0", "vx0",
               "gamma0", "max_substep", "max_substep_flight")
 TERRAIN_KEYS = ("k_g", "c_a", "n", "a", "beta", "ye_rule", "footprint", "profile", "segment", "lambda_c_fixed",
-                "lambda_r_fixed", "memory_capacity")
+                "lambda_r_fixed", "memory_capacity", "model")
 CONTROLLER_KEYS = ("mode", "gamma_td_fixed", "tau_s_fixed", "kp", "kd", "F_contact", "gamma_max", "tau_max",
                    "M", "m", "L", "k", "b", "g", "ident", "meters")
-INTEGER_PARAMS = {"ye_rule", "memory_capacity", "mode", "ident", "meters"}
+INTEGER_PARAMS = {"ye_rule", "memory_capacity", "mode", "ident", "meters", "model"}
 COUPLINGS = ("jacobian", "zoh", "extrapolation")
 MAX_FILE_BYTES = 1_000_000
 ENGINES = ("cosim", "reference", "ecos", "fmpy-ssp")

@@ -48,8 +48,8 @@ class Instance:
         """The active spring of eq. (6) in the current phase."""
         p = self.params
         if self.phase == COMPRESSION:
-            return law.Spring(self.y_start, self.lambda_c * p.k_g, p.b_g, p.n)
-        return law.Spring(self.y_end, self.lambda_r * p.k_g, p.b_g, p.n)
+            return law.Spring(self.y_start, self.lambda_c * p.k_g, p.b_g, p.n, p.linear_damping)
+        return law.Spring(self.y_end, self.lambda_r * p.k_g, p.b_g, p.n, p.linear_damping)
 
     @property
     def y_ref(self) -> float:

@@ -1,4 +1,8 @@
-"""The viscoplastic force law (paper eqs. 4-10) as pure functions.
+"""The viscoplastic force law (paper eqs. 4-10) and its viscoelastic relatives as pure functions.
+
+One `Spring` covers the three contact models of TerrainParams.model: the Hunt-Crossley form
+F = (stiffness + b_g y_dot) (y - y_ref)^n of eqs. (4) and (6) (viscoplastic, Hunt-Crossley), and
+with `linear_damping` the Kelvin-Voigt form F = stiffness (y - y_ref)^n + b_g y_dot (n = 1).
 
 Conventions (PHYSICS.md section 1): y is the penetration depth, positive downward
 (y = -foot_y), y_dot its rate, positive when moving into the ground. The force acts upward on
@@ -10,18 +14,20 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from .params import YE_RULE_EXACT, YE_RULE_PAPER, TerrainParams
+from .params import MODEL_VISCOPLASTIC, YE_RULE_EXACT, YE_RULE_PAPER, TerrainParams
 
 
 @dataclass(frozen=True)
 class Spring:
     """The spring active in one phase of one impact instance, eq. (6).
 
-    F = (stiffness + b_g * y_dot) * (y - y_ref)^n, clamped at zero.
+    F = (stiffness + b_g * y_dot) * (y - y_ref)^n, clamped at zero (Hunt-Crossley damping), or
+    with linear_damping F = stiffness * (y - y_ref)^n + b_g * y_dot for y > y_ref, clamped at
+    zero (Kelvin-Voigt; the force jumps to b_g y_dot where the contact starts).
     y_ref:     m, the depth the spring is unloaded at (y_e^{i-1} in compression, y_e^i in
                restitution).
     stiffness: lambda * k_g, N/m^n.
-    b_g:       N s/m^(n+1), eq. (5).
+    b_g:       N s/m^(n+1), eq. (5); N s/m with linear_damping.
     n:         force exponent.
     """
 
@@ -29,6 +35,15 @@ class Spring:
     stiffness: float
     b_g: float
     n: float
+    linear_damping: bool = False
+
+
+def clamp_margin(y: float, y_dot: float, s: Spring) -> float:
+    """A quantity with the sign of the unclamped force where y > y_ref: the bracket
+    stiffness + b_g y_dot of eq. (6), or stiffness (y - y_ref)^n + b_g y_dot (Kelvin-Voigt)."""
+    if s.linear_damping:
+        return s.stiffness * max(y - s.y_ref, 0.0) ** s.n + s.b_g * y_dot
+    return s.stiffness + s.b_g * y_dot
 
 
 def force(y: float, y_dot: float, s: Spring) -> float:
@@ -36,6 +51,9 @@ def force(y: float, y_dot: float, s: Spring) -> float:
     d = y - s.y_ref
     if d <= 0.0:
         return 0.0
+    if s.linear_damping:
+        F = s.stiffness * d ** s.n + s.b_g * y_dot
+        return F if F > 0.0 else 0.0
     bracket = s.stiffness + s.b_g * y_dot
     if bracket <= 0.0:
         return 0.0
@@ -51,6 +69,10 @@ def partials(y: float, y_dot: float, s: Spring) -> tuple[float, float]:
     d = y - s.y_ref
     if d <= 0.0:
         return 0.0, 0.0
+    if s.linear_damping:
+        if s.stiffness * d ** s.n + s.b_g * y_dot <= 0.0:
+            return 0.0, 0.0
+        return s.n * s.stiffness * d ** (s.n - 1.0), s.b_g
     bracket = s.stiffness + s.b_g * y_dot
     if bracket <= 0.0:
         return 0.0, 0.0
@@ -68,15 +90,20 @@ def stored_energy(y: float, s: Spring) -> float:
 def dissipation_rate(y: float, y_dot: float, s: Spring) -> float:
     """Power dissipated by the terrain's damping, W, never negative.
 
-    Where the force is positive this is b_g y_dot^2 (y - y_ref)^n. Where the bracket of eq. (6)
-    is clamped (a fast restitution outruns the material) the foot gets no force and the spring
-    relaxes against its own damper: the elastic power -stiffness (y - y_ref)^n y_dot is lost.
-    With this, power into the terrain F y_dot = d(stored_energy)/dt + dissipation_rate exactly.
+    Where the force is positive this is b_g y_dot^2 (y - y_ref)^n (b_g y_dot^2 with
+    linear_damping). Where the force is clamped (a fast restitution outruns the material) the
+    foot gets no force and the spring relaxes against its own damper: the elastic power
+    -stiffness (y - y_ref)^n y_dot is lost. With this, power into the terrain
+    F y_dot = d(stored_energy)/dt + dissipation_rate exactly, for every model.
     """
     d = y - s.y_ref
     if d <= 0.0:
         return 0.0
     dn = d ** s.n
+    if s.linear_damping:
+        if s.stiffness * dn + s.b_g * y_dot <= 0.0:
+            return -s.stiffness * dn * y_dot
+        return s.b_g * y_dot * y_dot
     if s.stiffness + s.b_g * y_dot <= 0.0:
         return -s.stiffness * dn * y_dot
     return s.b_g * y_dot * y_dot * dn
@@ -90,8 +117,12 @@ def lambda_r(i: int, a: float, beta: float) -> float:
 def instance_lambdas(i: int, lambda_r_prev: float, p: TerrainParams) -> tuple[float, float]:
     """(lambda_c^i, lambda_r^i) of impact instance i >= 1, eqs. (7)-(8).
 
-    lambda_c^1 = 1 and lambda_c^i = lambda_r^{i-1}; fixed values override both when set.
+    lambda_c^1 = 1 and lambda_c^i = lambda_r^{i-1}; fixed values override both when set. The
+    viscoelastic models (Hunt-Crossley, Kelvin-Voigt) have lambda_c = lambda_r = 1, so that
+    y_e^i = y_e^{i-1} = 0 under either y_e rule: no permanent deformation.
     """
+    if p.model != MODEL_VISCOPLASTIC:
+        return 1.0, 1.0
     if p.lambda_c_fixed is not None:
         return p.lambda_c_fixed, p.lambda_r_fixed
     lc = 1.0 if i <= 1 else lambda_r_prev

@@ -51,6 +51,8 @@ VARIABLES = (
     ("lambda_c_fixed", "parameter", "Real", "1", "fixed lambda_c of every impact instance, as in Fig. 4 (0 = eqs. 7-8)", (0.0, None)),
     ("lambda_r_fixed", "parameter", "Real", "1", "fixed lambda_r of every impact instance, as in Fig. 4 (0 = eqs. 7-8)", (0.0, None)),
     ("memory_capacity", "parameter", "Integer", "", "most contact points remembered (least recently used are forgotten)", (1, None)),
+    ("model", "parameter", "Integer", "", "contact law: 0 = viscoplastic, eqs. 4-10 (default); 1 = Hunt-Crossley, eq. 4 "
+     "(no permanent deformation); 2 = Kelvin-Voigt F = k_g y + b_g y_dot (needs n = 1, k_g then in N/m)", (0, 2)),
 )
 _DEFAULTS = params_mod.TerrainParams()
 
@@ -87,6 +89,7 @@ class TerrainSlave(Fmi2Slave):
         self.lambda_c_fixed = 0.0
         self.lambda_r_fixed = 0.0
         self.memory_capacity = 1024
+        self.model = _DEFAULTS.model
         self.status = STATUS_OK
         self.terrain = None
         self._t_start = None  # start time of setupExperiment, s
@@ -113,7 +116,8 @@ class TerrainSlave(Fmi2Slave):
             base = params_mod.TerrainParams(
                 k_g=self.k_g, c_a=self.c_a, n=self.n, a=self.a, beta=self.beta,
                 ye_rule=self.ye_rule, footprint=self.footprint,
-                lambda_c_fixed=self.lambda_c_fixed or None, lambda_r_fixed=self.lambda_r_fixed or None)
+                lambda_c_fixed=self.lambda_c_fixed or None, lambda_r_fixed=self.lambda_r_fixed or None,
+                model=self.model)
             prof = profile_mod.load_profile(self.profile, base) if self.profile else profile_mod.uniform(base)
             if not (isinstance(self.memory_capacity, int) and self.memory_capacity >= 1):
                 raise params_mod.TerrainParameterError(
