@@ -285,6 +285,8 @@ def build_parser() -> argparse.ArgumentParser:
     bld.add_argument("--out", default=None, help="output directory (default: the project's fmus/)")
     bld.add_argument("--force", action="store_true", help="rebuild even what is up to date")
     bld.set_defaults(func=_build)
+    from .app.terrain_cmds import add_commands as add_terrain_commands
+    add_terrain_commands(sub)
     return parser
 
 
