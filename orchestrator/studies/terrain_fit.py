@@ -328,10 +328,19 @@ def count_instances(data: ContactData, footprint: float = 0.01, threshold: float
     """Impact instances per spot seen in the data, without a model: contacts are runs of
     samples with F_g above `threshold` (default: 5 noise levels, at least 2% of the peak), and a
     contact holds 1 + (the foot turning from rising back to sinking while in contact) instances.
-    Returns {spot x (m): count}."""
+    Gaps in the force shorter than 1 ms count as noise, not as a new contact. Returns
+    {spot x (m): count}."""
     F = data.F_g
     thr = threshold if threshold is not None else _force_threshold(F)
     on = F > thr
+    # noise makes the force flicker across the threshold at the edges of a contact: close gaps
+    # shorter than 1 ms (5 samples at least), far shorter than any flight between contacts
+    dt = float(np.median(np.diff(data.t))) if len(data.t) > 1 else 1.0
+    gap = max(5, int(math.ceil(1e-3 / dt)))
+    idx = np.nonzero(on)[0]
+    for a, b in zip(idx[:-1], idx[1:]):
+        if 1 < b - a <= gap and data.t[b] - data.t[a] <= gap * dt * 1.5:
+            on[a:b] = True
     spots: dict = {}
     k, N = 0, len(F)
     while k < N:
@@ -654,6 +663,9 @@ def _finish(model, names, fix, residual_fn, solved, loss, notes, bootstrap, seed
     if dead:
         raise IdentifiabilityError(_dead_message(dead[0], values, model, solved))
     U, S, Vt = np.linalg.svd(JW / norms, full_matrices=False)
+    no_hardening = model == MODEL_VISCOPLASTIC and "a" in prob.names and "beta" in prob.names
+    if no_hardening and S[-1] < 1e-7 * S[0] and values["a"] < 0.05:
+        return _refit_without_hardening(refit, fix, values["a"], None)
     if S[-1] < 1e-7 * S[0]:
         v = Vt[-1]
         combo = " and ".join(n for n, c in zip(all_names, v) if abs(c) > 0.2)
@@ -669,15 +681,8 @@ def _finish(model, names, fix, residual_fn, solved, loss, notes, bootstrap, seed
             corr[(n, m)] = cov[j, k] / (se_th[j] * se_th[k])
     warnings = []
     # a consistent with 0: beta has no effect; refit without it
-    if model == MODEL_VISCOPLASTIC and "a" in stderr and values["a"] < 2.0 * stderr["a"] + 1e-6 \
-            and "beta" in stderr:
-        res = refit({**fix, "a": 0.0, "beta": fix.get("beta", 1.0)})
-        res.fixed.pop("beta", None)
-        res.values.pop("beta", None)
-        res.notes.insert(0, "a = %.3g +- %.2g is consistent with 0 (no permanent deformation): refitted with a = 0; "
-                         "beta then has no effect and is not reported (the ground is Hunt-Crossley, model 1)"
-                         % (values["a"], stderr["a"]))
-        return res
+    if no_hardening and values["a"] < 2.0 * stderr["a"] + 1e-6:
+        return _refit_without_hardening(refit, fix, values["a"], stderr["a"])
     src = solved.get("source", "data")
     if "k_g" in stderr and se_th[all_names.index("k_g")] > math.log(2.0):
         raise IdentifiabilityError(
@@ -705,6 +710,16 @@ def _finish(model, names, fix, residual_fn, solved, loss, notes, bootstrap, seed
         stderr=stderr, fixed=dict(fix), corr=corr, bootstrap_stderr=boot, warnings=warnings, notes=list(notes),
         rms=float(np.sqrt(np.mean(r * r))), n_points=len(r), t=solved["t"], measured=solved["measured"],
         predicted=solved["measured"] + r, depth=solved.get("depth"), source=src, mass=solved.get("mass"))
+
+
+def _refit_without_hardening(refit, fix, a, se):
+    res = refit({**fix, "a": 0.0, "beta": fix.get("beta", 1.0)})
+    res.fixed.pop("beta", None)
+    res.values.pop("beta", None)
+    res.notes.insert(0, "a = %.3g%s is consistent with 0 (no permanent deformation): refitted with a = 0; beta then "
+                     "has no effect and is not reported (the ground is Hunt-Crossley, model 1)"
+                     % (a, "" if se is None else " +- %.2g" % se))
+    return res
 
 
 def _tradeoff_phrase(corr):
