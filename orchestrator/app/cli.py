@@ -302,6 +302,8 @@ def build_parser() -> argparse.ArgumentParser:
     bld.set_defaults(func=_build)
     from .viz_cmds import add_commands
     add_commands(sub)
+    from .terrain_cmds import add_commands as add_terrain_commands
+    add_terrain_commands(sub)
     return parser
 
 

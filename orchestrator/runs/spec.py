@@ -28,7 +28,8 @@ Format (all values SI; every key is optional unless marked)::
     [robot]        # robot FMU parameters by their INTERFACES.md names (M, m, L, ..., y0, vx0);
                    # sensor_* (robot_fmu/sensors.py): any of them makes the controller read the
                    # robot's sensor outputs (noise, resolution) instead of the true signals
-    [terrain]      # terrain FMU parameters (k_g, c_a, n, a, beta, ye_rule, footprint, profile);
+    [terrain]      # terrain FMU parameters (k_g, c_a, n, a, beta, ye_rule, footprint, profile,
+                   # model: 0 viscoplastic, 1 Hunt-Crossley, 2 Kelvin-Voigt);
                    # `profile` is a path relative to the scenario file, or [[terrain.segment]]
                    # tables inline (the format of terrain_fmu/profile.py)
     [controller]   # controller FMU parameters (mode, gamma_td_fixed, tau_s_fixed, kp, ...); the
@@ -78,12 +79,12 @@ ROBOT_KEYS = ("M", "m", "L", "k", "b", "g", "tau_max", "F_stick", "y_fall", "gam
               "gamma0", "max_substep", "max_substep_flight", "sensor_seed", "sensor_period", "sensor_noise_F",
               "sensor_quant_F", "sensor_noise_gamma", "sensor_quant_gamma", "sensor_noise_v", "sensor_level")
 TERRAIN_KEYS = ("k_g", "c_a", "n", "a", "beta", "ye_rule", "footprint", "profile", "segment", "lambda_c_fixed",
-                "lambda_r_fixed", "memory_capacity")
+                "lambda_r_fixed", "memory_capacity", "model")
 CONTROLLER_KEYS = ("mode", "gamma_td_fixed", "tau_s_fixed", "kp", "kd", "F_contact", "gamma_max", "tau_max",
                    "M", "m", "L", "k", "b", "g", "ident", "meters", "servo_loss", "apex_target", "apex_correction",
                    "td_friction")
 INTEGER_PARAMS = {"ye_rule", "memory_capacity", "sensor_seed", "mode", "ident", "meters", "servo_loss", "apex_target",
-                  "apex_correction", "td_friction"}
+                  "apex_correction", "td_friction", "model"}
 COUPLINGS = ("jacobian", "zoh", "extrapolation")
 MAX_FILE_BYTES = 1_000_000
 SAFE_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,99}$")
