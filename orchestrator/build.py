@@ -32,7 +32,7 @@ import pythonfmu
 ROOT = Path(__file__).resolve().parent.parent
 FMU_DIR = ROOT / "fmus"
 SHIM_SOURCE = Path(__file__).resolve().parent / "fmu_status_shim.c"
-BUILD_FORMAT = "4"
+BUILD_FORMAT = "5"
 """Bumped when the build's own output changes, so older FMUs count as stale."""
 
 
@@ -79,26 +79,28 @@ def _pythonfmu_binaries() -> list[Path]:
     return sorted(p for p in src.rglob("*") if p.suffix in (".so", ".dll", ".dylib"))
 
 
-def source_hash(spec: FmuSpec) -> str:
-    """Hash of everything that goes into the FMU (sources, runtime, shim, build format)."""
+def source_hash(spec: FmuSpec, plain_binary: bool = False, platforms=None) -> str:
+    """Hash of everything that goes into the FMU (sources, runtime, build format, and its
+    binaries: the shim's source and compile command per platform, or pythonfmu's plain one)."""
     h = hashlib.sha256()
     h.update(("format %s %s %s\n" % (BUILD_FORMAT, spec.identifier, pythonfmu.__version__)).encode())
+    h.update(_binary_identity(plain_binary, platforms).encode())
     for path in _wing_files(spec) + _pythonfmu_files() + _pythonfmu_binaries() + [SHIM_SOURCE, Path(__file__)]:
         h.update(path.name.encode())
         h.update(path.read_bytes())
     return h.hexdigest()
 
 
-def guid_of(spec: FmuSpec) -> str:
-    return "{%s}" % uuid.UUID(source_hash(spec)[:32])
+def guid_of(spec: FmuSpec, plain_binary: bool = False, platforms=None) -> str:
+    return "{%s}" % uuid.UUID(source_hash(spec, plain_binary, platforms)[:32])
 
 
 def fmu_path(spec: FmuSpec, out_dir: Path = FMU_DIR) -> Path:
     return Path(out_dir) / (spec.identifier + ".fmu")
 
 
-def is_fresh(spec: FmuSpec, out_dir: Path = FMU_DIR) -> bool:
-    """The FMU exists and was built from the current sources."""
+def is_fresh(spec: FmuSpec, out_dir: Path = FMU_DIR, plain_binary: bool = False, platforms=None) -> bool:
+    """The FMU exists and was built from the current sources, with these binaries."""
     path = fmu_path(spec, out_dir)
     if not path.exists():
         return False
@@ -107,51 +109,134 @@ def is_fresh(spec: FmuSpec, out_dir: Path = FMU_DIR) -> bool:
         xml = read_member(path, "modelDescription.xml", max_bytes=10 << 20).decode("utf-8")
     except (ArchiveError, zipfile.BadZipFile, KeyError, UnicodeDecodeError):
         return False
-    return ('guid="%s"' % guid_of(spec)) in xml
+    return ('guid="%s"' % guid_of(spec, plain_binary, platforms)) in xml
 
 
-def ensure_built(out_dir: Path = FMU_DIR, log=print) -> list[Path]:
+def ensure_built(out_dir: Path = FMU_DIR, log=print, plain_binary: bool = False, platforms=None) -> list[Path]:
     """Build the FMUs that are missing or stale; return the paths of all three."""
     paths = []
     for spec in SPECS:
-        if not is_fresh(spec, out_dir):
+        if not is_fresh(spec, out_dir, plain_binary, platforms):
             log("building %s" % fmu_path(spec, out_dir))
-            build_fmu(spec, out_dir)
+            build_fmu(spec, out_dir, plain_binary, platforms)
         paths.append(fmu_path(spec, out_dir))
     return paths
 
 
-def build_all(out_dir: Path = FMU_DIR) -> list[Path]:
-    return [build_fmu(spec, out_dir) for spec in SPECS]
+def build_all(out_dir: Path = FMU_DIR, plain_binary: bool = False, platforms=None) -> list[Path]:
+    """Build the three FMUs. plain_binary: pythonfmu's own binaries instead of the status shim
+    (exceptions become fmi2Fatal, no checks); platforms: the shim's platforms (shim_platforms)."""
+    return [build_fmu(spec, out_dir, plain_binary, platforms) for spec in SPECS]
 
 
 # --- the shim ---------------------------------------------------------------------------
-_SHIM_CACHE: dict[str, bytes | None] = {}
+@dataclass(frozen=True)
+class ShimTarget:
+    """One platform the status shim is compiled for: the compiler (the environment variable
+    that overrides it, then the commands tried), its flags, and pythonfmu's library there,
+    which the shim loads from its own folder under the same name."""
+
+    platform: str
+    compiler_env: str
+    compilers: tuple
+    flags: tuple
+    suffix: str
+    inner: str
+    package: str   # where the compiler comes from (for the error message)
 
 
-def shim_binary() -> bytes | None:
-    """The compiled status shim (compiled once per process and source), or None."""
-    key = hashlib.sha256(SHIM_SOURCE.read_bytes()).hexdigest()
+SHIM_TARGETS = {
+    "linux64": ShimTarget("linux64", "CC", ("cc", "gcc"),
+                          ("-shared", "-fPIC", "-O2", "-fvisibility=hidden", "-ldl", "-lpthread"),
+                          ".so", "libpythonfmu-export.so", "gcc"),
+    # no timestamp, a fixed image base and no symbol table: the same source gives the same bytes
+    "win64": ShimTarget("win64", "CC_WIN64", ("x86_64-w64-mingw32-gcc",),
+                        ("-shared", "-O2", "-s", "-static-libgcc", "-Wl,--no-insert-timestamp",
+                         "-Wl,--disable-auto-image-base"),
+                        ".dll", "pythonfmu-export.dll", "Debian's gcc-mingw-w64-x86-64"),
+}
+PLAIN_BINARY_HINT = ("or build with pythonfmu's plain binary (build_all(..., plain_binary=True), "
+                     "`hopper build --plain-binary`), where exceptions become fmi2Fatal and calls are not checked")
+
+
+def _compiler(target: ShimTarget) -> str | None:
+    """The compiler command for target (the environment override, else the first on PATH)."""
+    override = os.environ.get(target.compiler_env)
+    if override:
+        return override
+    for name in target.compilers:
+        if shutil.which(name):
+            return name
+    return None
+
+
+def shim_platforms(platforms=None) -> tuple:
+    """The platforms a shim build ships: `platforms` if given (each must be compilable), else
+    linux64 and, when its cross compiler is installed, win64. A platform whose shim cannot be
+    compiled is left out, never shipped with pythonfmu's plain binary (another error contract)."""
+    available = {lib.parent.name for lib in _pythonfmu_binaries()}
+    if platforms is None:
+        chosen = ["linux64"] + (["win64"] if _compiler(SHIM_TARGETS["win64"]) else [])
+    else:
+        chosen = list(dict.fromkeys(platforms))
+        if not chosen:
+            raise BuildError("platforms: no platform given (choose from %s)" % ", ".join(SHIM_TARGETS))
+    for name in chosen:
+        if name not in SHIM_TARGETS:
+            raise BuildError("platform %r: the shim is built for %s only" % (name, ", ".join(SHIM_TARGETS)))
+        if name not in available:
+            raise BuildError("platform %r: pythonfmu %s has no binary for it" % (name, pythonfmu.__version__))
+    return tuple(sorted(chosen))
+
+
+def _binary_identity(plain: bool, platforms) -> str:
+    """What the binaries of a build depend on besides pythonfmu's files: the shim's source and
+    compile command per platform, or "plain"."""
+    if plain:
+        return "binary plain\n"
+    lines = ["binary shim %s" % hashlib.sha256(SHIM_SOURCE.read_bytes()).hexdigest()]
+    for name in shim_platforms(platforms):
+        target = SHIM_TARGETS[name]
+        compiler = os.path.basename(_compiler(target) or target.compilers[0])
+        lines.append("%s %s %s" % (name, compiler, " ".join(target.flags)))
+    return "\n".join(lines) + "\n"
+
+
+_SHIM_CACHE: dict[tuple, bytes] = {}
+
+
+def shim_binary(platform: str = "linux64") -> bytes:
+    """The status shim compiled for `platform` (once per process, source and compiler)."""
+    target = SHIM_TARGETS[platform]
+    key = (platform, _compiler(target), hashlib.sha256(SHIM_SOURCE.read_bytes()).hexdigest())
     if key not in _SHIM_CACHE:
         with tempfile.TemporaryDirectory(prefix="hopper_shim_") as tmp:
-            dest = Path(tmp) / "shim.so"
-            _SHIM_CACHE[key] = dest.read_bytes() if compile_shim(dest) else None
+            dest = Path(tmp) / ("fmu_status_shim" + target.suffix)
+            compile_shim(dest, platform)
+            _SHIM_CACHE[key] = dest.read_bytes()
     return _SHIM_CACHE[key]
 
 
-def compile_shim(dest: Path) -> bool:
-    """Compile the status shim to dest; False (with a warning) if no C compiler works."""
-    cc = os.environ.get("CC") or shutil.which("cc") or shutil.which("gcc")
+def compile_shim(dest: Path, platform: str = "linux64") -> Path:
+    """Compile the status shim for `platform` to dest; BuildError with the compiler's output
+    if there is no compiler or it fails."""
+    target = SHIM_TARGETS[platform]
+    cc = _compiler(target)
     if not cc:
-        print("warning: no C compiler found; FMUs use pythonfmu's binary directly (exceptions give fmi2Fatal)",
-              file=sys.stderr)
-        return False
-    cmd = [cc, "-shared", "-fPIC", "-O2", "-fvisibility=hidden", "-o", str(dest), str(SHIM_SOURCE), "-ldl"]
-    res = subprocess.run(cmd, capture_output=True, text=True)
-    if res.returncode != 0:
-        print("warning: compiling the status shim failed:\n%s" % res.stderr, file=sys.stderr)
-        return False
-    return True
+        raise BuildError("no C compiler for the %s status shim (set %s, or install %s), %s"
+                         % (platform, target.compiler_env, target.package, PLAIN_BINARY_HINT))
+    flags = [f for f in target.flags if not f.startswith("-l")]
+    libs = [f for f in target.flags if f.startswith("-l")]
+    cmd = [cc, *flags, "-o", str(dest), str(SHIM_SOURCE), *libs]
+    try:
+        res = subprocess.run(cmd, capture_output=True, text=True)
+    except OSError as exc:
+        raise BuildError("cannot run the C compiler %r for the %s status shim: %s; %s"
+                         % (cc, platform, exc, PLAIN_BINARY_HINT)) from None
+    if res.returncode != 0 or not dest.is_file():
+        raise BuildError("compiling the %s status shim failed (exit %d): %s\n%s%s"
+                         % (platform, res.returncode, " ".join(cmd), res.stdout, res.stderr))
+    return dest
 
 
 # --- model description ------------------------------------------------------------------
@@ -160,12 +245,12 @@ def _slave_class(spec: FmuSpec):
     return module, getattr(module, spec.slave_class)
 
 
-def model_description(spec: FmuSpec) -> bytes:
+def model_description(spec: FmuSpec, plain_binary: bool = False, platforms=None) -> bytes:
     """pythonfmu's modelDescription.xml, completed and with a deterministic guid."""
     module, cls = _slave_class(spec)
     instance = cls(instance_name="build", resources=str(ROOT / spec.wing))
     root = instance.to_xml({"canGetAndSetFMUstate": True, "canSerializeFMUstate": True})
-    root.set("guid", guid_of(spec))
+    root.set("guid", guid_of(spec, plain_binary, platforms))
     root.set("modelName", spec.identifier)
     root.set("generationTool", "deformable-hopper build on PythonFMU %s" % pythonfmu.__version__)
     root.attrib.pop("generationDateAndTime", None)
@@ -240,13 +325,48 @@ def _num(v) -> str:
 
 
 # --- the archive ------------------------------------------------------------------------
-def build_fmu(spec: FmuSpec, out_dir: Path = FMU_DIR) -> Path:
-    """Build one FMU into out_dir; returns its path."""
+def _binaries(spec: FmuSpec, plain_binary: bool, platforms) -> dict[str, bytes]:
+    """binaries/: per platform the status shim as <identifier> beside pythonfmu's library
+    (under its own name, which the shim loads), or pythonfmu's library as <identifier>."""
+    libs = {lib.parent.name: lib for lib in _pythonfmu_binaries()}
+    entries = {}
+    if plain_binary:
+        if platforms is not None:
+            raise BuildError("platforms: a plain-binary build ships all of pythonfmu's (%s)" % ", ".join(sorted(libs)))
+        for platform, lib in libs.items():
+            entries["binaries/%s/%s%s" % (platform, spec.identifier, lib.suffix)] = lib.read_bytes()
+        return entries
+    chosen = shim_platforms(platforms)
+    if platforms is None and "win64" not in chosen and "win64" in libs:
+        _warn_once("note: no x86_64-w64-mingw32-gcc (Debian's gcc-mingw-w64-x86-64): the FMUs ship no win64 binary")
+    for platform in chosen:
+        target = SHIM_TARGETS[platform]
+        lib = libs[platform]
+        if lib.name != target.inner:
+            raise BuildError("pythonfmu's %s library is %s; the shim loads %s" % (platform, lib.name, target.inner))
+        entries["binaries/%s/%s%s" % (platform, spec.identifier, target.suffix)] = shim_binary(platform)
+        entries["binaries/%s/%s" % (platform, target.inner)] = lib.read_bytes()
+    return entries
+
+
+_WARNED: set = set()
+
+
+def _warn_once(message: str) -> None:
+    if message not in _WARNED:
+        _WARNED.add(message)
+        print(message, file=sys.stderr)
+
+
+def build_fmu(spec: FmuSpec, out_dir: Path = FMU_DIR, plain_binary: bool = False, platforms=None) -> Path:
+    """Build one FMU into out_dir; returns its path. BuildError when the shim does not compile
+    (with the compiler's message), unless plain_binary asks for pythonfmu's own binaries."""
     out_dir = Path(out_dir)
+    binaries = _binaries(spec, plain_binary, platforms)   # first: a compile error leaves no file
     out_dir.mkdir(parents=True, exist_ok=True)
-    digest = source_hash(spec)
+    digest = source_hash(spec, plain_binary, platforms)
     bundle = "%s_k%s" % (spec.wing, digest[:10])
-    entries: dict[str, bytes] = {"modelDescription.xml": model_description(spec)}
+    entries: dict[str, bytes] = {"modelDescription.xml": model_description(spec, plain_binary, platforms)}
     entries["resources/fmi_variables.txt"] = variable_table(entries["modelDescription.xml"])
 
     script = (ROOT / spec.wing / (spec.slave_module + ".py")).read_text(encoding="utf-8")
@@ -261,15 +381,7 @@ def build_fmu(spec: FmuSpec, out_dir: Path = FMU_DIR) -> Path:
     for path in _pythonfmu_files():
         entries["resources/pythonfmu/%s" % path.name] = path.read_bytes()
 
-    src_bin = Path(pythonfmu.__file__).parent / "resources" / "binaries"
-    shim = shim_binary()
-    for lib in _pythonfmu_binaries():
-        platform = lib.parent.relative_to(src_bin).as_posix()
-        if platform == "linux64" and shim is not None:
-            entries["binaries/linux64/%s.so" % spec.identifier] = shim
-            entries["binaries/linux64/libpythonfmu-export.so"] = lib.read_bytes()
-        else:
-            entries["binaries/%s/%s%s" % (platform, spec.identifier, lib.suffix)] = lib.read_bytes()
+    entries.update(binaries)
 
     target = fmu_path(spec, out_dir)
     buffer = io.BytesIO()

@@ -205,12 +205,11 @@ def _plot_sweep(args) -> int:
 
 
 def _build(args) -> int:
-    from .build import build_all, ensure_built
-
-    from .build import FMU_DIR
+    from .build import FMU_DIR, build_all, ensure_built
 
     out = args.out or FMU_DIR
-    paths = build_all(out) if args.force else ensure_built(out)
+    options = {"plain_binary": args.plain_binary, "platforms": args.platform}
+    paths = build_all(out, **options) if args.force else ensure_built(out, **options)
     for path in paths:
         print(path)
     return 0
@@ -284,13 +283,26 @@ def build_parser() -> argparse.ArgumentParser:
     bld = sub.add_parser("build", help="build fmus/terrain.fmu, fmus/robot.fmu and fmus/controller.fmu")
     bld.add_argument("--out", default=None, help="output directory (default: the project's fmus/)")
     bld.add_argument("--force", action="store_true", help="rebuild even what is up to date")
+    bld.add_argument("--plain-binary", action="store_true",
+                     help="ship pythonfmu's own binaries instead of the status shim (exceptions become fmi2Fatal, "
+                          "no state-machine or value-reference checks; another guid)")
+    bld.add_argument("--platform", action="append", choices=("linux64", "win64"), default=None,
+                     help="a platform to compile the status shim for (repeatable; default: linux64, and win64 "
+                          "when x86_64-w64-mingw32-gcc is installed)")
     bld.set_defaults(func=_build)
     return parser
 
 
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
-    return args.func(args)
+    try:
+        return args.func(args)
+    except RuntimeError as exc:   # the FMUs cannot be built (e.g. the status shim does not compile)
+        from .build import BuildError
+        if not isinstance(exc, BuildError):
+            raise
+        print("error: %s" % exc, file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":
