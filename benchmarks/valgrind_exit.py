@@ -87,12 +87,14 @@ def classify(log: str) -> dict:
             "fmu": [r for r in recs if FMU_FRAME.search(r["text"])]}
 
 
-def run_valgrind(argv: list[str], log_path: Path, extra=(), env=None, timeout=900) -> tuple[int, str, float]:
-    """argv under memcheck; returns its exit code, the log and the wall time."""
+def run_valgrind(argv: list[str], log_path: Path, extra=(), env=None, timeout=900, cwd=None) -> tuple[int, str, float]:
+    """argv under memcheck (in cwd, default log_path's folder); returns its exit code, the log
+    and the wall time."""
     cmd = ["valgrind", "--log-file=%s" % log_path, *extra, *argv]
     env = dict(os.environ if env is None else env, PYTHONMALLOC="malloc", PYTHONPATH=str(ROOT))
     t0 = time.perf_counter()
-    res = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=timeout, cwd=str(ROOT))
+    res = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=timeout,
+                         cwd=str(cwd or log_path.parent))
     wall = time.perf_counter() - t0
     log = log_path.read_text(errors="replace") if log_path.exists() else ""
     if res.returncode != 0:

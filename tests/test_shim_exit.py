@@ -110,6 +110,26 @@ def test_a_host_that_steps_the_three_fmus_and_exits_makes_no_invalid_access(fmu_
     assert not found["invalid_not_loader"], "\n\n".join(r["text"] for r in found["invalid_not_loader"])
 
 
+def test_the_cpp_engine_ecos_simulates_the_terrain_and_exits_with_no_memcheck_error(fmu_dir, tmp_path):
+    """A C++ host (about 11 s): there pythonfmu owns the embedded interpreter and finalizes it
+    at exit, from the shim's exit handler. With pythonfmu's plain binary this run gives 3
+    errors, all the invalid read in finalizePythonInterpreter; with the shim none at all."""
+    from conftest import require_ecos
+    require_ecos()
+    _require_tool("valgrind", "valgrind")
+    import ecospy
+    exe = Path(ecospy.__file__).parent / "binaries" / "ecos"
+    os.chmod(exe, 0o755)
+    vg = _valgrind_module()
+    env = dict(os.environ, LD_PRELOAD=build.libpython_path() or "")
+    rc, log, _ = vg.run_valgrind([str(exe), "simulate", "--path", str(fmu_dir / "terrain.fmu"), "--stepSize", "1e-3",
+                                  "--stopTime", "0.02"], tmp_path / "vg.txt", extra=["--undef-value-errors=no"],
+                                 env=env, timeout=300)
+    assert rc == 0, log[-3000:]
+    found = vg.classify(log)
+    assert found["summary"].startswith("ERROR SUMMARY: 0 errors"), log[-4000:]
+
+
 def test_the_error_classifier_sees_the_exit_read_in_a_valgrind_log():
     """The check above reads valgrind's text; this is the record pythonfmu's plain binary gave."""
     vg = _valgrind_module()
