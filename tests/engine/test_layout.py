@@ -54,8 +54,13 @@ def imports_of(path: Path, root: Path, modules: set[str]) -> list[tuple[str, int
             else:
                 mod = node.module or ""
             targets = ["%s.%s" % (mod, a.name) if "%s.%s" % (mod, a.name) in modules else mod for a in node.names]
+            if mod.split(".")[0] in PACKAGES and mod not in modules:
+                out.append(("<missing>" + mod, node.lineno))
         else:
             continue
+        for t in [t for t in targets if isinstance(node, ast.Import)]:
+            if t.split(".")[0] in PACKAGES and t not in modules:
+                out.append(("<missing>" + t, node.lineno))
         for t in targets:
             while t and t not in modules:
                 t = t.rpartition(".")[0]
@@ -82,7 +87,9 @@ def violations(g: dict) -> list[str]:
         for dep, line in deps:
             dtop = dep.split(".")[0]
             where = "%s:%d imports %s" % (mod, line, dep)
-            if top in WINGS and dtop != top and dtop != "fmu_common":
+            if dep.startswith("<missing>"):
+                out.append("%s:%d imports %s: no such module" % (mod, line, dep[len("<missing>"):]))
+            elif top in WINGS and dtop != top and dtop != "fmu_common":
                 out.append(where + ": a wing imports only itself and fmu_common")
             elif top == "fmu_common" and dtop != "fmu_common":
                 out.append(where + ": fmu_common imports no wing and no orchestrator")
@@ -164,6 +171,12 @@ def _tree(tmp_path, files: dict) -> Path:
 def test_the_checker_catches_each_broken_rule(tmp_path, files, expected):
     found = violations(graph(_tree(tmp_path, files)))
     assert found and expected in found[0]
+
+
+def test_the_checker_catches_an_import_of_a_module_that_does_not_exist(tmp_path):
+    root = _tree(tmp_path, {"orchestrator/app/__init__.py": "",
+                            "orchestrator/app/cli.py": "def main():\n    from .build import BuildError\n"})
+    assert violations(graph(root)) == ["orchestrator.app.cli:2 imports orchestrator.app.build: no such module"]
 
 
 def test_the_checker_finds_a_cycle_through_an_import_inside_a_function(tmp_path):
