@@ -17,6 +17,9 @@ COMMON = "fmu_common"
 params_mod = importlib.import_module(KERNELS + ".params")
 xmp = importlib.import_module(KERNELS + ".xmp")
 shell = importlib.import_module(COMMON + ".shell")
+REQUIREMENTS = {"python": (3, 10), "modules": {}}
+"""Host needs (fmu_common.host): the standard library only (the touchdown-angle search is our
+own bracketing and Brent, controller.roots)."""
 
 STATUS_OK, STATUS_DISCARD, STATUS_ERROR = shell.STATUS_OK, shell.STATUS_DISCARD, shell.STATUS_ERROR
 _P = params_mod.ControllerParams()
@@ -73,12 +76,15 @@ VARIABLES = (
     ("g", "parameter", "Real", "m/s2", "gravitational acceleration", (0.0, None)),
     ("ident", "parameter", "Integer", "", "x-MP identification: 0 = consistent with the stance model, 1 = the paper's "
                                           "closed forms (eqs. 16, 18-20)", (0, 1)),
-    ("meters", "parameter", "Integer", "", "gait integrals: 0 = trapezoidal sums of the sensor samples (default), 1 = the "
-                                           "energy-meter inputs E_act, W_ground, L2 (exact at any step)", (0, 1)),
+    ("meters", "parameter", "Integer", "", "gait integrals: 0 = trapezoidal sums of the sensor samples, 1 = the "
+                                           "energy-meter inputs E_act, W_ground, L2 (exact at any step; default, as "
+                                           "every scenario runs: connect them from the robot)", (0, 1)),
 )
 
 
 class ControllerSlave(shell.Shell):
+    FMU = "controller"
+    REQUIREMENTS = REQUIREMENTS
     PRIVATE_STATE = ("_controller",)
     description = "Hopping controller: MP, x-MP (identified k', b' and measured losses) or open loop"
 
@@ -88,7 +94,7 @@ class ControllerSlave(shell.Shell):
         for name in SENSORS:
             setattr(self, name, 0.0)
         self.E_act = self.W_ground = self.L2 = 0.0
-        self.meters = 0
+        self.meters = 1   # as every scenario runs (the robot's meters connected)
         self.tau_law = self.dtau_dgamma = self.dtau_dgamma_dot = 0.0
         self.h_des, self.vx_des = 0.32, 0.8
         self.tau = self.gamma_td = self.tau_s = self.E_gdis = self.E_dampgait = 0.0
@@ -101,6 +107,8 @@ class ControllerSlave(shell.Shell):
         self.register(VARIABLES)
 
     def exit_initialization_mode(self):
+        if self.host_problem:
+            return self._fail(self.host_problem)
         try:
             p = params_mod.ControllerParams(**{n: getattr(self, n) for n in _PARAM_NAMES})
         except params_mod.ControllerParameterError as exc:

@@ -5,7 +5,12 @@ What it gives a shell, so each `*_slave.py` keeps only what is its own:
   "status" first, value reference 0, read by the status shim) registered with pythonfmu;
 - `status` and `_fail(message)`: an expected failure sets status = 3 (the status shim turns it
   into fmi2Error) and logs the message at error level; it never raises (pythonfmu would turn
-  an exception into fmi2Fatal and drop the instance);
+  an exception into fmi2Fatal and drop the instance). The message is also kept in the String
+  variable `message` (added to every table by `register`), so a host that does not show the
+  FMU's log (ecos; any host while pythonfmu's logging is off) can read why;
+- the host check: a shell's REQUIREMENTS (fmu_common.host) are checked at instantiation;
+  what this interpreter lacks fails the instance (status 3) with one message naming the
+  interpreter, logged at error level and kept in `message`;
 - fast get/set of Real and Integer variables as plain attributes (pythonfmu's generic loop goes
   through a closure and a type check per variable; the status shim has checked references and
   types already); a reference of another type falls back to pythonfmu;
@@ -22,7 +27,12 @@ import math
 from pythonfmu import Boolean, Fmi2Causality, Fmi2Slave, Fmi2Variability, Integer, Real, String
 from pythonfmu.enums import Fmi2Status
 
+from . import host
+
 STATUS_OK, STATUS_DISCARD, STATUS_ERROR = 0, 2, 3
+MESSAGE = ("message", "local", "String", "", "the last error or discard message ('' while all is well): why status "
+           "is 2 or 3, for hosts that do not show the FMU's log", None)
+"""The variable `register` appends to every FMU's table."""
 KINDS = {"Real": Real, "Integer": Integer, "Boolean": Boolean, "String": String}
 
 
@@ -33,16 +43,24 @@ class Shell(Fmi2Slave):
 
     author = "deformable-hopper"
     PRIVATE_STATE: tuple = ()
+    FMU = ""
+    """The FMU's model identifier (for messages)."""
+    REQUIREMENTS: dict = {}
+    """The FMU's host needs, as fmu_common.host.host_problem reads them."""
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
         self.status = STATUS_OK
+        self.message = ""
+        self.host_problem = host.host_problem(self.FMU, self.REQUIREMENTS)
+        if self.host_problem:
+            self._fail(self.host_problem)
         self._t_start = None  # start time of setupExperiment, s
         self._t_next = None   # end time of the last step, s (None before the first)
 
     def register(self, variables) -> None:
         """Register the variable table; every variable's attribute must be set before."""
-        for name, causality, vtype, _unit, description, _range in variables:
+        for name, causality, vtype, _unit, description, _range in tuple(variables) + (MESSAGE,):
             if causality == "parameter":
                 variability = Fmi2Variability.fixed
             elif vtype == "Real":
@@ -59,11 +77,13 @@ class Shell(Fmi2Slave):
 
     def _fail(self, message):
         self.status = STATUS_ERROR
+        self.message = message
         self.log(message, Fmi2Status.error)
         return False
 
     def _discard(self, message):
         self.status = STATUS_DISCARD
+        self.message = message
         self.log(message, Fmi2Status.discard)
         return False
 

@@ -12,7 +12,6 @@ import math
 from dataclasses import dataclass
 from enum import IntEnum
 
-import numpy as np
 
 from .params import RobotParams
 
@@ -63,7 +62,7 @@ def leg_force(z, p: RobotParams) -> float:
     return p.k * (p.L - lg.l) - p.b * lg.l_dot
 
 
-def derivatives(z, tau: float, F_g: float, held: bool, p: RobotParams) -> np.ndarray:
+def derivatives(z, tau: float, F_g: float, held: bool, p: RobotParams) -> list:
     """dz/dt by eqs. (11)-(14) in flight and (11), (12), (15) in stance.
 
     tau: hip torque already saturated, N m. F_g: vertical ground force on the foot, N.
@@ -78,7 +77,7 @@ def derivatives(z, tau: float, F_g: float, held: bool, p: RobotParams) -> np.nda
     t_l = tau / l
     on_foot_x = F_s * s + t_l * c   # horizontal force of the leg on the foot
     on_foot_y = -F_s * c + t_l * s
-    out = np.empty(N_STATES)
+    out = [0.0] * N_STATES
     out[I.X], out[I.Y] = z[I.VX], z[I.VY]
     out[I.VX] = -on_foot_x / p.M                       # (11)
     out[I.VY] = -on_foot_y / p.M - p.g                 # (12)
@@ -121,12 +120,12 @@ def actuator_power(z, tau: float) -> float:
 
 def hold(z, p: RobotParams):
     """Stance begins: static friction stops the foot horizontally.
-    Returns the new state (a numpy array for an array, else a tuple) and the kinetic energy
-    lost, 1/2 m vx_ft^2, J (E_impact)."""
+    Returns the new state (a tuple for a tuple, else a copy of the same kind: list or array)
+    and the kinetic energy lost, 1/2 m vx_ft^2, J (E_impact)."""
     lost = 0.5 * p.m * z[I.VXF] ** 2
-    out = list(z)
+    out = list(z) if isinstance(z, tuple) else z.copy()
     out[I.VXF] = 0.0
-    return (np.array(out, dtype=float) if isinstance(z, np.ndarray) else tuple(out)), lost
+    return (tuple(out) if isinstance(z, tuple) else out), lost
 
 
 def update_hold(z, held: bool, F_g: float, p: RobotParams):
@@ -138,10 +137,10 @@ def update_hold(z, held: bool, F_g: float, p: RobotParams):
     return z, held and F_g >= p.F_stick, 0.0
 
 
-def apex_state(x0: float, y0: float, vx0: float, gamma0: float, p: RobotParams) -> np.ndarray:
+def apex_state(x0: float, y0: float, vx0: float, gamma0: float, p: RobotParams) -> list:
     """Initial apex state: body at (x0, y0) moving at (vx0, 0), leg at free length L and angle
     gamma0, the foot moving with the body."""
-    z = np.zeros(N_STATES)
+    z = [0.0] * N_STATES
     z[I.X], z[I.Y], z[I.VX] = x0, y0, vx0
     z[I.XF] = x0 + p.L * math.sin(gamma0)
     z[I.YF] = y0 - p.L * math.cos(gamma0)

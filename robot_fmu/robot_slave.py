@@ -19,6 +19,8 @@ params_mod = importlib.import_module(KERNELS + ".params")
 dyn = importlib.import_module(KERNELS + ".dynamics")
 stepper = importlib.import_module(KERNELS + ".stepper")
 shell = importlib.import_module(COMMON + ".shell")
+REQUIREMENTS = {"python": (3, 10), "modules": {}}
+"""Host needs (fmu_common.host): the standard library only (the RK4 runs on plain floats)."""
 _all_finite = importlib.import_module(COMMON + ".checks").all_finite
 
 STATUS_OK, STATUS_DISCARD, STATUS_ERROR = shell.STATUS_OK, shell.STATUS_DISCARD, shell.STATUS_ERROR
@@ -88,6 +90,8 @@ a larger step is refused instead of hanging the host."""
 
 
 class RobotSlave(shell.Shell):
+    FMU = "robot"
+    REQUIREMENTS = REQUIREMENTS
     PRIVATE_STATE = ("_robot",)
     description = "Two-mass hopping robot with a springy leg and hip torque (eqs. 11-15)"
 
@@ -104,7 +108,7 @@ class RobotSlave(shell.Shell):
             setattr(self, name, getattr(_P, name))
         for name, value in _INITIAL.items():
             setattr(self, name, value)
-        self.max_substep = 2e-5
+        self.max_substep = 4e-4   # as every locomotion scenario runs
         self.max_substep_flight = 5e-4
         self.state = None
         self.params = None
@@ -112,6 +116,8 @@ class RobotSlave(shell.Shell):
         self._write_outputs_from(dyn.apex_state(self.x0, self.y0, self.vx0, self.gamma0, _P), _P)
 
     def exit_initialization_mode(self):
+        if self.host_problem:
+            return self._fail(self.host_problem)
         try:
             self.params = params_mod.RobotParams(**{n: getattr(self, n) for n in _PHYSICAL})
         except params_mod.RobotParameterError as exc:

@@ -19,7 +19,6 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-import numpy as np
 
 from . import dynamics as rd
 from .dynamics import I
@@ -54,7 +53,7 @@ class RobotState:
     cumulative energies (J): leg damping, actuator work, touchdown loss, work of the ground;
     and the integral of l_dot^2 (m^2/s, the leg encoder's meter)."""
 
-    z: np.ndarray
+    z: list
     held: bool = False
     E_damp: float = 0.0
     E_act: float = 0.0

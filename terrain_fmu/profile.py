@@ -27,12 +27,8 @@ import math
 import os
 from dataclasses import dataclass
 
-try:
-    import tomllib
-except ModuleNotFoundError:  # Python < 3.11
-    import tomli as tomllib
-
 from fmu_common.checks import finite_number as _finite_number
+from fmu_common.host import missing_module
 
 from .params import MATERIAL_KEYS, TerrainParameterError, TerrainParams
 
@@ -135,6 +131,7 @@ def load_profile(path: str, base: TerrainParams) -> Profile:
         raise ProfileError("terrain parameter profile = %r: no such file" % path)
     if os.path.getsize(path) > MAX_FILE_BYTES:
         raise ProfileError("terrain parameter profile = %r: larger than %d bytes" % (path, MAX_FILE_BYTES))
+    tomllib = _toml_reader(path)
     try:
         with open(path, "rb") as f:
             data = tomllib.load(f)
@@ -145,6 +142,22 @@ def load_profile(path: str, base: TerrainParams) -> Profile:
     except OSError as exc:
         raise ProfileError("terrain parameter profile = %r: cannot be read: %s" % (path, exc)) from None
     return parse_profile(data, base, source=path)
+
+
+def _toml_reader(path):
+    """The TOML reader, imported only when a profile is read: the standard library's tomllib
+    (Python 3.11 and newer), else the tomli package; uniform ground needs neither."""
+    try:
+        import tomllib
+        return tomllib
+    except ImportError:
+        pass
+    try:
+        import tomli
+        return tomli
+    except ImportError:
+        raise ProfileError("terrain parameter profile = %r: %s" % (
+            path, missing_module("terrain", "tomli", "to read a terrain profile on Python < 3.11"))) from None
 
 
 def _number(value, where, key):

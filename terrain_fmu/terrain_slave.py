@@ -21,6 +21,11 @@ params_mod = importlib.import_module(KERNELS + ".params")
 profile_mod = importlib.import_module(KERNELS + ".profile")
 contact_mod = importlib.import_module(KERNELS + ".contact")
 shell = importlib.import_module(COMMON + ".shell")
+REQUIREMENTS = {"python": (3, 10), "modules": {},
+                "only_when": {"tomli": "on Python 3.10, to read a terrain profile (the String parameter profile); "
+                                       "Python 3.11 and newer read it with the standard library"}}
+"""Host needs (fmu_common.host): the standard library only; tomli is imported when a profile is
+read on Python 3.10 and its absence is reported there."""
 
 STATUS_OK, STATUS_DISCARD, STATUS_ERROR = shell.STATUS_OK, shell.STATUS_DISCARD, shell.STATUS_ERROR
 
@@ -58,6 +63,8 @@ _DEFAULTS = params_mod.TerrainParams()
 
 
 class TerrainSlave(shell.Shell):
+    FMU = "terrain"
+    REQUIREMENTS = REQUIREMENTS
     PRIVATE_STATE = ("_terrain", "_profile_params")
     description = "Viscoplastic terrain (Hunt-Crossley base, permanent deformation and compaction, eqs. 4-10)"
 
@@ -94,6 +101,8 @@ class TerrainSlave(shell.Shell):
 
     # --- lifecycle ------------------------------------------------------------------
     def exit_initialization_mode(self):
+        if self.host_problem:
+            return self._fail(self.host_problem)
         try:
             base = params_mod.TerrainParams(
                 k_g=self.k_g, c_a=self.c_a, n=self.n, a=self.a, beta=self.beta,

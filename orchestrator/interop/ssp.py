@@ -1,10 +1,12 @@
 """SSP 1.0 export of a scenario run (interop.foreign runs the exported system in other engines).
 
 `export_ssp` writes an SSP archive: SystemStructure.ssd (the three components with their
-connectors, the connections of cosim.connections, a parameter binding of resources/
-parameters.ssv, the default experiment) and the FMUs under resources/. The SSV holds the run's
-FMU parameters and the initial set points (controller inputs h_des, vx_des) as
-`component.variable`. A terrain profile file travels as resources/profile.toml, named by the
+connectors, the connections of cosim.connections, parameter bindings, the default experiment)
+and the FMUs under resources/. The parameters are the run's FMU parameters and the initial set
+points (controller inputs h_des, vx_des). They are bound twice, with the same values: on each
+`ssd:Component` (resources/<component>.ssv, names without prefix), which is where ecos and
+libcosim read bindings, and on the `ssd:System` (resources/parameters.ssv, names
+`component.variable`), for tools that read the system's set (fmpy). Both are valid SSP 1.0. A terrain profile file travels as resources/profile.toml, named by the
 String parameter `terrain.profile` (relative to the SSP's extraction folder, so a host that
 cannot set String parameters, such as fmpy's simulate_ssp, runs with uniform ground).
 
@@ -31,6 +33,13 @@ NS = {
     "ssv": "http://ssp-standard.org/SSP1/SystemStructureParameterValues",
 }
 SSV_PATH = "resources/parameters.ssv"
+PARAMETER_SET = "scenario"
+"""The name of every parameter set of the export (ecos applies a set by name)."""
+
+
+def component_ssv_path(comp: str) -> str:
+    """The component-level parameter set of component `comp` inside the SSP."""
+    return "resources/%s.ssv" % comp
 PROFILE_PATH = "resources/profile.toml"
 
 
@@ -66,8 +75,15 @@ def parameter_values(spec: RunSpec, profile_path: str | None) -> list[tuple[str,
     return out
 
 
+def component_values(values, comp: str) -> list[tuple[str, str, object]]:
+    """The entries of `values` (as parameter_values gives them) that belong to component
+    `comp`, with the `comp.` prefix stripped: the content of that component's own SSV."""
+    prefix = comp + "."
+    return [(name[len(prefix):], vtype, value) for name, vtype, value in values if name.startswith(prefix)]
+
+
 def ssv_xml(values) -> bytes:
-    root = Element(_q("ssv", "ParameterSet"), {"version": "1.0", "name": "scenario"})
+    root = Element(_q("ssv", "ParameterSet"), {"version": "1.0", "name": PARAMETER_SET})
     params = SubElement(root, _q("ssv", "Parameters"))
     for name, vtype, value in values:
         p = SubElement(params, _q("ssv", "Parameter"), {"name": name})
@@ -97,6 +113,10 @@ def ssd_xml(spec: RunSpec, fmu_dir) -> bytes:
             v = variables[name]
             cn = SubElement(connectors, _q("ssd", "Connector"), {"name": name, "kind": v.causality})
             SubElement(cn, _q("ssc", v.type), {"unit": v.unit} if v.type == "Real" and v.unit else {})
+        # ecos and libcosim read parameter bindings only here, on the component
+        comp_bindings = SubElement(c, _q("ssd", "ParameterBindings"))
+        SubElement(comp_bindings, _q("ssd", "ParameterBinding"),
+                   {"source": component_ssv_path(comp), "type": "application/x-ssp-parameter-set"})
     links = SubElement(system, _q("ssd", "Connections"))
     for cn in conns:
         SubElement(links, _q("ssd", "Connection"), {"startElement": cn.src, "startConnector": cn.src_var,
@@ -128,7 +148,10 @@ def export_ssp(spec: RunSpec, path: str, fmu_dir=None) -> str:
             entries[PROFILE_PATH] = open(src, "rb").read()
         profile_path = PROFILE_PATH
     entries["SystemStructure.ssd"] = ssd_xml(spec, fmu_dir)
-    entries[SSV_PATH] = ssv_xml(parameter_values(spec, profile_path))
+    values = parameter_values(spec, profile_path)
+    entries[SSV_PATH] = ssv_xml(values)
+    for comp in ORDER:
+        entries[component_ssv_path(comp)] = ssv_xml(component_values(values, comp))
     for comp in ORDER:
         entries["resources/%s.fmu" % comp] = open(os.path.join(fmu_dir, "%s.fmu" % comp), "rb").read()
     with zipfile.ZipFile(path, "w", zipfile.ZIP_DEFLATED) as zf:

@@ -4,8 +4,10 @@ reproducibly.
 Each FMU bundles its own wing (terrain_fmu/, robot_fmu/, controller/) under a package name
 unique to that FMU and that build (`<wing>_k<hash>`), pythonfmu's Python runtime, and as its
 binary the status shim (fmu_status_shim.c, compiled here) beside pythonfmu's export library.
-The post-processing adds what pythonfmu leaves out: UnitDefinitions and units, min/max,
-InitialUnknowns, and output dependencies (none: outputs change only in doStep). The build is a
+The post-processing adds what pythonfmu leaves out: UnitDefinitions and a unit on every Real
+("1" where dimensionless), min/max, a DefaultExperiment (the default scenario's: 0 to 16 s at
+2e-4 s), InitialUnknowns, and output dependencies (none: outputs change only in doStep). Each
+FMU carries documentation/index.html (fmu_doc_html): its variables, host needs and an example. The build is a
 pure function of its inputs: the same sources give the same bytes, and `guid` is their hash,
 so `ensure_built` rebuilds only what is stale.
 """
@@ -31,11 +33,12 @@ from xml.etree.ElementTree import Element, SubElement, tostring
 import pythonfmu
 
 from .. import paths
+from . import fmu_doc_html
 
 ROOT = paths.SOURCE_ROOT
 FMU_DIR = paths.fmu_dir()
 SHIM_SOURCE = paths.SHIM_SOURCE
-BUILD_FORMAT = "5"
+BUILD_FORMAT = "6"
 """Bumped when the build's own output changes, so older FMUs count as stale."""
 
 
@@ -62,7 +65,32 @@ UNITS = {
     "N/m": {"kg": 1, "s": -2}, "N.s/m": {"kg": 1, "s": -1}, "N.m": {"kg": 1, "m": 2, "s": -2},
     "rad": {"rad": 1}, "rad/s": {"rad": 1, "s": -1}, "N.m/rad": {"kg": 1, "m": 2, "s": -2, "rad": -1},
     "N.m.s/rad": {"kg": 1, "m": 2, "s": -1, "rad": -1}, "N/m^1.5": None, "m2/s": {"m": 2, "s": -1},
+    "1": {},
 }
+DEFAULT_EXPERIMENT = {"startTime": "0", "stopTime": "16", "stepSize": "0.0002"}
+"""What the default scenario (scenarios/fig7.toml) runs: 16 s at a base step of 2e-4 s."""
+
+EXAMPLES = {
+    "terrain": "import numpy as np\n"
+               "from fmpy import simulate_fmu\n"
+               "# a foot entering stiff ground at 0.2 m/s, 1 mm deep at t = 0.01 s: F_g = (k_g + 1.5 c_a k_g 0.2)\n"
+               "# depth^1.5 = 4.24e5 depth^1.5, about 12.6 N (the depth of the inputs two samples before the end)\n"
+               "foot = np.array([(0.0, 0.0, 0.001, -0.2), (0.01, 0.0, -0.001, -0.2)],\n"
+               "                dtype=[('time', float), ('foot_x', float), ('foot_y', float), ('foot_vy', float)])\n"
+               "res = simulate_fmu('terrain.fmu', stop_time=0.01, step_size=1e-4, input=foot, output=['F_g', 'depth'])\n"
+               "print(res['F_g'][-1])",
+    "robot": "from fmpy import simulate_fmu\n"
+             "# the robot in flight from its default apex (no ground yet: the foot lands at t = 0.2 s)\n"
+             "res = simulate_fmu('robot.fmu', stop_time=0.1, output=['y', 'vy', 'foot_y'])\n"
+             "print(res['y'][-1])   # 0.32 - 9.81 * 0.1**2 / 2 = 0.271 m",
+    "controller": "from fmpy import simulate_fmu\n"
+                  "# the flight servo holding the leg at its touchdown angle\n"
+                  "res = simulate_fmu('controller.fmu', stop_time=0.01, start_values={'gamma': 0.05},\n"
+                  "                   output=['tau', 'phase'])\n"
+                  "print(res['tau'][-1])   # the PD servo pulls the leg back to gamma_td: a negative torque\n"
+                  "# the whole system as one FMU: hopper export-fmu fig7 -o hopper.fmu; fmpy simulate hopper.fmu",
+}
+"""The example of each FMU's documentation/index.html (checked to run in tests/fmus)."""
 
 
 class BuildError(RuntimeError):
@@ -99,7 +127,8 @@ def source_hash(spec: FmuSpec) -> str:
     """Hash of everything that goes into the FMU (sources, runtime, shim, build format)."""
     h = hashlib.sha256()
     h.update(("format %s %s %s\n" % (BUILD_FORMAT, spec.identifier, pythonfmu.__version__)).encode())
-    for path in _wing_files(spec) + _common_files() + _pythonfmu_files() + _pythonfmu_binaries() + [SHIM_SOURCE, Path(__file__)]:
+    for path in _wing_files(spec) + _common_files() + _pythonfmu_files() + _pythonfmu_binaries() + [
+            SHIM_SOURCE, Path(__file__), Path(fmu_doc_html.__file__)]:
         h.update(path.name.encode())
         h.update(path.read_bytes())
     return h.hexdigest()
@@ -187,14 +216,16 @@ def model_description(spec: FmuSpec) -> bytes:
     root.attrib.pop("generationDateAndTime", None)
     cs = root.find("CoSimulation")
     cs.set("modelIdentifier", spec.identifier)
-    meta = {row[0]: row for row in module.VARIABLES}
+    meta = {row[0]: row for row in tuple(module.VARIABLES) + (_shell_message_row(module),)}
 
     used_units = []
     for sv in root.find("ModelVariables"):
         name = sv.get("name")
         _, causality, vtype, unit, description, bounds = meta[name]
         typed = sv[0]
-        if vtype == "Real" and unit and unit != "1":
+        if vtype == "Real":
+            if not unit:
+                raise BuildError("%s.%s: a Real without a unit (\"1\" if dimensionless)" % (spec.identifier, name))
             if unit not in UNITS:
                 raise BuildError("%s.%s: unit %r has no definition" % (spec.identifier, name, unit))
             typed.set("unit", unit)
@@ -208,7 +239,7 @@ def model_description(spec: FmuSpec) -> bytes:
                 typed.set("max", _num(hi))
         if causality == "local":
             sv.set("initial", "exact")
-            typed.set("start", "0")
+            typed.set("start", "" if vtype == "String" else "0")
 
     if used_units:
         units = Element("UnitDefinitions")
@@ -217,6 +248,9 @@ def model_description(spec: FmuSpec) -> bytes:
             if UNITS[unit] is not None:
                 SubElement(u, "BaseUnit", {k: str(v) for k, v in UNITS[unit].items()})
         root.insert(list(root).index(cs) + 1, units)
+    for old in root.findall("DefaultExperiment"):
+        root.remove(old)
+    root.insert(list(root).index(root.find("ModelVariables")), Element("DefaultExperiment", DEFAULT_EXPERIMENT))
 
     structure = root.find("ModelStructure")
     for child in list(structure):
@@ -231,6 +265,23 @@ def model_description(spec: FmuSpec) -> bytes:
         for index in outputs:
             SubElement(init_node, "Unknown", index=str(index))
     return parseString(tostring(root, "UTF-8")).toprettyxml(encoding="UTF-8")
+
+
+def _shell_message_row(module):
+    """The `message` variable the shell base adds to every table."""
+    return module.shell.MESSAGE
+
+
+def requirements(spec: FmuSpec) -> dict:
+    """The FMU's stated host needs (its slave module's REQUIREMENTS)."""
+    module, _ = _slave_class(spec)
+    return module.REQUIREMENTS
+
+
+def documentation(spec: FmuSpec, xml: bytes) -> bytes:
+    """documentation/index.html of the FMU."""
+    return fmu_doc_html.index_html(xml, fmu_doc_html.requirements_text(spec.identifier, requirements(spec)),
+                                   EXAMPLES[spec.identifier]).encode("utf-8")
 
 
 KIND_LETTERS = {("parameter", "fixed"): "f", ("parameter", "tunable"): "t", ("input", None): "i",
@@ -265,6 +316,7 @@ def build_fmu(spec: FmuSpec, out_dir: Path = FMU_DIR) -> Path:
     common = "%s_k%s" % (COMMON, digest[:10])
     entries: dict[str, bytes] = {"modelDescription.xml": model_description(spec)}
     entries["resources/fmi_variables.txt"] = variable_table(entries["modelDescription.xml"])
+    entries["documentation/index.html"] = documentation(spec, entries["modelDescription.xml"])
 
     script = (ROOT / spec.wing / (spec.slave_module + ".py")).read_text(encoding="utf-8")
     for marker, name in (('KERNELS = "%s"' % spec.wing, bundle), ('COMMON = "%s"' % COMMON, common)):
