@@ -237,7 +237,7 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("scenario", nargs="?", default=None,
                      help="scenario file or name in scenarios/ (default: %s)" % DEFAULT_SCENARIO)
     run.add_argument("--out", default=None, help="output directory (default: results/<scenario name>)")
-    run.add_argument("--engine", "--master", dest="engine", choices=("cosim", "reference", "ecos", "fmpy-ssp"),
+    run.add_argument("--engine", "--master", dest="engine", choices=("cosim", "reference", "ecos", "fmpy-ssp", "libcosim"),
                      default=None, help="cosim: the FMUs through our master (default); reference: the monolithic "
                      "engine; ecos, fmpy-ssp: the scenario exported as SSP and run in that engine")
     run.add_argument("--jobs", type=int, default=None, help="parallel processes for several runs")
