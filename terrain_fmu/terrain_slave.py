@@ -8,6 +8,7 @@ doStep(t, h) belong to t + h.
 import importlib
 import json
 import math
+import os
 from dataclasses import asdict
 
 from pythonfmu.enums import Fmi2Status
@@ -54,7 +55,9 @@ VARIABLES = (
     ("beta", "parameter", "Real", "1", "lambda growth rate, eq. (8)", (0.0, None)),
     ("ye_rule", "parameter", "Integer", "", "0 = force-continuous rule (default), 1 = the paper's eq. (10)", (0, 1)),
     ("footprint", "parameter", "Real", "m", "touchdowns closer than this reuse a contact point", (0.0, None)),
-    ("profile", "parameter", "String", "", "path of a terrain profile file (segments along x); empty = uniform", None),
+    ("profile", "parameter", "String", "", "path of a terrain profile file (segments along x); empty = uniform. A relative "
+                                            "path that does not exist from the working directory is looked up in the "
+                                            "FMU's resources folder (a profile shipped inside the FMU)", None),
     ("lambda_c_fixed", "parameter", "Real", "1", "fixed lambda_c of every impact instance, as in Fig. 4 (0 = eqs. 7-8)", (0.0, None)),
     ("lambda_r_fixed", "parameter", "Real", "1", "fixed lambda_r of every impact instance, as in Fig. 4 (0 = eqs. 7-8)", (0.0, None)),
     ("memory_capacity", "parameter", "Integer", "", "most contact points remembered (least recently used are forgotten)", (1, None)),
@@ -99,6 +102,14 @@ class TerrainSlave(shell.Shell):
         self.terrain = None
         self.register(VARIABLES)
 
+    def _profile_path(self):
+        """The profile file: as given, else (relative and not found) in the FMU's resources."""
+        path = self.profile
+        if isinstance(path, str) and path and not os.path.isabs(path) and not os.path.exists(path) \
+                and self.resources and os.path.isfile(os.path.join(self.resources, path)):
+            return os.path.join(self.resources, path)
+        return path
+
     # --- lifecycle ------------------------------------------------------------------
     def exit_initialization_mode(self):
         if self.host_problem:
@@ -108,7 +119,7 @@ class TerrainSlave(shell.Shell):
                 k_g=self.k_g, c_a=self.c_a, n=self.n, a=self.a, beta=self.beta,
                 ye_rule=self.ye_rule, footprint=self.footprint,
                 lambda_c_fixed=self.lambda_c_fixed or None, lambda_r_fixed=self.lambda_r_fixed or None)
-            prof = profile_mod.load_profile(self.profile, base) if self.profile else profile_mod.uniform(base)
+            prof = profile_mod.load_profile(self._profile_path(), base) if self.profile else profile_mod.uniform(base)
             if not (isinstance(self.memory_capacity, int) and self.memory_capacity >= 1):
                 raise params_mod.TerrainParameterError(
                     "terrain parameter memory_capacity = %r: must be >= 1" % (self.memory_capacity,))

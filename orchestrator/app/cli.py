@@ -147,6 +147,41 @@ def _export_ssp(args) -> int:
     return 0
 
 
+def _export_fmu(args) -> int:
+    from ..interop.container import ContainerError, export_fmu
+
+    scenario = _load(args.scenario)
+    if scenario is None:
+        return 2
+    runs = {r.name: r for r in scenario.runs}
+    name = args.run or scenario.runs[0].name
+    if name not in runs:
+        print("error: --run %r: the scenario has runs %s" % (name, ", ".join(runs)), file=sys.stderr)
+        return 2
+    spec = runs[name]
+    if spec.schedule:
+        print("warning: run %r changes its set points %d times; the FMU starts at the first and leaves the "
+              "changes to its host (inputs h_des, vx_des)" % (name, len(spec.schedule)), file=sys.stderr)
+    if spec.step_stance or spec.step_flight:
+        print("note: the FMU steps at the base step %g s throughout (the contact-adaptive steps of the run "
+              "are our master's)" % spec.step, file=sys.stderr)
+    try:
+        print(export_fmu(spec, args.output))
+    except ContainerError as exc:
+        print("error: %s" % exc, file=sys.stderr)
+        return 2
+    print("one FMI 2.0 co-simulation FMU, Gauss-Seidel (robot, terrain, controller) at a fixed step of %g s; the "
+          "set points are its inputs h_des, vx_des (start %s); run it with: fmpy simulate %s --stop-time %g "
+          "--step-size %g" % (spec.step, _initial_setpoints(spec), args.output, spec.t_end, spec.step),
+          file=sys.stderr)
+    return 0
+
+
+def _initial_setpoints(spec) -> str:
+    from ..runs.spec import setpoints_at
+    return ", ".join("%s = %g" % kv for kv in sorted(setpoints_at(spec, 0, 0.0).items()))
+
+
 def _compare(args) -> int:
     from ..runs.results import compare
 
@@ -263,6 +298,12 @@ def build_parser() -> argparse.ArgumentParser:
     exp.add_argument("-o", "--output", required=True, help="the .ssp file to write")
     exp.add_argument("--run", default=None, help="which [[runs]] entry (default: the first)")
     exp.set_defaults(func=_export_ssp)
+    efm = sub.add_parser("export-fmu", help="export one run of a scenario as one FMI 2.0 co-simulation FMU "
+                                            "(the three FMUs in an fmu-manipulation-toolbox container)")
+    efm.add_argument("scenario")
+    efm.add_argument("-o", "--output", required=True, help="the .fmu file to write (its stem names the model)")
+    efm.add_argument("--run", default=None, help="which [[runs]] entry (default: the first)")
+    efm.set_defaults(func=_export_fmu)
     cmp_ = sub.add_parser("compare", help="per-hop differences between two result folders")
     cmp_.add_argument("dir_a")
     cmp_.add_argument("dir_b")
