@@ -34,6 +34,25 @@ def require_ecos():
         pytest.skip(why)
 
 
+def require(why: str | None, what: str):
+    """Skip a test whose engine or tool is missing (`why`); in CI a missing one is a failure."""
+    import pytest
+    if why:
+        if os.environ.get("CI"):
+            pytest.fail("%s cannot run in CI: %s; .ci/run installs it" % (what, why))
+        pytest.skip(why)
+
+
+def require_libcosim():
+    from orchestrator.interop.libcosim import libcosim_missing
+    require(libcosim_missing(), "libcosim")
+
+
+def require_toolbox():
+    from orchestrator.interop.container import toolbox_missing
+    require(toolbox_missing(), "fmu-manipulation-toolbox")
+
+
 # --- shared fakes -------------------------------------------------------------------------
 class Msg:
     def __init__(self, status, text):
