@@ -7,8 +7,9 @@ points (controller inputs h_des, vx_des). They are bound twice, with the same va
 `ssd:Component` (resources/<component>.ssv, names without prefix), which is where ecos and
 libcosim read bindings, and on the `ssd:System` (resources/parameters.ssv, names
 `component.variable`), for tools that read the system's set (fmpy). Both are valid SSP 1.0. A terrain profile file travels as resources/profile.toml, named by the
-String parameter `terrain.profile` (relative to the SSP's extraction folder, so a host that
-cannot set String parameters, such as fmpy's simulate_ssp, runs with uniform ground).
+String parameter `terrain.profile` (relative to the engine's working directory, where the
+runners put it; fmpy's simulate_ssp cannot set String parameters, so run_fmpy_ssp refuses an SSP
+with a profile instead of running it on uniform ground).
 
 """
 from __future__ import annotations
