@@ -45,7 +45,8 @@ class ControllerParams:
     ident: x-MP identification of k', b': 0 = consistent with the controller's own stance model
     (default), 1 = the paper's closed forms of eqs. (16), (18)-(20).
     meters: gait integrals (eqs. 21, 22 and the servo work): 0 = trapezoidal sums of the sensor
-    samples, 1 = the host's energy meters (set_integrals: exact at any step).
+    samples, 1 = the host's energy meters (set_integrals: exact at any step; the default, as every
+    scenario runs).
 
     Departures from the paper's x-MP (each 1 = ours, the default; 0 = as published). They act in
     the x-MP only (mode 1), except td_friction, which also changes the E_gdis the MP reports:
@@ -75,7 +76,7 @@ class ControllerParams:
     b: float = 3.0
     g: float = 9.81
     ident: int = 0
-    meters: int = 0
+    meters: int = 1
     servo_loss: int = 1
     apex_target: int = 1
     apex_correction: int = 1

@@ -20,6 +20,8 @@ dyn = importlib.import_module(KERNELS + ".dynamics")
 stepper = importlib.import_module(KERNELS + ".stepper")
 sensors = importlib.import_module(KERNELS + ".sensors")
 shell = importlib.import_module(COMMON + ".shell")
+REQUIREMENTS = {"python": (3, 10), "modules": {}}
+"""Host needs (fmu_common.host): the standard library only (the RK4 runs on plain floats)."""
 _all_finite = importlib.import_module(COMMON + ".checks").all_finite
 
 STATUS_OK, STATUS_DISCARD, STATUS_ERROR = shell.STATUS_OK, shell.STATUS_DISCARD, shell.STATUS_ERROR
@@ -91,7 +93,7 @@ VARIABLES = (
     ("sensor_quant_gamma", "parameter", "Real", "rad", "hip encoder resolution (0 = continuous)", (0.0, None)),
     ("sensor_noise_v", "parameter", "Real", "m/s", "body velocity estimate noise, standard deviation (0 = none)",
      (0.0, None)),
-    ("sensor_level", "parameter", "Real", "", "multiplies the three sensor noise standard deviations (default 1)",
+    ("sensor_level", "parameter", "Real", "1", "multiplies the three sensor noise standard deviations (default 1)",
      (0.0, None)),
 )
 _SENSOR_PARAMS = ("sensor_seed", "sensor_period", "sensor_noise_F", "sensor_quant_F", "sensor_noise_gamma",
@@ -109,6 +111,8 @@ a larger step is refused instead of hanging the host."""
 
 
 class RobotSlave(shell.Shell):
+    FMU = "robot"
+    REQUIREMENTS = REQUIREMENTS
     PRIVATE_STATE = ("_robot",)
     description = "Two-mass hopping robot with a springy leg and hip torque (eqs. 11-15)"
 
@@ -125,7 +129,7 @@ class RobotSlave(shell.Shell):
             setattr(self, name, getattr(_P, name))
         for name, value in _INITIAL.items():
             setattr(self, name, value)
-        self.max_substep = 2e-5
+        self.max_substep = 4e-4   # as every locomotion scenario runs
         _S = sensors.SensorParams()
         for name in _SENSOR_PARAMS:
             setattr(self, name, getattr(_S, name[len("sensor_"):]))
@@ -140,6 +144,8 @@ class RobotSlave(shell.Shell):
         self._write_outputs_from(dyn.apex_state(self.x0, self.y0, self.vx0, self.gamma0, _P), _P)
 
     def exit_initialization_mode(self):
+        if self.host_problem:
+            return self._fail(self.host_problem)
         try:
             self.params = params_mod.RobotParams(**{n: getattr(self, n) for n in _PHYSICAL})
         except params_mod.RobotParameterError as exc:

@@ -8,6 +8,7 @@ doStep(t, h) belong to t + h.
 import importlib
 import json
 import math
+import os
 from dataclasses import asdict
 
 from pythonfmu.enums import Fmi2Status
@@ -21,6 +22,11 @@ params_mod = importlib.import_module(KERNELS + ".params")
 profile_mod = importlib.import_module(KERNELS + ".profile")
 contact_mod = importlib.import_module(KERNELS + ".contact")
 shell = importlib.import_module(COMMON + ".shell")
+REQUIREMENTS = {"python": (3, 10), "modules": {},
+                "only_when": {"tomli": "on Python 3.10, to read a terrain profile (the String parameter profile); "
+                                       "Python 3.11 and newer read it with the standard library"}}
+"""Host needs (fmu_common.host): the standard library only; tomli is imported when a profile is
+read on Python 3.10 and its absence is reported there."""
 
 STATUS_OK, STATUS_DISCARD, STATUS_ERROR = shell.STATUS_OK, shell.STATUS_DISCARD, shell.STATUS_ERROR
 
@@ -49,7 +55,9 @@ VARIABLES = (
     ("beta", "parameter", "Real", "1", "lambda growth rate, eq. (8)", (0.0, None)),
     ("ye_rule", "parameter", "Integer", "", "0 = force-continuous rule (default), 1 = the paper's eq. (10)", (0, 1)),
     ("footprint", "parameter", "Real", "m", "touchdowns closer than this reuse a contact point", (0.0, None)),
-    ("profile", "parameter", "String", "", "path of a terrain profile file (segments along x); empty = uniform", None),
+    ("profile", "parameter", "String", "", "path of a terrain profile file (segments along x); empty = uniform. A relative "
+                                            "path that does not exist from the working directory is looked up in the "
+                                            "FMU's resources folder (a profile shipped inside the FMU)", None),
     ("lambda_c_fixed", "parameter", "Real", "1", "fixed lambda_c of every impact instance, as in Fig. 4 (0 = eqs. 7-8)", (0.0, None)),
     ("lambda_r_fixed", "parameter", "Real", "1", "fixed lambda_r of every impact instance, as in Fig. 4 (0 = eqs. 7-8)", (0.0, None)),
     ("memory_capacity", "parameter", "Integer", "", "most contact points remembered (least recently used are forgotten)", (1, None)),
@@ -60,6 +68,8 @@ _DEFAULTS = params_mod.TerrainParams()
 
 
 class TerrainSlave(shell.Shell):
+    FMU = "terrain"
+    REQUIREMENTS = REQUIREMENTS
     PRIVATE_STATE = ("_terrain", "_profile_params")
     description = "Viscoplastic terrain (Hunt-Crossley base, permanent deformation and compaction, eqs. 4-10)"
 
@@ -95,15 +105,25 @@ class TerrainSlave(shell.Shell):
         self.terrain = None
         self.register(VARIABLES)
 
+    def _profile_path(self):
+        """The profile file: as given, else (relative and not found) in the FMU's resources."""
+        path = self.profile
+        if isinstance(path, str) and path and not os.path.isabs(path) and not os.path.exists(path) \
+                and self.resources and os.path.isfile(os.path.join(self.resources, path)):
+            return os.path.join(self.resources, path)
+        return path
+
     # --- lifecycle ------------------------------------------------------------------
     def exit_initialization_mode(self):
+        if self.host_problem:
+            return self._fail(self.host_problem)
         try:
             base = params_mod.TerrainParams(
                 k_g=self.k_g, c_a=self.c_a, n=self.n, a=self.a, beta=self.beta,
                 ye_rule=self.ye_rule, footprint=self.footprint,
                 lambda_c_fixed=self.lambda_c_fixed or None, lambda_r_fixed=self.lambda_r_fixed or None,
                 model=self.model)
-            prof = profile_mod.load_profile(self.profile, base) if self.profile else profile_mod.uniform(base)
+            prof = profile_mod.load_profile(self._profile_path(), base) if self.profile else profile_mod.uniform(base)
             if not (isinstance(self.memory_capacity, int) and self.memory_capacity >= 1):
                 raise params_mod.TerrainParameterError(
                     "terrain parameter memory_capacity = %r: must be >= 1" % (self.memory_capacity,))

@@ -18,7 +18,7 @@ from xml.etree import ElementTree as ET
 
 import pytest
 
-from orchestrator.packaging import fmu_docs
+from orchestrator.packaging import fmu_docs, write_docs
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -194,7 +194,7 @@ def _models(fmu_dir):
 def test_docs_fmus_md_is_current(fmu_dir):
     expected = fmu_docs.markdown(_models(fmu_dir))
     shipped = (ROOT / "docs" / "fmus.md").read_text(encoding="utf-8")
-    assert shipped == expected, "docs/fmus.md is not current: run python -m orchestrator.packaging.fmu_docs"
+    assert shipped == expected, "docs/fmus.md is not current: run python -m orchestrator.packaging.write_docs"
 
 
 def test_built_descriptions_document_every_variable_with_its_unit(fmu_dir):
@@ -212,7 +212,7 @@ def test_built_descriptions_document_every_variable_with_its_unit(fmu_dir):
         assert fmu_docs.model_info(xml)["cosimulation"]["canGetAndSetFMUstate"] == ("true", True)
         for v in fmu_docs.variables(xml):
             assert v["description"], "%s.%s has no description" % (name, v["name"])
-        page = fmu_docs.index_html(xml, fmu_docs.REQUIREMENTS[name], fmu_docs.EXAMPLES[name])
+        page = fmu_docs.index_html(xml, fmu_docs.requirements_text(name, {"python": (3, 10)}), fmu_docs.EXAMPLES[name])
         ET.fromstring(page)
 
 
@@ -260,26 +260,26 @@ def test_robot_and_controller_examples_give_the_closed_forms(fmu_dir):
 # --- the script ---------------------------------------------------------------------------------
 def test_check_reports_a_stale_file_in_one_line(fmu_dir, tmp_path, monkeypatch):
     doc = tmp_path / "fmus.md"
-    monkeypatch.setattr(fmu_docs, "DOC_PATH", doc)
-    monkeypatch.setattr(fmu_docs, "ROOT", tmp_path)
+    monkeypatch.setattr(write_docs, "DOC_PATH", doc)
+    monkeypatch.setattr(write_docs, "ROOT", tmp_path)
     err = io.StringIO()
     with contextlib.redirect_stderr(err):
-        assert fmu_docs.main([str(fmu_dir), "--check"]) == 1
+        assert write_docs.main([str(fmu_dir), "--check"]) == 1
     assert err.getvalue().count("\n") == 1 and "fmus.md is missing" in err.getvalue()
     with contextlib.redirect_stdout(io.StringIO()):
-        assert fmu_docs.main([str(fmu_dir)]) == 0
-        assert fmu_docs.main([str(fmu_dir), "--check"]) == 0
+        assert write_docs.main([str(fmu_dir)]) == 0
+        assert write_docs.main([str(fmu_dir), "--check"]) == 0
     doc.write_text(doc.read_text(encoding="utf-8").replace("hip torque", "hip torques"), encoding="utf-8")
     err = io.StringIO()
     with contextlib.redirect_stderr(err):
-        assert fmu_docs.main([str(fmu_dir), "--check"]) == 1
+        assert write_docs.main([str(fmu_dir), "--check"]) == 1
     assert err.getvalue().count("\n") == 1 and "not current" in err.getvalue()
 
 
 def test_script_refuses_a_file_as_fmu_dir(tmp_path):
     not_a_dir = tmp_path / "plain.txt"
     not_a_dir.write_text("x")
-    res = subprocess.run([sys.executable, "-m", "orchestrator.packaging.fmu_docs", str(not_a_dir), "--check"],
+    res = subprocess.run([sys.executable, "-m", "orchestrator.packaging.write_docs", str(not_a_dir), "--check"],
                          cwd=ROOT, capture_output=True, text=True)
     assert res.returncode == 2
     assert "is not a folder" in res.stderr and "Traceback" not in res.stderr
