@@ -262,11 +262,42 @@ typedef struct {
     size_t n_vars;
     KnownState *states;
     size_t n_states, cap_states;
+    fmi2CallbackFunctions inner_cb; /* what pythonfmu logs through: shim_logger, then the host's logger */
+    int log_on;                     /* the host's debug logging (fmi2Instantiate, fmi2SetDebugLogging) */
+    char **log_categories;          /* ... and its categories (none: all) */
+    size_t n_log_categories;
 } Shim;
 
 static void shim_log(Shim *s, fmi2Status st, const char *msg) {
     if (s && s->cb && s->cb->logger)
         s->cb->logger(s->cb->componentEnvironment, s->name ? s->name : "", st, "logStatusError", "%s", msg);
+}
+
+/* pythonfmu 0.7 forwards its slave's messages only while debug logging is on, so a host with
+ * logging off (fmpy's default) would see fmi2Error without the reason. pythonfmu logs through this
+ * function instead, always: warnings, discards, errors and fatal messages always reach the host's
+ * logger; the others only while the host has debug logging on for their category. The message is
+ * passed on as data ("%s"), never as a format. */
+static void shim_logger(fmi2ComponentEnvironment env, fmi2String instance, fmi2Status st, fmi2String category,
+                        fmi2String message, ...) {
+    Shim *s = env;
+    if (!s || !s->cb || !s->cb->logger) return;
+    int show = st >= fmi2Warning;
+    if (!show && s->log_on) {
+        show = s->n_log_categories == 0;
+        for (size_t i = 0; !show && i < s->n_log_categories; i++)
+            show = category && strcmp(category, s->log_categories[i]) == 0;
+    }
+    if (show)
+        s->cb->logger(s->cb->componentEnvironment, instance ? instance : (s->name ? s->name : ""), st,
+                      category ? category : "", "%s", message ? message : "");
+}
+
+static void free_log_categories(Shim *s) {
+    for (size_t i = 0; i < s->n_log_categories; i++) free(s->log_categories[i]);
+    free(s->log_categories);
+    s->log_categories = NULL;
+    s->n_log_categories = 0;
 }
 
 /* a message for no instance's logger (there is no live instance to log through) */
@@ -845,8 +876,13 @@ EXPORT fmi2Component fmi2Instantiate(fmi2String name, fmi2Type type, fmi2String 
         return NULL;
     }
     s->cb = cb;
+    s->inner_cb = *cb;
+    s->inner_cb.logger = shim_logger;
+    s->inner_cb.componentEnvironment = s;
+    s->log_on = logging != 0;
     const char *where = pythonfmu_location(dir, location, sizeof location) ? location : resources;
-    s->inner = INNER(fmi2Instantiate, InstantiateFn)(name, type, guid, where, cb, visible, logging);
+    /* pythonfmu always logs (to shim_logger, which applies the host's choice) */
+    s->inner = INNER(fmi2Instantiate, InstantiateFn)(name, type, guid, where, &s->inner_cb, visible, 1);
     if (!s->inner) {
         free(s->name);
         free(s);
@@ -885,6 +921,7 @@ EXPORT void fmi2FreeInstance(fmi2Component c) {
     free(s->types);
     free(s->kinds);
     free(s->states);
+    free_log_categories(s);
     free(s);
 }
 
@@ -905,7 +942,32 @@ EXPORT void fmi2FreeInstance(fmi2Component c) {
                             s->inner, vr, n, v));                                                   \
     }
 
-FORWARD(fmi2SetDebugLogging, 1, ANY, (fmi2Component c, fmi2Boolean on, size_t n, const fmi2String cat[]), (s->inner, on, n, cat))
+/* the host's choice is kept here (shim_logger applies it); pythonfmu keeps logging everything */
+EXPORT fmi2Status fmi2SetDebugLogging(fmi2Component c, fmi2Boolean on, size_t n, const fmi2String cat[]) {
+    GUARD("fmi2SetDebugLogging", 1);
+    if (n > 0 && !cat) {
+        shim_log(s, fmi2Error, "fmi2SetDebugLogging: nCategories > 0 but no categories");
+        return fmi2Error;
+    }
+    char **copy = n ? calloc(n, sizeof(char *)) : NULL;
+    if (n && !copy) {
+        shim_log(s, fmi2Error, "fmi2SetDebugLogging: out of memory");
+        return fmi2Error;
+    }
+    for (size_t i = 0; i < n; i++) {
+        if (!(copy[i] = strdup(cat[i] ? cat[i] : ""))) {
+            for (size_t j = 0; j < i; j++) free(copy[j]);
+            free(copy);
+            shim_log(s, fmi2Error, "fmi2SetDebugLogging: out of memory");
+            return fmi2Error;
+        }
+    }
+    free_log_categories(s);
+    s->log_categories = copy;
+    s->n_log_categories = n;
+    s->log_on = on != 0;
+    return fmi2OK;
+}
 ACCESS(fmi2GetReal, 1, ANY, 'R', 0, fmi2Real *)
 ACCESS(fmi2GetInteger, 1, ANY, 'I', 0, fmi2Integer *)
 ACCESS(fmi2GetBoolean, 1, ANY, 'B', 0, fmi2Boolean *)

@@ -107,9 +107,6 @@ def test_terrain_profile_without_a_toml_reader_names_module_and_interpreter(fmus
     assert str(profile) in text and "pip install tomli" in text
 
 
-@pytest.mark.xfail(strict=True, reason="pythonfmu 0.7 hands the FMU's log to the host only when the host turns "
-                                       "logging on; the status shim must pass error-level messages always (issue 14, "
-                                       "the shim's part). Remove this mark when it does.")
 def test_error_message_reaches_fmpy_with_its_default_settings(fmus, tmp_path):
     profile = tmp_path / "p.toml"
     profile.write_text('[[segment]]\nname = "soft"\nk_g = 8e4\n')
