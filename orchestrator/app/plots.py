@@ -16,7 +16,7 @@ def _contact_curve(result):
     return depth * 1e3, result.F
 
 
-def plot_fig4(impacts, path: str) -> None:
+def plot_fig4(impacts, path: str, title: str = "1 kg ball from 0.5 m on k_g = 8e4 (lambda_c = 1)") -> None:
     """Force against penetration for each lambda_r, and the split of the dissipated energy."""
     fig, (ax, bx) = plt.subplots(1, 2, figsize=(11, 4.5), gridspec_kw={"width_ratios": [2, 1]})
     for imp in impacts:
@@ -26,7 +26,7 @@ def plot_fig4(impacts, path: str) -> None:
         ax.plot(imp.y_e * 1e3, 0.0, "k|", markersize=10)
     ax.set_xlabel("penetration y_g [mm]")
     ax.set_ylabel("ground force F_g [N]")
-    ax.set_title("1 kg ball from 0.5 m on k_g = 8e4 (lambda_c = 1)")
+    ax.set_title(title)
     ax.grid(alpha=0.3)
     ax.legend()
     labels = ["%g" % imp.lambda_r for imp in impacts]

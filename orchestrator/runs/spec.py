@@ -161,8 +161,11 @@ def load_scenario(path: str) -> Scenario:
     return parse_scenario(data, path)
 
 
-def parse_scenario(data: dict, path: str | None = None) -> Scenario:
-    src = path or "scenario"
+def parse_scenario(data: dict, path: str | None = None, source: str | None = None) -> Scenario:
+    """The validated Scenario of a scenario file's tables; `path` is the file (names the
+    scenario by default, relative profile paths start from its folder); `source` names the
+    tables in error messages (default: the path)."""
+    src = source or path or "scenario"
     allowed = {"name", "description", "run", "setpoints", "runs"} | set(COMPONENTS)
     _no_unknown(data, allowed, src)
     name = _typed(data, "name", str, src, default=os.path.splitext(os.path.basename(path))[0] if path else "run")
@@ -177,7 +180,7 @@ def parse_scenario(data: dict, path: str | None = None) -> Scenario:
         raise ScenarioError("%s: runs must be a non-empty array of tables [[runs]]" % src)
     runs, names = [], set()
     for k, rd in enumerate(runs_data):
-        where = "%s: runs[%d]" % (src, k)
+        where = "%s: runs[%d]" % (src, k) if "runs" in data else src   # no [[runs]]: the file's one run
         if not isinstance(rd, dict):
             raise ScenarioError("%s: expected a table" % where)
         _no_unknown(rd, {"name", "run"} | set(COMPONENTS), where)

@@ -2,9 +2,10 @@
 inside functions), resolved to the module it names, must keep
 - the wings apart: a wing (terrain_fmu, robot_fmu, controller) imports no other wing and no
   orchestrator; fmu_common imports no wing and no orchestrator;
-- the orchestrator's layers: app -> studies, interop -> runs -> engine or reference -> wings,
-  packaging used below app only by engine and runs, nothing imports app; the engine and
-  packaging import no wing (the co-simulation algorithm knows nothing about hoppers);
+- the orchestrator's layers: api -> app -> studies, interop -> runs -> engine or reference ->
+  wings, packaging used below app only by engine and runs; the api (orchestrator/api.py, the
+  top) may import every layer and nothing imports it, nothing but the api imports app; the
+  engine and packaging import no wing (the co-simulation algorithm knows nothing about hoppers);
 - no cycle between modules.
 The checker itself is tested on small made-up trees, so a rule that cannot fail is caught."""
 from __future__ import annotations
@@ -17,8 +18,10 @@ import pytest
 ROOT = Path(__file__).resolve().parents[2]
 PACKAGES = ("terrain_fmu", "robot_fmu", "controller", "fmu_common", "orchestrator")
 WINGS = ("terrain_fmu", "robot_fmu", "controller")
-LAYERS = ("engine", "packaging", "reference", "runs", "studies", "interop", "app")
-ALLOWED = {   # orchestrator sub-package -> the orchestrator sub-packages it may import
+LAYERS = ("engine", "packaging", "reference", "runs", "studies", "interop", "app", "api")
+"""The orchestrator's sub-packages, and "api": the module orchestrator/api.py, the top layer."""
+ALLOWED = {   # orchestrator layer -> the orchestrator layers it may import
+    "api": {"api", "app", "studies", "interop", "runs", "engine", "reference", "packaging"},
     "app": {"app", "studies", "interop", "runs", "engine", "reference", "packaging"},
     "studies": {"studies", "runs", "engine", "reference", "packaging"},
     "interop": {"interop", "runs", "engine", "reference", "packaging"},
@@ -71,6 +74,8 @@ def graph(root: Path, packages=PACKAGES) -> dict[str, list[tuple[str, int]]]:
 
 
 def _layer(module: str) -> str | None:
+    """The layer of a module: its orchestrator sub-package, "api" for orchestrator.api, None
+    for anything else."""
     parts = module.split(".")
     return parts[1] if parts[0] == "orchestrator" and len(parts) > 1 and parts[1] in LAYERS else None
 
@@ -135,6 +140,8 @@ def test_the_project_keeps_its_walls_and_layers_and_has_no_import_cycle():
     assert any(d == "orchestrator.engine.fmu" for d, _ in g["orchestrator.runs.wiring"])
     assert violations(g) == []
     assert cycles(g) == []
+    assert _layer("orchestrator.api") == "api" and "orchestrator.api" in g, "the api is a layer the checker sees"
+    assert {_layer(d) for d, _ in g["orchestrator.api"]} >= {"app", "studies", "runs"}
 
 
 def _tree(tmp_path, files: dict) -> Path:
@@ -160,10 +167,28 @@ def _tree(tmp_path, files: dict) -> Path:
     ({"orchestrator/studies/__init__.py": "", "orchestrator/interop/__init__.py": "",
       "orchestrator/studies/s.py": "from orchestrator.interop import ssp\n", "orchestrator/interop/ssp.py": ""},
      "studies may import"),
+    ({"orchestrator/app/__init__.py": "", "orchestrator/api.py": "",
+      "orchestrator/app/cli.py": "from .. import api\n"}, "app may import"),
+    ({"orchestrator/runs/__init__.py": "", "orchestrator/api.py": "",
+      "orchestrator/runs/x.py": "def f():\n    from orchestrator.api import run\n"}, "runs may import"),
+    ({"orchestrator/api.py": "", "orchestrator/__init__.py": "from . import api\n"}, "only the sub-packages"),
+    ({"orchestrator/api.py": "import controller.xmp\nfrom .app import cli\n", "controller/xmp.py": "",
+      "orchestrator/app/__init__.py": "", "orchestrator/app/cli.py": "import orchestrator.api\n"}, "app may import"),
 ])
 def test_the_checker_catches_each_broken_rule(tmp_path, files, expected):
     found = violations(graph(_tree(tmp_path, files)))
     assert found and expected in found[0]
+
+
+def test_the_api_may_import_every_layer(tmp_path):
+    files = {"orchestrator/api.py": "".join("from .%s import m%d\n" % (pkg, k) for k, pkg in enumerate(LAYERS[:-1]))
+             + "import controller.xmp\nfrom . import paths\n", "orchestrator/paths.py": "", "controller/xmp.py": ""}
+    for k, pkg in enumerate(LAYERS[:-1]):
+        files["orchestrator/%s/__init__.py" % pkg] = ""
+        files["orchestrator/%s/m%d.py" % (pkg, k)] = ""
+    g = graph(_tree(tmp_path, files))
+    assert len(g["orchestrator.api"]) == len(LAYERS) + 1
+    assert violations(g) == []
 
 
 def test_the_checker_finds_a_cycle_through_an_import_inside_a_function(tmp_path):
