@@ -1,7 +1,7 @@
 """Put the terrain FMU under a different body through an SSP: a ball FMU (examples/ball_slave.py)
 connected to fmus/terrain.fmu, run with fmpy's simulate_ssp; plots force against penetration.
 
-    python examples/ball_on_terrain_ssp.py [--out ball_on_terrain.png]
+    python examples/ball_on_terrain_ssp.py [--out results/ball_on_terrain/ball_on_terrain.png]
 
 Any FMU that outputs foot_x, foot_y, foot_vy and takes F_g can stand in for the ball.
 """
@@ -69,9 +69,11 @@ def build_ssp(terrain_fmu, out_dir):
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--terrain", default="fmus/terrain.fmu")
-    ap.add_argument("--out", default="ball_on_terrain.png")
+    ap.add_argument("--terrain", default="fmus/terrain.fmu", help="the terrain FMU (default: fmus/terrain.fmu)")
+    ap.add_argument("--out", default=os.path.join("results", "ball_on_terrain", "ball_on_terrain.png"),
+                    help="the figure to write (default: results/ball_on_terrain/ball_on_terrain.png)")
     args = ap.parse_args(argv)
+    os.makedirs(os.path.dirname(os.path.abspath(args.out)), exist_ok=True)
     with tempfile.TemporaryDirectory() as tmp:
         path = build_ssp(args.terrain, tmp)
         # fmpy applies a parameter set passed here (parameters are `component.variable`)

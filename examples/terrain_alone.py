@@ -4,9 +4,10 @@ The foot sinks into fresh ground, comes back up, and presses the same spot again
 press starts from the crater left by the first and meets stiffer ground (eqs. 6-8). Plots the
 force against penetration.
 
-    python examples/terrain_alone.py [fmus/terrain.fmu] [--out terrain_alone.png]
+    python examples/terrain_alone.py [fmus/terrain.fmu] [--out results/terrain_alone/terrain_alone.png]
 """
 import argparse
+import os
 
 import matplotlib
 
@@ -29,9 +30,11 @@ def foot_trajectory(t_end=0.2, h=1e-4, depth=0.006, period=0.1):
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("fmu", nargs="?", default="fmus/terrain.fmu")
-    ap.add_argument("--out", default="terrain_alone.png")
+    ap.add_argument("fmu", nargs="?", default="fmus/terrain.fmu", help="the terrain FMU (default: fmus/terrain.fmu)")
+    ap.add_argument("--out", default=os.path.join("results", "terrain_alone", "terrain_alone.png"),
+                    help="the figure to write (default: results/terrain_alone/terrain_alone.png)")
     args = ap.parse_args(argv)
+    os.makedirs(os.path.dirname(os.path.abspath(args.out)), exist_ok=True)
     signals = foot_trajectory()
     result = simulate_fmu(args.fmu, start_values={"k_g": 8e4, "a": 1.0, "beta": 1.0},
                           input=signals, output=["F_g", "depth", "surface_y", "impact_index", "E_plastic"],

@@ -40,15 +40,9 @@ DEFAULT_SCENARIO = "fig7.toml"
 
 
 def _scenario_path(name):
-    from pathlib import Path
-    scenarios = paths.SCENARIOS
-    if name is None:
-        return str(scenarios / DEFAULT_SCENARIO)
-    if not os.path.exists(name) and (scenarios / name).exists():
-        return str(scenarios / name)
-    if not os.path.exists(name) and (scenarios / (name + ".toml")).exists():
-        return str(scenarios / (name + ".toml"))
-    return name
+    """The scenario file of a path or shipped name; ScenarioError listing the shipped names on a miss."""
+    from .shipped import scenario_path
+    return str(paths.SCENARIOS / DEFAULT_SCENARIO) if name is None else scenario_path(name)
 
 
 def _load(name):
@@ -110,6 +104,9 @@ def _resume(args) -> int:
     return _finish(results, args.dir, t0)
 
 
+REPORT_SCENARIOS = ("fig7", "fig8", "fig7_paper", "fig8_paper")
+
+
 def _report(args) -> int:
     from .plots import plot_runs
     from .report import write_report
@@ -118,18 +115,34 @@ def _report(args) -> int:
 
     os.makedirs(args.out, exist_ok=True)
     folders = {}
-    for name in ("fig7", "fig8", "fig7_paper", "fig8_paper"):
+    for name in REPORT_SCENARIOS:
         folder = os.path.join(args.out, name)
-        if args.rerun or not os.path.exists(os.path.join(folder, "hops.csv")):
-            scenario = load_scenario(_scenario_path(name))
-            print("running %s (%s)" % (name, args.engine or "cosim"), file=sys.stderr)
+        scenario = load_scenario(_scenario_path(name))
+        if args.rerun or not _complete(folder, scenario):
+            print("running %s (%s) -> %s" % (name, args.engine or "cosim", folder), file=sys.stderr)
             results = run_scenario(scenario, folder, engine=args.engine, jobs=args.jobs, progress=False)
             plot_runs(results, folder)
+        else:
+            print("%s: the results in %s (--rerun runs it again)" % (name, folder), file=sys.stderr)
         folders[name] = folder
     path = write_report(args.out, folders)
-    print(open(path, encoding="utf-8").read())
-    print("wrote %s" % path)
+    print("wrote %s (from %s)" % (path, ", ".join(folders.values())))
     return 0
+
+
+def _complete(folder, scenario) -> bool:
+    """A results folder `hopper report` can reuse: hops.csv and its plot, and every run of the
+    scenario written (samples and an outcome that is not an interruption)."""
+    if not all(os.path.exists(os.path.join(folder, f)) for f in ("hops.csv", "hops.png")):
+        return False
+    for spec in scenario.runs:
+        outcome = os.path.join(folder, "%s.outcome.txt" % spec.name)
+        if not (os.path.exists(os.path.join(folder, "%s.csv" % spec.name)) and os.path.exists(outcome)):
+            return False
+        with open(outcome, encoding="utf-8") as f:
+            if f.read().startswith("interrupted"):
+                return False
+    return True
 
 
 def _export_ssp(args) -> int:
@@ -150,17 +163,19 @@ def _export_ssp(args) -> int:
 def _compare(args) -> int:
     from ..runs.results import compare
 
+    for folder in (args.dir_a, args.dir_b):
+        if not os.path.isfile(os.path.join(folder, "hops.csv")):
+            print("error: %s: no hops.csv there (compare reads results folders of `hopper run --out DIR`)"
+                  % folder, file=sys.stderr)
+            return 2
     print(compare(args.dir_a, args.dir_b))
     return 0
 
 
 def _sweep_path(name):
-    from pathlib import Path
-    sweeps = paths.SWEEPS
-    for cand in (name, sweeps / name, sweeps / (name + ".toml")):
-        if os.path.exists(cand):
-            return str(cand)
-    return name
+    """The sweep file of a path or shipped name; SweepError listing the shipped names on a miss."""
+    from .shipped import sweep_path
+    return sweep_path(name)
 
 
 def _sweep(args) -> int:
@@ -230,7 +245,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="hopper", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
     ref = sub.add_parser("reference", help="the paper's impact experiments on the monolithic reference engine")
-    ref.add_argument("experiment", choices=("fig4", "fig5", "all"))
+    ref.add_argument("experiment", choices=("fig4", "fig5", "all"),
+                     help="fig4: a 1 kg ball dropped onto five lambda_r; fig5: the robot dropped onto k_g = 1e6, "
+                     "a = 0.5 (recompressions); all: both")
     ref.add_argument("--out", default="results", help="output directory (default: results)")
     ref.set_defaults(func=_reference)
     run = sub.add_parser("run", help="co-simulate a scenario (TOML) and write results and plots")
@@ -252,21 +269,25 @@ def build_parser() -> argparse.ArgumentParser:
     res.add_argument("--jobs", type=int, default=None, help="parallel processes for several runs")
     res.add_argument("--quiet", action="store_true", help="no progress bar")
     res.set_defaults(func=_resume)
-    rep = sub.add_parser("report", help="run Figs. 7 and 8, ours and as published (if not done yet), and write a "
-                         "Markdown report")
-    rep.add_argument("--out", default="results/report", help="output directory (default: results/report)")
-    rep.add_argument("--engine", choices=("cosim", "reference"), default=None)
-    rep.add_argument("--rerun", action="store_true", help="run again even if results exist")
-    rep.add_argument("--jobs", type=int, default=None)
+    rep = sub.add_parser("report", help="run Figs. 7 and 8, ours and as published (those not in --out yet), and "
+                         "write a Markdown report")
+    rep.add_argument("--out", default="results/report", help="output directory (default: results/report); "
+                     "the results of each scenario go to DIR/<scenario>, and those already there are reused")
+    rep.add_argument("--engine", choices=("cosim", "reference"), default=None,
+                     help="engine of the runs it makes (default: cosim); results already in DIR are reused "
+                     "whatever engine wrote them, so give --rerun with it")
+    rep.add_argument("--rerun", action="store_true", help="run every scenario again, even where DIR holds its results")
+    rep.add_argument("--jobs", type=int, default=None, help="parallel processes for the runs of a scenario "
+                     "(default: one per core)")
     rep.set_defaults(func=_report)
     exp = sub.add_parser("export-ssp", help="export one run of a scenario as an SSP 1.0 archive")
-    exp.add_argument("scenario")
+    exp.add_argument("scenario", help="scenario file or name in scenarios/")
     exp.add_argument("-o", "--output", required=True, help="the .ssp file to write")
     exp.add_argument("--run", default=None, help="which [[runs]] entry (default: the first)")
     exp.set_defaults(func=_export_ssp)
     cmp_ = sub.add_parser("compare", help="per-hop differences between two result folders")
-    cmp_.add_argument("dir_a")
-    cmp_.add_argument("dir_b")
+    cmp_.add_argument("dir_a", help="a results folder (`hopper run --out DIR`); differences are A - B")
+    cmp_.add_argument("dir_b", help="the other results folder")
     cmp_.set_defaults(func=_compare)
     swp = sub.add_parser("sweep", help="a parameter study (sweep file, TOML) on Dask: one row per run in DIR/runs.parquet")
     swp.add_argument("sweep", help="sweep file or name in sweeps/")

@@ -308,8 +308,10 @@ class ReferenceEngine:
         self.impacts.append(ImpactRecord(inst.i, self.contact_x, inst.y_start, inst.lambda_c, inst.lambda_r, t))
 
     # --- driver ---------------------------------------------------------------------------
-    def run(self, z0, t_end: float, stop=None, t0: float = 0.0) -> ReferenceResult:
-        """Simulate from plant state z0 at t0 until t_end, a fall, or `stop(event, engine)`."""
+    def run(self, z0, t_end: float, stop=None, t0: float = 0.0, progress=None) -> ReferenceResult:
+        """Simulate from plant state z0 at t0 until t_end, a fall, or `stop(event, engine)`.
+        `progress(t, engine)`, if given, is called before each integration segment (at t0 and
+        after every event), with the simulated time t (s) reached."""
         self.instance, self.contact_x, self.submerged, self.held = None, math.nan, False, False
         self.E_plastic = self.E_impact = 0.0
         self.events, self.impacts, self.apexes = [], [], []
@@ -329,6 +331,8 @@ class ReferenceEngine:
         for _ in range(1_000_000):
             if t >= t_end:
                 break
+            if progress is not None:
+                progress(t, self)
             specs = self._event_specs()
             fns = []
             for name, g, direction in specs:

@@ -12,6 +12,7 @@ from robot_fmu import dynamics as rd
 from robot_fmu.sensors import SensorParams
 
 from ..engine.master import Outcome
+from ..engine.progress import Progress
 from ..reference.engine import ReferenceEngine, stop_after_hops
 from ..reference.plants import RobotPlant
 from .hops import hop_row
@@ -36,9 +37,13 @@ def run_reference(spec: RunSpec, work_dir: str, progress: bool = True, plan=None
     s0 = spec.initial_state
     z0 = rd.apex_state(s0.x0, s0.y0, s0.vx0, s0.gamma0, p)
     stop = stop_after_hops(spec.max_hops) if spec.max_hops else None
+    bar = Progress(spec.name, spec.t_end, lines=progress == "lines", counter=("controller", "hop")) \
+        if progress else None   # t and hops on stderr as the engine goes, as a co-simulation shows them
     wall = time.perf_counter()
-    r = engine.run(z0, spec.t_end, stop=stop)
+    r = engine.run(z0, spec.t_end, stop=stop, progress=(lambda t, eng: bar.update(t, eng.controller.hop)) if bar else None)
     wall = time.perf_counter() - wall
+    if bar:
+        bar.finish()
     I = rd.I
     header = ["time", "robot.x", "robot.y", "robot.vx", "robot.vy", "robot.foot_x", "robot.foot_y",
               "robot.foot_vx", "robot.foot_vy", "robot.E_mech", "robot.E_act", "robot.E_damp", "robot.E_impact",

@@ -56,7 +56,8 @@ def read_hops(path: str) -> list[dict]:
 
 
 def compare(dir_a: str, dir_b: str) -> str:
-    """Per-hop differences of two result folders (hops.csv), run by run."""
+    """Per-hop differences of two result folders (hops.csv), run by run; the hops and the runs
+    present on one side only are named."""
     a, b = read_hops(os.path.join(dir_a, "hops.csv")), read_hops(os.path.join(dir_b, "hops.csv"))
     lines = ["%-8s %4s %12s %12s %12s %12s" % ("run", "hop", "d_apex [mm]", "d_vx [m/s]", "d_t [s]", "d_x [m]")]
     worst = {"apex": 0.0, "vx": 0.0}
@@ -71,6 +72,10 @@ def compare(dir_a: str, dir_b: str) -> str:
                                                                    ra[hop]["x"] - rb[hop]["x"]))
         for hop in sorted(set(ra) ^ set(rb)):
             lines.append("%-8s %4d   only in %s" % (run, hop, dir_a if hop in ra else dir_b))
+    runs_a, runs_b = dict.fromkeys(r["run"] for r in a), dict.fromkeys(r["run"] for r in b)
+    for run, here, there in [(r, dir_a, dir_b) for r in runs_a if r not in runs_b] + \
+                            [(r, dir_b, dir_a) for r in runs_b if r not in runs_a]:
+        lines.append("%-8s only in %s (%s has no run %r): not compared" % (run, here, there, run))
     lines.append("max |d_apex| = %.4f mm, max |d_vx| = %.5f m/s" % (worst["apex"], worst["vx"]))
     return "\n".join(lines)
 
