@@ -205,6 +205,10 @@ def _update(table: dict, key: str, values: dict) -> None:
             target[k] = v
 
 
+def _number(v) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+
+
 def _plain(value):
     """numpy scalars and arrays as Python numbers and lists (the scenario checks take those)."""
     if isinstance(value, dict):
@@ -366,7 +370,12 @@ def sweep(scenario, grid: dict, run: str | None = None, out: str | None = None, 
     name = name or "%s_sweep" % s.name
     data = {"name": name, "description": "sweep of scenario %s, run %s" % (s.name, run or s.runs[0]),
             "base": base, "grid": _plain(grid)}
-    swp = parse_sweep(data, None)
+    try:
+        swp = parse_sweep(data, None)
+    except SweepError as exc:
+        if "segment = []" not in str(exc):
+            raise
+        raise SweepError("%s (here: scenario.with_params(terrain={'segment': None}))" % exc) from None
     out = os.fspath(out) if out is not None else os.path.join("results", name)
     if progress is None:
         progress = sys.stderr.isatty()
@@ -440,17 +449,20 @@ def terrain_alone(lambda_r=experiments.FIG4_LAMBDAS, *, height: float = 0.5, mas
     terrain k_g (N/m^n), c_a, n with fixed lambda_c and each lambda_r (eq. 6; ye_rule 0: the
     force-continuous y_e, 1: the paper's eq. 10), on the monolithic reference engine
     (solve_ivp, DOP853, rtol 1e-10, steps of at most max_step s). The defaults are Fig. 4's."""
-    values = [lambda_r] if isinstance(lambda_r, (int, float)) else list(_plain(lambda_r))
-    if not values:
-        raise ScenarioError("terrain_alone(lambda_r=[]): give at least one lambda_r")
+    lambda_r = _plain(lambda_r)
+    values = [lambda_r] if _number(lambda_r) else lambda_r if isinstance(lambda_r, list) else None
+    if not values or not all(_number(v) for v in values):
+        raise ScenarioError("terrain_alone(lambda_r=%r): give a number >= lambda_c or a list of them" % (lambda_r,))
     for k, v in (("height", height), ("mass", mass), ("max_step", max_step)):
-        if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+        if not (_number(v) and v > 0):
             raise ScenarioError("terrain_alone(%s=%r): must be a positive number" % (k, v))
-    try:
-        impacts = [experiments.ball_drop(float(v), height=height, mass=mass, k_g=k_g, c_a=c_a, n=n,
-                                         lambda_c=lambda_c, ye_rule=ye_rule, max_step=max_step) for v in values]
-    except (TypeError, RuntimeError) as exc:
-        raise ScenarioError("terrain_alone: %s" % exc) from None
+    impacts = []
+    for v in values:
+        try:
+            impacts.append(experiments.ball_drop(float(v), height=height, mass=mass, k_g=k_g, c_a=c_a, n=n,
+                                                 lambda_c=lambda_c, ye_rule=ye_rule, max_step=max_step))
+        except (ValueError, TypeError, RuntimeError) as exc:   # the terrain's checks name the parameter
+            raise ScenarioError("terrain_alone(lambda_r=%r): %s" % (v, exc)) from None
     table = pd.DataFrame([imp.row() for imp in impacts], columns=experiments.FIG4_COLUMNS)
     parts = []
     for imp in impacts:
