@@ -178,6 +178,8 @@ class Scenario:
         idx = [self._index(r, "select") for r in runs]
         if not idx:
             raise ScenarioError("select(): name at least one of the runs %s" % ", ".join(self.runs))
+        if len(set(idx)) != len(idx):
+            raise ScenarioError("select%r: a run is named twice (each writes DIR/<run>.csv)" % (runs,))
         out = Scenario.__new__(Scenario)
         out.name, out.description, out.path = self.name, self.description, self.path
         out._tables = [copy.deepcopy(self._tables[k]) for k in idx]
@@ -361,7 +363,12 @@ def sweep(scenario, grid: dict, run: str | None = None, out: str | None = None, 
     "run.t_end", ...), in SI units. run: the run the sweep starts from (default: the only one,
     or the first). name: the sweep's name (default: <scenario>_sweep), out: its folder (default:
     results/<name>); runs already there are not run again. engine: "cosim" or "reference" for
-    every run (default: the run's). workers: worker processes (default: one per core)."""
+    every run (default: the run's). workers: worker processes (default: one per core); they
+    import the calling script, so a script calls sweep() under `if __name__ == "__main__":`."""
+    if sys._getframe(1).f_globals.get("__name__") == "__mp_main__":
+        # called by a script that a worker process of multiprocessing imports (no main guard)
+        raise SweepError("sweep() called while a worker process imports the script: call it under "
+                         "`if __name__ == \"__main__\":` (docs/api.md)")
     s = _as_scenario(scenario)
     if not isinstance(grid, dict) or not grid:
         raise SweepError("sweep(grid=%r): give a dict of axes, e.g. {'terrain.k_g': [1e5, 4e5]}" % (grid,))
@@ -379,7 +386,13 @@ def sweep(scenario, grid: dict, run: str | None = None, out: str | None = None, 
     out = os.fspath(out) if out is not None else os.path.join("results", name)
     if progress is None:
         progress = sys.stderr.isatty()
-    report = run_sweep(swp, out, workers=workers, engine=engine, progress=progress)
+    try:
+        report = run_sweep(swp, out, workers=workers, engine=engine, progress=progress)
+    except RuntimeError as exc:
+        if "failed to start" not in str(exc):
+            raise
+        raise SweepError("sweep(): the worker processes did not start (%s). They import the calling script: a "
+                         "script calls sweep() under `if __name__ == \"__main__\":` (docs/api.md)" % exc) from None
     if report.interrupted:
         raise KeyboardInterrupt
     return SweepResults(out, report.rows)

@@ -31,7 +31,7 @@ def python_blocks(path: Path, heading: str | None = None) -> list[str]:
 
 
 def run_blocks(blocks, where) -> dict:
-    namespace = {"__name__": "__example__"}
+    namespace = {"__name__": "__main__"}   # as a script run by `python example.py`
     for k, code in enumerate(blocks):
         exec(compile(code, "%s[%d]" % (where, k), "exec"), namespace)
     return namespace
@@ -189,6 +189,8 @@ def test_select_and_params_name_the_runs_there_are():
     fig7 = hopper.scenario("fig7")
     with pytest.raises(hopper.ScenarioError, match=r"select\(run='xpm'\): scenario fig7 has runs mp, xmp"):
         fig7.select("xpm")
+    with pytest.raises(hopper.ScenarioError, match=r"select\('xmp', 'xmp'\): a run is named twice"):
+        fig7.select("xmp", "xmp")
     with pytest.raises(hopper.ScenarioError, match=r"params\(\): scenario fig7 has runs mp, xmp: name one"):
         fig7.params()
     p = fig7.params("xmp")
@@ -249,3 +251,24 @@ def test_sweep_refuses_a_bad_grid_before_anything_runs(grid, message, tmp_path):
     with pytest.raises(hopper.SweepError, match=message):
         hopper.sweep("fig8", grid, out=str(tmp_path / "sw"))
     assert not (tmp_path / "sw").exists()
+
+
+def test_a_script_that_sweeps_without_a_main_guard_is_told_so(tmp_path):
+    import os
+    import subprocess
+    import sys
+    script = tmp_path / "noguard.py"
+    script.write_text("import orchestrator.api as hopper\n"
+                      "base = hopper.scenario('fig8').select('xmp').with_params(terrain={'segment': None},\n"
+                      "                                                        run_options={'t_end': 0.5})\n"
+                      "hopper.sweep(base, {'terrain.k_g': [1e5, 2e5]}, engine='reference', workers=1,\n"
+                      "             out='results/noguard')\n")
+    env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    proc = subprocess.run([sys.executable, str(script)], cwd=tmp_path, env=env, capture_output=True, text=True,
+                          timeout=300)
+    assert proc.returncode == 1
+    last = proc.stderr.strip().splitlines()[-1]
+    assert last.startswith("orchestrator.studies.sweep.SweepError: sweep(): the worker processes did not start")
+    assert 'under `if __name__ == "__main__":`' in last
+    assert "sweep() called while a worker process imports the script" in proc.stderr
+    assert not list((tmp_path / "results" / "noguard" / "runs").glob("*.json"))
