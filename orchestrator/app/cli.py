@@ -331,7 +331,7 @@ def build_parser() -> argparse.ArgumentParser:
     exp.set_defaults(func=_export_ssp)
     efm = sub.add_parser("export-fmu", help="export one run of a scenario as one FMI 2.0 co-simulation FMU "
                                             "(the three FMUs in an fmu-manipulation-toolbox container)")
-    efm.add_argument("scenario")
+    efm.add_argument("scenario", help="scenario file or name of a shipped one (as for hopper run)")
     efm.add_argument("-o", "--output", required=True, help="the .fmu file to write (its stem names the model)")
     efm.add_argument("--run", default=None, help="which [[runs]] entry (default: the first)")
     efm.set_defaults(func=_export_fmu)
