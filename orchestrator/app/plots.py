@@ -1,11 +1,23 @@
 """Plots of results people look at (PNG, matplotlib without a display)."""
 from __future__ import annotations
 
+import os
+
 import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
+
+from .. import files  # noqa: E402
+
+
+def save(fig, path, dpi) -> None:
+    """The figure in the format its file name says (PNG by default), written atomically (a
+    failed write leaves the old image)."""
+    fmt = os.path.splitext(str(path))[1][1:].lower() or "png"
+    with files.writing(path, "wb") as f:
+        fig.savefig(f, format=fmt, dpi=dpi)
 
 
 def _contact_curve(result):
@@ -37,7 +49,7 @@ def plot_fig4(impacts, path: str) -> None:
     bx.set_title("energy split")
     bx.legend()
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    save(fig, path, dpi=120)
     plt.close(fig)
 
 
@@ -75,7 +87,7 @@ def plot_fig5(result, path: str) -> None:
     b2.set_ylabel("foot depth [mm]", color="tab:red")
     bx.set_title("force and foot depth in time (dotted: instance starts)", fontsize=10)
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    save(fig, path, dpi=120)
     plt.close(fig)
 
 
@@ -120,7 +132,7 @@ def plot_hops(results, path: str) -> None:
         axis.grid(alpha=0.3)
         axis.legend(fontsize=8)
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    save(fig, path, dpi=120)
     plt.close(fig)
 
 
@@ -139,7 +151,7 @@ def plot_torque(results, path: str) -> None:
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    save(fig, path, dpi=120)
     plt.close(fig)
 
 
@@ -163,7 +175,7 @@ def plot_force_penetration(results, path: str, n_impacts: int = 3) -> None:
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8)
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    save(fig, path, dpi=120)
     plt.close(fig)
 
 
@@ -189,7 +201,7 @@ def plot_energy(results, path: str) -> None:
         ax.legend(fontsize=7, ncol=3)
     axes[-1, 0].set_xlabel("hop")
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    save(fig, path, dpi=120)
     plt.close(fig)
 
 

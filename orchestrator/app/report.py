@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import os
 
+from .. import files
 from ..runs.results import read_hops
 from ..runs.metrics import region_stats, regions
 
@@ -61,6 +62,5 @@ def write_report(out_dir: str, results: dict) -> str:
                              "fig8": "Fig. 8: x-MP over compliance and permanent deformation"}.get(name, name), "",
                   "![%s](%s)" % (name, rel), "", table(name, rows), ""]
     path = os.path.join(out_dir, "report.md")
-    with open(path, "w", encoding="utf-8") as f:
-        f.write("\n".join(parts))
+    files.write_text(path, "\n".join(parts))
     return path

@@ -11,7 +11,9 @@ def summary_table(results) -> str:
                                                        "t_sim [s]", "rtf", "max resid. [J]")]
     for res in results:
         last = res.hops[-1] if res.hops else None
-        rtf = res.outcome.t / res.outcome.wall if res.outcome.wall > 0 else math.nan
+        # simulated over wall time of this session: a resumed run counts from where it resumed
+        ran = res.outcome.t - getattr(res.outcome, "t_start", 0.0)
+        rtf = ran / res.outcome.wall if res.outcome.wall > 0 else math.nan
         add_residuals(res.hops)
         resid = max((abs(r["E_residual"]) for r in res.hops), default=math.nan)
         lines.append("%-10s %-34s %5d %9.4f %9.4f %9.3f %7.2f %14.2e" % (

@@ -18,6 +18,7 @@ import os
 import numpy as np
 
 from ..studies.sweep_run import read_table
+from .plots import save
 
 MAX_CELLS = 12
 BINS = 8
@@ -100,7 +101,7 @@ def plot_sweep(folder: str, x=None, y=None, facet="controller", out=None) -> str
     fig.suptitle("sweep %s: %d runs" % (name, len(rows)))
     out = out or os.path.join(folder, "sweep.png")
     os.makedirs(os.path.dirname(os.path.abspath(out)), exist_ok=True)
-    fig.savefig(out, dpi=110)
+    save(fig, out, dpi=110)
     plt.close(fig)
     return out
 

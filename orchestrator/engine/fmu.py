@@ -12,10 +12,12 @@ from __future__ import annotations
 import atexit
 import os
 import shutil
+import sys
 import tempfile
 from ctypes import byref
 from dataclasses import dataclass
 
+from .. import files
 from ..packaging import archive
 
 from fmpy import read_model_description
@@ -27,6 +29,10 @@ from fmpy.fmi2 import (FMU2Slave, fmi2Boolean, fmi2CallbackAllocateMemoryTYPE, f
 STATUS_LABELS = ("ok", "warning", "discard", "error", "fatal", "pending")
 EXTRACTED: set[str] = set()
 """Folders of the FMUs unpacked now: their Python code runs in this interpreter (interrupt.py)."""
+PREFIX = "hopper_fmu_"
+"""Extraction folders in the temporary folder: `hopper_fmu_*`, each with its owner's pid
+(orchestrator.files.claim_owner); those of dead processes are removed by the next one."""
+_swept = []
 
 
 @dataclass(frozen=True)
@@ -58,9 +64,14 @@ class Fmu:
         self.path = str(path)
         archive.check(self.path)   # path traversal, symlinks, zip bombs: before anything is read
         self.owns_dir = unzip_dir is None
-        self.unzip_dir = unzip_dir or tempfile.mkdtemp(prefix="hopper_fmu_")
+        if self.owns_dir and not _swept:   # once per process: what killed processes left
+            _swept.append(files.remove_orphans(tempfile.gettempdir(), PREFIX))
+        self.unzip_dir = unzip_dir or tempfile.mkdtemp(prefix=PREFIX)
+        self.resources = os.path.join(os.path.abspath(self.unzip_dir), "resources")
         EXTRACTED.add(os.path.abspath(self.unzip_dir))
         try:
+            if self.owns_dir:
+                files.claim_owner(self.unzip_dir)
             archive.extract(self.path, self.unzip_dir)
             self.md = read_model_description(self.unzip_dir)
         except BaseException:
@@ -72,9 +83,29 @@ class Fmu:
         return FmuSlave(self, name, logging)
 
     def cleanup(self):
+        """Remove the extracted folder (if this object made it), its entry in sys.path and the
+        modules imported from it (instances still alive keep their classes)."""
         if self.owns_dir:
+            forget_folder(self.resources)
             shutil.rmtree(self.unzip_dir, ignore_errors=True)
             EXTRACTED.discard(os.path.abspath(self.unzip_dir))
+
+
+def forget_folder(resources: str) -> None:
+    """Drop `resources` from sys.path and the modules loaded from it from sys.modules."""
+    sys.path[:] = [p for p in sys.path if p != resources]
+    inside = os.path.join(resources, "")
+    for name, module in list(sys.modules.items()):
+        where = getattr(module, "__file__", None) or ""
+        if where.startswith(inside):
+            del sys.modules[name]
+
+
+def _keep_one_path(resources: str) -> None:
+    """pythonfmu inserts the FMU's resources folder into sys.path at each fmi2Instantiate; one
+    entry is all the imports need (a long sweep worker would otherwise gain one per run)."""
+    while sys.path.count(resources) > 1:
+        sys.path.remove(resources)
 
 
 class FmuSlave:
@@ -94,6 +125,8 @@ class FmuSlave:
         except Exception as exc:
             _SINKS.pop(self.name, None)
             raise FmuCallError(self.name, "fmi2Instantiate", 3, self.messages) from exc
+        finally:
+            _keep_one_path(fmu.resources)
         self.instantiated = True
         self._do_step = self._raw("fmi2DoStep")
 

@@ -63,6 +63,7 @@ class Outcome:
     status: int | None = None
     message: str = ""
     wall: float = 0.0
+    t_start: float = 0.0   # where this run's stepping started (s): t0, or the time it resumed from
 
     @property
     def ok(self) -> bool:
@@ -307,6 +308,7 @@ class Master:
         policy = policy or FixedStep()
         self._policy = policy
         outcome = None
+        t_start = t0
         try:
             for name in self.order:
                 self.slaves[name].enter_initialization(parameters.get(name, {}), t0)
@@ -324,6 +326,7 @@ class Master:
                     ob.start(self)
             else:
                 start(self)
+                t_start = self.t
                 if self.t != t0 + self.tick * h:
                     raise ValueError("restored t = %r s is not t0 + tick h = %r + %d * %r" % (self.t, t0, self.tick, h))
                 if stop is not None and stop(self):   # saved at the step that met the stop rule
@@ -364,6 +367,7 @@ class Master:
             for name in self.order:
                 self.slaves[name].free()
         outcome.wall = time.perf_counter() - wall
+        outcome.t_start = t_start
         for ob in observers:
             ob.finish(self, outcome)
         return outcome

@@ -8,6 +8,21 @@ The post-processing adds what pythonfmu leaves out: UnitDefinitions and units, m
 InitialUnknowns, and output dependencies (none: outputs change only in doStep). The build is a
 pure function of its inputs: the same sources give the same bytes, and `guid` is their hash,
 so `ensure_built` rebuilds only what is stale.
+
+Verified by content: beside each FMU the build writes `<id>.fmu.sha256` (the SHA-256 of the
+FMU's bytes, in `sha256sum` format); an FMU is fresh only when its bytes still have that hash
+and its guid is the sources' hash, so a damaged or altered FMU (a truncated binary, a changed
+force law under the right modelDescription) is rebuilt before anything loads it.
+
+Unique per build, also the entry module: pythonfmu imports `resources/slavemodule.txt`'s module
+by name into the one interpreter, and Python's module cache would hand a rebuilt FMU the first
+build's class. The entry is `resources/<slave>_k<hash>.py`, a few lines importing the shell
+class from the bundled wing (`<wing>_k<hash>/<slave>.py`). It is short on purpose: pythonfmu 0.7
+executes the entry's source again at every fmi2Instantiate (into the module's namespace) and
+keeps a reference to each class that run defines, so a full slave script there leaked a class,
+with its functions, per instance; the entry defines none. The same code drops one reference to
+the module's namespace per instance, which the entry restores (`Py_IncRef`), so the namespace
+is never freed while in use.
 """
 from __future__ import annotations
 
@@ -30,12 +45,12 @@ from xml.etree.ElementTree import Element, SubElement, tostring
 
 import pythonfmu
 
-from .. import paths
+from .. import files, paths
 
 ROOT = paths.SOURCE_ROOT
 FMU_DIR = paths.fmu_dir()
 SHIM_SOURCE = paths.SHIM_SOURCE
-BUILD_FORMAT = "5"
+BUILD_FORMAT = "6"
 """Bumped when the build's own output changes, so older FMUs count as stale."""
 
 
@@ -113,10 +128,39 @@ def fmu_path(spec: FmuSpec, out_dir: Path = FMU_DIR) -> Path:
     return Path(out_dir) / (spec.identifier + ".fmu")
 
 
-def is_fresh(spec: FmuSpec, out_dir: Path = FMU_DIR) -> bool:
-    """The FMU exists and was built from the current sources."""
+def hash_path(spec: FmuSpec, out_dir: Path = FMU_DIR) -> Path:
+    """Where the build records the SHA-256 of the FMU's bytes."""
+    return Path(out_dir) / (spec.identifier + ".fmu.sha256")
+
+
+def recorded_hash(spec: FmuSpec, out_dir: Path = FMU_DIR) -> str | None:
+    try:
+        text = hash_path(spec, out_dir).read_text(encoding="ascii")
+    except (OSError, UnicodeDecodeError):
+        return None
+    word = text.split()[0] if text.split() else ""
+    return word if re.fullmatch(r"[0-9a-f]{64}", word) else None
+
+
+def content_problem(spec: FmuSpec, out_dir: Path = FMU_DIR) -> str | None:
+    """Why the FMU's bytes are not those the build wrote (None when they are)."""
     path = fmu_path(spec, out_dir)
-    if not path.exists():
+    want = recorded_hash(spec, out_dir)
+    if want is None:
+        return "no build record %s" % hash_path(spec, out_dir).name
+    try:
+        have = hashlib.sha256(path.read_bytes()).hexdigest()
+    except OSError as exc:
+        return "cannot read: %s" % (exc.strerror or exc)
+    if have != want:
+        return "its bytes changed since it was built (sha256 %s..., built %s...)" % (have[:12], want[:12])
+    return None
+
+
+def is_fresh(spec: FmuSpec, out_dir: Path = FMU_DIR) -> bool:
+    """The FMU exists, was built from the current sources, and its bytes are the build's."""
+    path = fmu_path(spec, out_dir)
+    if not path.exists() or content_problem(spec, out_dir) is not None:
         return False
     from .archive import ArchiveError, read_member
     try:
@@ -131,7 +175,8 @@ def ensure_built(out_dir: Path = FMU_DIR, log=print) -> list[Path]:
     paths = []
     for spec in SPECS:
         if not is_fresh(spec, out_dir):
-            log("building %s" % fmu_path(spec, out_dir))
+            why = content_problem(spec, out_dir) if fmu_path(spec, out_dir).exists() else None
+            log("building %s%s" % (fmu_path(spec, out_dir), " (%s)" % why if why and "no build record" not in why else ""))
             build_fmu(spec, out_dir)
         paths.append(fmu_path(spec, out_dir))
     return paths
@@ -263,6 +308,7 @@ def build_fmu(spec: FmuSpec, out_dir: Path = FMU_DIR) -> Path:
     digest = source_hash(spec)
     bundle = "%s_k%s" % (spec.wing, digest[:10])
     common = "%s_k%s" % (COMMON, digest[:10])
+    entry = entry_module(spec, digest)
     entries: dict[str, bytes] = {"modelDescription.xml": model_description(spec)}
     entries["resources/fmi_variables.txt"] = variable_table(entries["modelDescription.xml"])
 
@@ -271,8 +317,10 @@ def build_fmu(spec: FmuSpec, out_dir: Path = FMU_DIR) -> Path:
         if marker not in script:
             raise BuildError("%s.py must define %s" % (spec.slave_module, marker))
         script = script.replace(marker, marker.split("=")[0] + '= "%s"' % name)
-    entries["resources/%s.py" % spec.slave_module] = script.encode()
-    entries["resources/slavemodule.txt"] = spec.slave_module.encode()
+    entries["resources/%s/%s.py" % (bundle, spec.slave_module)] = script.encode()
+    entries["resources/%s.py" % entry] = ENTRY.format(identifier=spec.identifier, package=bundle,
+                                                      module=spec.slave_module, cls=spec.slave_class).encode()
+    entries["resources/slavemodule.txt"] = entry.encode()
     for path in _wing_files(spec):
         if path.stem != spec.slave_module:
             entries["resources/%s/%s" % (bundle, path.name)] = _renamed(path.read_text(encoding="utf-8"),
@@ -300,19 +348,31 @@ def build_fmu(spec: FmuSpec, out_dir: Path = FMU_DIR) -> Path:
             info.compress_type = zipfile.ZIP_DEFLATED
             info.external_attr = 0o644 << 16
             zf.writestr(info, entries[name])
-    # a temporary file of this writer's own, then an atomic rename: concurrent builders (two
-    # `hopper run` at once) never write into each other's file, and readers see whole FMUs
-    fd, tmp_name = tempfile.mkstemp(prefix=".%s." % spec.identifier, suffix=".fmu.tmp", dir=out_dir)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(buffer.getvalue())
-        os.chmod(tmp_name, 0o644)
-        os.replace(tmp_name, target)
-    except BaseException:
-        if os.path.exists(tmp_name):
-            os.unlink(tmp_name)
-        raise
+    # a temporary file of this writer's own, then an atomic rename (orchestrator.files):
+    # concurrent builders (two `hopper run` at once) never write into each other's file, and
+    # readers see whole FMUs; the content hash follows the FMU (a reader in between sees a
+    # mismatch and builds again: the same bytes)
+    data = buffer.getvalue()
+    files.write_bytes(target, data)
+    files.write_text(hash_path(spec, out_dir), "%s  %s\n" % (hashlib.sha256(data).hexdigest(), target.name))
     return target
+
+
+ENTRY = '''"""Entry module of the {identifier} FMU for pythonfmu (resources/slavemodule.txt names it):
+the shell class from this build's bundled wing. pythonfmu 0.7 runs this source again at each
+fmi2Instantiate and then drops one reference to this module's namespace: the Py_IncRef below
+gives it back, and no class is defined here (each run would leak one)."""
+import ctypes as _ctypes
+
+from {package}.{module} import {cls}
+
+_ctypes.pythonapi.Py_IncRef(_ctypes.py_object(globals()))
+'''
+
+
+def entry_module(spec: FmuSpec, digest: str | None = None) -> str:
+    """The name of the FMU's entry module: the slave script's, unique to this build."""
+    return "%s_k%s" % (spec.slave_module, (digest or source_hash(spec))[:10])
 
 
 def libpython_path() -> str | None:

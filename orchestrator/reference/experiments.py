@@ -18,6 +18,7 @@ from robot_fmu import dynamics as rd
 from robot_fmu.params import RobotParams
 from terrain_fmu.params import TerrainParams
 
+from .. import files
 from .plants import BallParams, BallPlant, RobotPlant
 from .engine import ReferenceEngine, ReferenceResult, stop_after_hops, stop_on
 
@@ -88,7 +89,7 @@ def fig5_rows(result: ReferenceResult) -> list[tuple]:
 
 
 def write_csv(path: str, columns, rows) -> None:
-    with open(path, "w", encoding="utf-8") as f:
+    with files.writing(path) as f:
         f.write(",".join(columns) + "\n")
         for row in rows:
             f.write(",".join(_fmt(v) for v in row) + "\n")

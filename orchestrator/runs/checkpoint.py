@@ -9,7 +9,7 @@ replaced atomically: a temporary file in the same folder, then os.replace). `hop
 continues every unfinished run from its file to its end and writes the outputs an uninterrupted
 run writes (DIR/<run>.csv, DIR/hops.csv, outcome files and plots), byte for byte the same.
 
-One file holds, as JSON (format "hopper-checkpoint", version 1):
+One file holds, as JSON (format "hopper-checkpoint", version 2):
   run, runs, scenario   this run's name, every run of the scenario in order (hops.csv holds them
                         in that order), the scenario's name;
   every                 the checkpoint interval, communication steps;
@@ -22,7 +22,11 @@ One file holds, as JSON (format "hopper-checkpoint", version 1):
   finished              null while the run can go on; at a final outcome (t_end, stop, fall,
                         fmu_error) the outcome, with the observers' data up to the end. An
                         interrupted run (Ctrl-C) or one stopped by an exception stays unfinished
-                        and resumes from its last checkpoint.
+                        and resumes from its last checkpoint;
+  sha256                the last member: the SHA-256 of the file's bytes without it. An edited
+                        or damaged file (a changed number in an FMU state, a flipped bit) is
+                        refused, saying so; numbers are finite (NaN and infinities refused,
+                        naming the field).
 
 Untrusted input: a checkpoint file is data, never code. It is parsed with json (no pickle,
 no eval, nothing imported or called by name), and every field is checked, with an error that
@@ -45,11 +49,14 @@ for long runs).
 from __future__ import annotations
 
 import glob
+import hashlib
 import json
+import math
 import os
+import re
 import sys
-import tempfile
 
+from .. import files
 from ..engine import plaindata as pd
 from ..engine.fmu import FmuCallError
 from ..engine.master import Outcome
@@ -58,7 +65,8 @@ from .hops import HopsObserver
 from .spec import ScenarioError, run_spec_data, run_spec_from_data
 
 FORMAT = "hopper-checkpoint"
-VERSION = 1
+VERSION = 2
+"""2: with the checksum (sha256, the last member)."""
 FOLDER = "checkpoint"
 MAX_BYTES = 1 << 30
 """Larger files are refused before they are read (1 GiB)."""
@@ -67,7 +75,7 @@ FINAL = ("t_end", "stop", "fall", "fmu_error")
 FIELDS = ("format", "version", "run", "runs", "scenario", "every", "spec", "master", "observers", "fmu_states",
           "finished")
 SLAVES = ("robot", "terrain", "controller")
-OUTCOME_FIELDS = ("reason", "t", "steps", "who", "status", "message", "wall")
+OUTCOME_FIELDS = ("reason", "t", "steps", "who", "status", "message", "wall", "t_start")
 
 
 class CheckpointError(ValueError):
@@ -83,29 +91,33 @@ def path_for(out_dir: str, run: str) -> str:
 
 
 def clear(out_dir: str) -> None:
-    """Remove the checkpoints of an earlier run in out_dir (a new run makes them stale)."""
-    for path in glob.glob(os.path.join(folder(out_dir), "*.json")):
+    """Remove the checkpoints of an earlier run in out_dir (a new run makes them stale), and
+    the temporary files of writes that were cut short."""
+    for path in glob.glob(os.path.join(folder(out_dir), "*.json")) + stale_temporaries(out_dir):
         os.remove(path)
 
 
+def stale_temporaries(out_dir: str) -> list[str]:
+    """Temporary files of checkpoint writes cut short (the writer was killed mid-write)."""
+    return files.stale_temporaries(folder(out_dir))
+
+
+CHECKSUM = re.compile(rb',"sha256":"([0-9a-f]{64})"\}\s*\Z')
+"""The last member of a checkpoint: the SHA-256 of the file's bytes without that member."""
+
+
+def encode(data: dict) -> bytes:
+    """A checkpoint's bytes: compact JSON, then its checksum as the last member, over every
+    byte before it (FMU states included)."""
+    body = json.dumps(data, separators=(",", ":")).encode("utf-8")
+    return body[:-1] + b',"sha256":"' + hashlib.sha256(body).hexdigest().encode() + b'"}'
+
+
 def write_atomic(path: str, data: dict) -> None:
-    """Write JSON to path through a temporary file in the same folder and os.replace: a reader
-    (or a crash) sees the old file or the new one, never half of one."""
-    os.makedirs(os.path.dirname(path) or ".", exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=".%s." % os.path.basename(path), suffix=".tmp", dir=os.path.dirname(path) or ".")
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as f:
-            json.dump(data, f, separators=(",", ":"))
-            f.flush()
-            os.fsync(f.fileno())
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)   # as an ordinary file (mkstemp makes it private)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.remove(tmp)
-        raise
+    """Write a checkpoint to path atomically (orchestrator.files): a reader (or a crash) sees
+    the old file or the new one, never half of one."""
+    files.make_folder(os.path.dirname(path) or ".")
+    files.write_bytes(path, encode(data))
 
 
 # --- reading -----------------------------------------------------------------------------------
@@ -127,10 +139,60 @@ def load(path: str) -> dict:
     except (ValueError, RecursionError) as exc:
         raise CheckpointError("checkpoint %s: not valid JSON (truncated or damaged?): %s" % (path, exc)) from None
     try:
+        verify(raw, data)
+        data.pop("sha256")
+        pd.table(data, "checkpoint")
+        where = non_finite_value(data)
+        if where:
+            raise pd.DataError("%s = %r: not a finite number (FMU variables and the master's values are finite)"
+                               % where)
         check(data)
     except (pd.DataError, ScenarioError) as exc:
         raise CheckpointError("checkpoint %s: %s" % (path, exc)) from None
     return data
+
+
+def verify(raw: bytes, data) -> None:
+    """The checksum of a checkpoint's bytes (raises DataError saying what failed)."""
+    if not isinstance(data, dict) or "sha256" not in data:
+        raise pd.DataError("no checksum (field sha256): not written by this hopper, or cut short")
+    match = CHECKSUM.search(raw)
+    if match is None or match.group(1).decode() != data["sha256"]:
+        raise pd.DataError("sha256: the checksum must be the file's last field, as hopper writes it")
+    body = raw[:match.start()] + b"}"
+    actual = hashlib.sha256(body).hexdigest()
+    if actual != data["sha256"]:
+        raise pd.DataError("checksum mismatch: the file was changed after it was written (edited or damaged; "
+                           "sha256 of its contents %s..., recorded %s...)" % (actual[:12], data["sha256"][:12]))
+
+
+def non_finite_value(data: dict):
+    """(field, value) of the first NaN or infinity where none can be, or None: in the master's
+    state and among the FMU variables of the saved FMU states (the FMUs refuse non-finite
+    inputs and never output one). NaN ("not yet") and infinity (an open-ended terrain segment)
+    are sentinels of the slaves' private memory (keys starting with "_") and of the observers,
+    which the checksum protects."""
+    where = non_finite(data.get("master"), "master")
+    states = data.get("fmu_states")
+    for name, state in (states.items() if isinstance(states, dict) else ()):
+        if where is None and isinstance(state, dict):
+            where = non_finite({k: v for k, v in state.items() if not str(k).startswith("_")},
+                               "fmu_states.%s" % name)
+    return where
+
+
+def non_finite(node, where: str):
+    """(path, value) of the first NaN or infinity in parsed JSON, or None."""
+    stack = [(where, node)]
+    while stack:
+        name, v = stack.pop()
+        if isinstance(v, float) and not math.isfinite(v):
+            return name, v
+        if isinstance(v, dict):
+            stack.extend(reversed([("%s.%s" % (name, k), x) for k, x in v.items()]))
+        elif isinstance(v, list):
+            stack.extend(reversed([("%s[%d]" % (name, i), x) for i, x in enumerate(v)]))
+    return None
 
 
 def check(data) -> None:
@@ -215,7 +277,7 @@ def outcome_of(d) -> Outcome:
     status = d["status"] if d["status"] is None else pd.integer(d["status"], "finished.status")
     return Outcome(reason, pd.number(d["t"], "finished.t"), pd.integer(d["steps"], "finished.steps", minimum=0),
                    who=who, status=status, message=pd.string(d["message"], "finished.message"),
-                   wall=pd.number(d["wall"], "finished.wall"))
+                   wall=pd.number(d["wall"], "finished.wall"), t_start=pd.number(d["t_start"], "finished.t_start"))
 
 
 # --- writing and resuming: the hook of cosim.run_cosim ------------------------------------------

@@ -12,6 +12,7 @@ from ..engine import interrupt
 from ..packaging import build
 from . import checkpoint
 from . import engines
+from . import folder
 from .reference_run import run_reference
 from .results import failed, write_results
 from .spec import Scenario
@@ -39,11 +40,13 @@ def _execute_run(args):
 
 
 def run_scenario(scenario: Scenario, out_dir: str, engine: str | None = None, jobs: int | None = None,
-                 progress: bool = True, checkpoint_every: int = 0) -> list:
+                 progress: bool = True, checkpoint_every: int = 0, overwrite: bool = False) -> list:
     """Run every run of the scenario (several in parallel processes); write results; return them.
     With checkpoint_every = N > 0, each run keeps a checkpoint in out_dir/checkpoint/ (written
     every N communication steps) that `hopper resume` continues from (orchestrator.checkpoint);
-    checkpoints of an earlier run in out_dir are removed either way."""
+    checkpoints of an earlier run in out_dir are removed either way. out_dir is locked for the
+    run and must hold this scenario's results or none (runs.folder; `overwrite`: replace another
+    scenario's); a file that cannot be written raises files.FileProblem."""
     for spec in scenario.runs:   # every engine known and available before anything runs
         engines.runner(engine or spec.engine)
     if checkpoint_every:
@@ -51,7 +54,14 @@ def run_scenario(scenario: Scenario, out_dir: str, engine: str | None = None, jo
         if plain:
             raise ValueError("--checkpoint-every: run %s does not use the cosim engine (only co-simulation "
                              "runs are checkpointed)" % ", ".join(plain))
-    os.makedirs(out_dir, exist_ok=True)
+    if jobs is not None and jobs < 1:
+        raise ValueError("jobs = %r: must be >= 1 (parallel processes)" % (jobs,))
+    names = [spec.name for spec in scenario.runs]
+    with folder.claim(out_dir, "run", scenario.name, names, overwrite=overwrite):
+        return _run_scenario(scenario, out_dir, engine, jobs, progress, checkpoint_every)
+
+
+def _run_scenario(scenario, out_dir, engine, jobs, progress, checkpoint_every):
     checkpoint.clear(out_dir)
     if any(engines.ENGINES[engine or spec.engine].fmus for spec in scenario.runs):
         build.ensure_built(log=lambda msg: print(msg, file=sys.stderr))   # once, before any worker starts

@@ -9,6 +9,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .. import files
 from ..engine.master import Outcome
 from .hops import HOPS_COLUMNS, add_residuals
 
@@ -29,15 +30,17 @@ def failed(name: str, reason: str, message: str) -> RunResult:
 
 
 def write_results(results, out_dir: str) -> None:
+    """DIR/<run>.csv, DIR/<run>.outcome.txt and DIR/hops.csv, each written atomically
+    (orchestrator.files): a file is the new one or the old one, never cut short; a file that
+    cannot be written raises files.FileProblem naming it (what was written before stays)."""
     for res in results:
         add_residuals(res.hops)
-        with open(os.path.join(out_dir, "%s.csv" % res.name), "w", newline="") as f:
+        with files.writing(os.path.join(out_dir, "%s.csv" % res.name), newline="") as f:
             w = csv.writer(f)
             w.writerow(res.header)
             w.writerows([["%.10g" % v for v in row] for row in res.samples])
-        with open(os.path.join(out_dir, "%s.outcome.txt" % res.name), "w") as f:
-            f.write(res.outcome.describe() + "\n")
-    with open(os.path.join(out_dir, "hops.csv"), "w", newline="") as f:
+        files.write_text(os.path.join(out_dir, "%s.outcome.txt" % res.name), res.outcome.describe() + "\n")
+    with files.writing(os.path.join(out_dir, "hops.csv"), newline="") as f:
         w = csv.DictWriter(f, fieldnames=HOPS_COLUMNS)
         w.writeheader()
         for res in results:

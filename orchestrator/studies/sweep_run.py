@@ -32,7 +32,9 @@ from dataclasses import dataclass
 
 from distributed.diagnostics.plugin import WorkerPlugin
 
+from .. import files
 from ..engine.fmu import Fmu
+from ..runs import folder
 from ..packaging import build
 from ..runs.reference_run import run_reference
 from ..runs.wiring import ORDER, run_cosim
@@ -54,7 +56,9 @@ class FmuPlugin(WorkerPlugin):
         self.folder = None
 
     def setup(self, worker=None):
+        files.remove_orphans(tempfile.gettempdir(), "hopper_worker_fmus_")
         self.folder = tempfile.mkdtemp(prefix="hopper_worker_fmus_")
+        files.claim_owner(self.folder)
         fmus = {}
         for name, data in self.archives.items():
             path = os.path.join(self.folder, "%s.fmu" % name)
@@ -103,17 +107,8 @@ def run_file(out_dir: str, rid: str) -> str:
 
 
 def write_json_atomic(path: str, data) -> None:
-    folder = os.path.dirname(path)
-    os.makedirs(folder, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=".tmp.", suffix=".json", dir=folder)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as f:
-            json.dump(_plain(data), f, indent=1, sort_keys=True, allow_nan=False)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    files.make_folder(os.path.dirname(path) or ".")
+    files.write_json(path, _plain(data), indent=1, sort_keys=True)
 
 
 def read_run(out_dir: str, rid: str) -> dict | None:
@@ -152,9 +147,8 @@ def write_parquet(rows: list, path: str) -> None:
                 columns.append(k)
     fields = [pa.field(c, _arrow_type([r.get(c) for r in rows])) for c in columns]
     table = pa.Table.from_pylist([{c: r.get(c) for c in columns} for r in rows], schema=pa.schema(fields))
-    tmp = path + ".tmp"
-    pq.write_table(table, tmp)
-    os.replace(tmp, path)
+    with files.writing(path, "wb") as f:
+        pq.write_table(table, f)
 
 
 def _arrow_type(values):
@@ -196,11 +190,20 @@ class SweepReport:
 
 
 def run_sweep(sweep: Sweep, out_dir: str, scheduler: str | None = None, workers: int | None = None,
-              engine: str | None = None, progress: bool = True, client=None) -> SweepReport:
+              engine: str | None = None, progress: bool = True, client=None, overwrite: bool = False) -> SweepReport:
     """Run every run of `sweep` not yet in out_dir on Dask; write rows and runs.parquet.
 
     engine: "cosim" or "reference" for every run (default: each run's run.engine). client: an
-    existing dask.distributed Client to use (then scheduler and workers are ignored)."""
+    existing dask.distributed Client to use (then scheduler and workers are ignored). out_dir
+    is locked meanwhile and must hold this sweep's results or none (runs.folder; overwrite:
+    replace another study's). A file that cannot be written raises files.FileProblem."""
+    if workers is not None and workers < 1:
+        raise ValueError("workers = %r: must be >= 1 (worker processes)" % (workers,))
+    with folder.claim(out_dir, "sweep", sweep.name, [s.name for s in sweep.specs], overwrite=overwrite):
+        return _run_sweep(sweep, out_dir, scheduler, workers, engine, progress, client)
+
+
+def _run_sweep(sweep, out_dir, scheduler, workers, engine, progress, client) -> SweepReport:
     start = time.perf_counter()
     specs = list(sweep.specs)
     if engine is not None:
