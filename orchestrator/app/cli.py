@@ -6,14 +6,15 @@ import os
 import sys
 import time
 
-from .. import paths
+from .. import files, paths
+from ..engine import interrupt
 
 
 def _reference(args) -> int:
     from ..reference import experiments as ex
     from .plots import plot_fig4, plot_fig5
 
-    os.makedirs(args.out, exist_ok=True)
+    files.make_folder(args.out)
     which = ("fig4", "fig5") if args.experiment == "all" else (args.experiment,)
     for name in which:
         t0 = time.perf_counter()
@@ -73,14 +74,24 @@ def _run(args) -> int:
         print("error: --checkpoint-every = %d: must be >= 0 (communication steps)" % args.checkpoint_every,
               file=sys.stderr)
         return 2
+    if not _positive(args.jobs, "--jobs", "parallel processes"):
+        return 2
     t0 = time.perf_counter()
     try:
         results = run_scenario(scenario, out, engine=args.engine, jobs=args.jobs, progress=not args.quiet,
-                               checkpoint_every=args.checkpoint_every)
+                               checkpoint_every=args.checkpoint_every, overwrite=args.overwrite)
     except ValueError as exc:
         print("error: %s" % exc, file=sys.stderr)
         return 2
     return _finish(results, out, t0)
+
+
+def _positive(value, option, what) -> bool:
+    """An optional count option is None or >= 1; else say so (False)."""
+    if value is not None and value < 1:
+        print("error: %s = %d: must be >= 1 (%s)" % (option, value, what), file=sys.stderr)
+        return False
+    return True
 
 
 def _finish(results, out, t0) -> int:
@@ -98,12 +109,19 @@ def _finish(results, out, t0) -> int:
 
 def _resume(args) -> int:
     from ..runs.checkpoint import CheckpointError, describe
-    from ..runs.resume import resume_dir
+    from ..runs.resume import NothingToResume, resume_dir
 
+    if not _positive(args.jobs, "--jobs", "parallel processes"):
+        return 2
+    if not os.path.isdir(args.dir):
+        raise files.FileProblem(args.dir, "resume", "no such folder")
     t0 = time.perf_counter()
     try:
         print(describe(args.dir), file=sys.stderr)
         results = resume_dir(args.dir, jobs=args.jobs, progress=not args.quiet)
+    except NothingToResume as exc:
+        print(exc, file=sys.stderr)
+        return 0
     except CheckpointError as exc:
         print("error: %s" % exc, file=sys.stderr)
         return 2
@@ -116,7 +134,9 @@ def _report(args) -> int:
     from ..runs.execute import run_scenario
     from ..runs.spec import load_scenario
 
-    os.makedirs(args.out, exist_ok=True)
+    if not _positive(args.jobs, "--jobs", "parallel processes"):
+        return 2
+    files.make_folder(args.out)
     folders = {}
     for name in ("fig7", "fig8"):
         folder = os.path.join(args.out, name)
@@ -150,6 +170,11 @@ def _export_ssp(args) -> int:
 def _compare(args) -> int:
     from ..runs.results import compare
 
+    for folder in (args.dir_a, args.dir_b):
+        if not os.path.isdir(folder):
+            raise files.FileProblem(folder, "compare", "no such folder")
+        if not os.path.isfile(os.path.join(folder, "hops.csv")):
+            raise files.FileProblem(folder, "compare", "no hops.csv in it (not a `hopper run` result folder)")
     print(compare(args.dir_a, args.dir_b))
     return 0
 
@@ -172,13 +197,17 @@ def _sweep(args) -> int:
     except SweepError as exc:
         print("error: %s" % exc, file=sys.stderr)
         return 2
+    if not _positive(args.workers, "--workers", "worker processes"):
+        return 2
     if args.scheduler and args.workers:
         print("note: --workers sizes the local cluster only; using the workers of %s" % args.scheduler,
               file=sys.stderr)
     out = args.out or os.path.join("results", sweep.name)
     try:
         rep = run_sweep(sweep, out, scheduler=args.scheduler, workers=args.workers, engine=args.engine,
-                        progress=not args.quiet)
+                        progress=not args.quiet, overwrite=args.overwrite)
+    except files.FileProblem:
+        raise   # the command line's file-system error
     except OSError as exc:   # no scheduler at that address
         print("error: %s" % exc, file=sys.stderr)
         return 4
@@ -227,7 +256,8 @@ def _table(columns, rows) -> str:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="hopper", description=__doc__)
+    parser = argparse.ArgumentParser(prog="hopper", description=__doc__, epilog=EXIT_HELP,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = parser.add_subparsers(dest="command", required=True)
     ref = sub.add_parser("reference", help="the paper's impact experiments on the monolithic reference engine")
     ref.add_argument("experiment", choices=("fig4", "fig5", "all"))
@@ -242,6 +272,8 @@ def build_parser() -> argparse.ArgumentParser:
                      "engine; ecos, fmpy-ssp: the scenario exported as SSP and run in that engine")
     run.add_argument("--jobs", type=int, default=None, help="parallel processes for several runs")
     run.add_argument("--quiet", action="store_true", help="no progress bar")
+    run.add_argument("--overwrite", action="store_true", help="replace the results of another scenario in "
+                     "--out (refused otherwise)")
     run.add_argument("--checkpoint-every", type=int, default=0, metavar="N",
                      help="keep a checkpoint of each run in DIR/checkpoint/<run>.json, written after "
                      "initialization and every N communication steps (0: none, the default); "
@@ -277,6 +309,8 @@ def build_parser() -> argparse.ArgumentParser:
     swp.add_argument("--engine", choices=("cosim", "reference"), default=None,
                      help="engine for every run (default: the scenario's run.engine)")
     swp.add_argument("--quiet", action="store_true", help="no progress bar")
+    swp.add_argument("--overwrite", action="store_true", help="replace the results of another study in "
+                     "--out (refused otherwise)")
     swp.set_defaults(func=_sweep)
     psw = sub.add_parser("plot-sweep", help="heat maps of a sweep's results (success, final errors, ...)")
     psw.add_argument("dir", help="the sweep's output directory (with runs.parquet)")
@@ -292,9 +326,36 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+EXIT_HELP = """exit codes:
+  0    done (every run ended at t_end or its stop rule; or nothing left to resume)
+  2    bad input: a scenario, sweep, checkpoint or option value (the message names it)
+  3    a run fell
+  4    an FMU error (or a run that raised)
+  5    a file or folder cannot be read, written or used (missing, not a folder, no permission,
+       full or read-only file system, in use by another hopper, holding another study's results)
+  130  interrupted: Ctrl-C, SIGTERM or SIGHUP (what was done is written)"""
+
+
 def main(argv=None) -> int:
+    """Run one command; file-system problems and interruptions end it with one line and their
+    exit code (EXIT_HELP), never a traceback."""
+    from ..runs.execute import EXIT_FILES, EXIT_INTERRUPTED
+
     args = build_parser().parse_args(argv)
-    return args.func(args)
+    with interrupt.as_interrupt():
+        try:
+            return args.func(args)
+        except KeyboardInterrupt as exc:
+            print("interrupted%s" % (" by %s" % exc.args[0] if exc.args else ""), file=sys.stderr)
+            return EXIT_INTERRUPTED
+        except files.FileProblem as exc:
+            print("error: %s" % exc, file=sys.stderr)
+            return EXIT_FILES
+        except OSError as exc:   # a file or folder the command could not use
+            if exc.filename is None:
+                raise
+            print("error: %s: %s" % (exc.filename, exc.strerror or exc), file=sys.stderr)
+            return EXIT_FILES
 
 
 if __name__ == "__main__":

@@ -353,8 +353,9 @@ class Master:
                     break
             if outcome is None:
                 outcome = Outcome("t_end", self.t, self.step_index)
-        except KeyboardInterrupt:
-            outcome = Outcome("interrupted", self.t, self.step_index, message="interrupted by the user")
+        except KeyboardInterrupt as exc:   # Ctrl-C, or SIGTERM / SIGHUP named (engine.interrupt)
+            outcome = Outcome("interrupted", self.t, self.step_index,
+                              message="interrupted by %s" % (exc.args[0] if exc.args else "the user"))
         except Exception as exc:  # a bug or an FMU call failure outside doStep
             who = getattr(exc, "fmu", None)
             outcome = Outcome("fmu_error" if who else "exception", self.t, self.step_index, who=who,

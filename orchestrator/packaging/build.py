@@ -176,7 +176,7 @@ def ensure_built(out_dir: Path = FMU_DIR, log=print) -> list[Path]:
     for spec in SPECS:
         if not is_fresh(spec, out_dir):
             why = content_problem(spec, out_dir) if fmu_path(spec, out_dir).exists() else None
-            log("building %s%s" % (fmu_path(spec, out_dir), " (%s)" % why if why and "no build record" not in why else ""))
+            log("building %s%s" % (fmu_path(spec, out_dir), ": %s" % why if why and "no build record" not in why else ""))
             build_fmu(spec, out_dir)
         paths.append(fmu_path(spec, out_dir))
     return paths

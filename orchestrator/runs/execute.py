@@ -19,6 +19,14 @@ from .spec import Scenario
 from .wiring import run_cosim
 
 EXIT_CODES = {"t_end": 0, "stop": 0, "fall": 3, "fmu_error": 4, "exception": 4, "interrupted": 130}
+"""Exit code of `hopper run` by run outcome (the largest over the runs)."""
+EXIT_BAD_INPUT = 2
+"""A scenario, sweep, checkpoint or option the user gave is wrong (the message names it)."""
+EXIT_FILES = 5
+"""A file or folder cannot be read, written or used: missing, not a folder, no permission, full
+or read-only file system, in use by another hopper, holding another study's results."""
+EXIT_INTERRUPTED = EXIT_CODES["interrupted"]
+"""Ctrl-C, SIGTERM or SIGHUP."""
 
 engines.bind("cosim", run_cosim)
 engines.bind("reference", run_reference)
@@ -71,7 +79,8 @@ def _run_scenario(scenario, out_dir, engine, jobs, progress, checkpoint_every):
               checkpoint.Plan(checkpoint.path_for(out_dir, spec.name), checkpoint_every, scenario.name, names)
               if checkpoint_every else None) for spec in scenario.runs]
     results = run_tasks(tasks, jobs)
-    write_results(results, out_dir)
+    with interrupt.deferred():   # a signal now waits until the results are written
+        write_results(results, out_dir)
     return results
 
 
@@ -93,21 +102,25 @@ def run_tasks(tasks, jobs: int | None = None) -> list:
 
 
 def _run_parallel(tasks, workers):
-    """The runs in worker processes. On Ctrl-C every worker is interrupted once (its master
-    returns what it recorded) and the results of finished runs are kept."""
-    with ProcessPoolExecutor(max_workers=workers, initializer=interrupt.install) as pool:
+    """The runs in worker processes. On Ctrl-C (or SIGTERM, SIGHUP: engine.interrupt) every
+    worker is interrupted once (its master returns what it recorded) and the results of
+    finished runs are kept; further signals wait until the workers have returned. Workers die
+    with this process if it is killed outright (interrupt.in_worker)."""
+    with ProcessPoolExecutor(max_workers=workers, initializer=interrupt.in_worker) as pool:
         futures = [pool.submit(_execute, t) for t in tasks]
         try:
             wait(futures)
-        except KeyboardInterrupt:
-            for f in futures:
-                f.cancel()
-            for proc in list(getattr(pool, "_processes", {}).values()):   # also when only we got it
-                try:
-                    os.kill(proc.pid, signal.SIGINT)
-                except ProcessLookupError:
-                    pass
-            wait(futures)
+        except KeyboardInterrupt as exc:
+            signum = getattr(signal, exc.args[0], signal.SIGINT) if exc.args else signal.SIGINT
+            with interrupt.deferred(then=False):
+                for f in futures:
+                    f.cancel()
+                for proc in list(getattr(pool, "_processes", {}).values()):   # also when only we got it
+                    try:
+                        os.kill(proc.pid, signum)
+                    except ProcessLookupError:
+                        pass
+                wait(futures)
         return [_result_of(f, task) for f, task in zip(futures, tasks)]
 
 

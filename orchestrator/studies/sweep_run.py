@@ -33,7 +33,8 @@ from dataclasses import dataclass
 from distributed.diagnostics.plugin import WorkerPlugin
 
 from .. import files
-from ..engine.fmu import Fmu
+from ..engine import interrupt
+from ..engine.fmu import Fmu, forget_folder
 from ..runs import folder
 from ..packaging import build
 from ..runs.reference_run import run_reference
@@ -68,7 +69,8 @@ class FmuPlugin(WorkerPlugin):
         _WORKER_FMUS[self.key] = fmus
 
     def teardown(self, worker=None):
-        _WORKER_FMUS.pop(self.key, None)
+        for fmu in _WORKER_FMUS.pop(self.key, {}).values():
+            forget_folder(fmu.resources)
         if self.folder:
             shutil.rmtree(self.folder, ignore_errors=True)
 
@@ -223,7 +225,8 @@ def _run_sweep(sweep, out_dir, scheduler, workers, engine, progress, client) -> 
     rows = [row for row in (read_run(out_dir, rid) for rid in ids) if row is not None]
     table = os.path.join(out_dir, "runs.parquet")
     if rows:
-        write_parquet(rows, table)
+        with interrupt.deferred():   # written whole, also on the way out of an interrupted sweep
+            write_parquet(rows, table)
     return SweepReport(len(specs), len(done), len(todo), interrupted, table, rows, time.perf_counter() - start)
 
 
@@ -238,19 +241,23 @@ def _execute(sweep, todo, out_dir, scheduler, workers, progress, client, n_done,
     """Submit `todo` ((index, spec) pairs) and write each row as it arrives; True if interrupted."""
     from distributed import Client, wait
 
-    own_cluster = cluster = None
-    if client is None:
-        if scheduler:
-            client = Client(scheduler)
-        else:
-            from distributed import LocalCluster
-            cluster = own_cluster = LocalCluster(n_workers=workers or os.cpu_count() or 1, threads_per_worker=1,
-                                                 processes=True, dashboard_address=None,
-                                                 silence_logs=logging.ERROR)
-            client = Client(cluster)
-        own_client = True
-    else:
-        own_client = False
+    own_cluster = None
+    own_client = client is None
+    try:
+        if client is None:
+            if scheduler:
+                client = Client(scheduler)
+            else:
+                from distributed import LocalCluster
+                own_cluster = LocalCluster(n_workers=workers or os.cpu_count() or 1, threads_per_worker=1,
+                                           processes=True, dashboard_address=None, silence_logs=logging.ERROR)
+                client = Client(own_cluster)
+    except KeyboardInterrupt:
+        _close(client if own_client else None, own_cluster)
+        return True
+    except BaseException:
+        _close(client if own_client else None, own_cluster)
+        raise
     bar = Bar(sweep.name, n_total, n_done, enabled=progress)
     futures = {}
     try:
@@ -288,10 +295,17 @@ def _execute(sweep, todo, out_dir, scheduler, workers, progress, client, n_done,
             f.cancel()
         return True
     finally:
-        if own_client:
+        _close(client if own_client else None, own_cluster)
+
+
+def _close(client, cluster) -> None:
+    """Close what this sweep opened; a second Ctrl-C or SIGTERM meanwhile waits (the worker
+    processes must not be left behind)."""
+    with interrupt.deferred(then=False):
+        if client is not None:
             client.close()
-        if own_cluster is not None:
-            own_cluster.close()
+        if cluster is not None:
+            cluster.close()
 
 
 def client_fmus(client) -> str:
