@@ -385,7 +385,7 @@ def test_ensure_built_rebuilds_only_what_is_stale(tmp_path):
     (tmp_path / "robot.fmu").write_bytes(b"not a zip")          # a stale or broken FMU
     logged = []
     build.ensure_built(tmp_path, log=logged.append)
-    assert logged == ["building %s" % (tmp_path / "robot.fmu")]
+    assert len(logged) == 1 and logged[0].startswith("building %s: its bytes changed" % (tmp_path / "robot.fmu"))
     assert (tmp_path / "terrain.fmu").stat().st_mtime_ns == stamps["terrain.fmu"]
     assert build.is_fresh(build.SPECS[1], tmp_path)
 

@@ -114,6 +114,7 @@ def runs_done(request, tmp_path_factory):
     finally:
         checkpoint.CheckpointWriter.after_step = original
     unfinished = json.loads((b / "checkpoint" / "xmp.json").read_text())
+    unfinished.pop("sha256")
     return {"A": a, "B": b, "k": k, "result": res[0], "unfinished": unfinished, "kind": request.param}
 
 
@@ -167,10 +168,15 @@ def good(runs_done):
 
 
 def write(tmp_path, data, name="xmp.json"):
+    """A checkpoint file of `data` with a valid checksum (as someone who recomputes it would
+    write it: the field checks stand on their own), or the text as given."""
     folder = tmp_path / "checkpoint"
     folder.mkdir(exist_ok=True)
     path = folder / name
-    path.write_text(data if isinstance(data, str) else json.dumps(data))
+    if isinstance(data, str):
+        path.write_text(data)
+    else:
+        path.write_bytes(checkpoint.encode(data))
     return str(path)
 
 
@@ -184,7 +190,7 @@ def tampered(good, where, value):
 
 
 @pytest.mark.parametrize("where, value, words", [
-    (("version",), 2, "version = 2"),
+    (("version",), 1, "version = 1"),
     (("format",), "pickle", "format = 'pickle'"),
     (("master", "t"), "0.5", "master.t = '0.5'"),
     (("master", "step_index"), 1.5, "master.step_index = 1.5"),
