@@ -40,16 +40,28 @@ def _interrupt(signum):
     return KeyboardInterrupt(signal.Signals(signum).name)
 
 
+PROTECTED: set = set()
+"""Code objects an interrupt must not cut in half (an observer updating its record): the
+interrupt waits until they return, as it waits for FMU code (`protect`)."""
+
+
+def protect(function):
+    """Mark `function` as one an interrupt waits for (returns it: usable as a decorator)."""
+    PROTECTED.add(function.__code__)
+    return function
+
+
 def _in_fmu(frame) -> bool:
     """The frame, or one that called it, is FMU code: a slave unpacked from an FMU, or the
-    pythonfmu package its slaves build on (the host's own copy once it is imported here)."""
+    pythonfmu package its slaves build on (the host's own copy once it is imported here);
+    or a protected function (an observer's update)."""
     dirs = [os.path.join(d, "") for d in fmu.EXTRACTED]
     if "pythonfmu" in sys.modules and getattr(sys.modules["pythonfmu"], "__file__", None):
         dirs.append(os.path.join(os.path.dirname(os.path.abspath(sys.modules["pythonfmu"].__file__)), ""))
     dirs = tuple(dirs)
     while frame is not None:
         code = frame.f_code
-        if code is fmu._log.__code__ or (dirs and code.co_filename.startswith(dirs)):
+        if code is fmu._log.__code__ or code in PROTECTED or (dirs and code.co_filename.startswith(dirs)):
             return True
         frame = frame.f_back
     return False

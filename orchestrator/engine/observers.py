@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from . import interrupt
 from . import plaindata as pd
 
 
@@ -28,11 +29,13 @@ class Recorder:
     def header(self) -> list[str]:
         return ["time"] + ["%s.%s" % c for c in self.columns]
 
+    @interrupt.protect   # a sample is taken whole: an interrupt waits for it
     def _take(self, master):
         if hasattr(master, "refresh"):
             master.refresh()
+        row = [float(master.values[s][v]) for s, v in self.columns]
         self.times.append(master.t)
-        self.rows.append([float(master.values[s][v]) for s, v in self.columns])
+        self.rows.append(row)
         self._last_step = master.step_index
         self._last_slot = getattr(master, "tick", master.step_index) // self.decimation
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 
+from ..engine import interrupt
 from ..engine import plaindata as pd
 
 HOPS_COLUMNS = ("run", "hop", "t", "x", "apex_height", "apex_vx", "h_des", "vx_des", "gamma_td", "tau_s",
@@ -90,6 +91,7 @@ class HopsObserver:
         self.rows.append(self._row(master, 0, master.t, r["x"], r["y"], r["vx"]))
         self.prev = (master.t, r["x"], r["y"], r["vx"], r["vy"])
 
+    @interrupt.protect   # a hop row is written whole: an interrupt waits for it
     def after_step(self, master):
         r, c = master.values["robot"], master.values["controller"]
         phase = int(c.get("phase", 0))
