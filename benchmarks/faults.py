@@ -748,7 +748,7 @@ def cycle(n):
         s.initialize({})
         s.free()
 
-cycle(50)
+cycle(min(cycles, 500))   # first-time costs (caches, arenas) before the measured cycles
 gc.collect()
 r0, p0, m0 = rss(), len(sys.path), len(sys.modules)
 cycle(cycles)
