@@ -116,8 +116,9 @@ class Started:
             if self.proc.poll() is not None:
                 raise RuntimeError("exited early (%s) waiting for %s: %s" % (self.proc.returncode, what, self.text()[-2000:]))
             if time.monotonic() > end:
+                state = _proc_state(self.proc.pid)
                 self.kill()
-                raise RuntimeError("no %s within %g s: %s" % (what, timeout, self.text()[-2000:]))
+                raise RuntimeError("no %s within %g s (process %s): %s" % (what, timeout, state, self.text()[-2000:]))
             time.sleep(0.1)
 
     def signal(self, signum, timeout=180.0) -> int:
@@ -140,6 +141,16 @@ class Started:
         if self.proc.poll() is None:
             self.proc.kill()
             self.proc.wait()
+
+
+def _proc_state(pid: int) -> str:
+    """State and kernel wait channel of a process, for a report of one that seems stuck."""
+    try:
+        stat = open("/proc/%d/stat" % pid).read().rsplit(")", 1)[-1].split()[0]
+        wchan = open("/proc/%d/wchan" % pid).read()
+        return "%s in %s, %d children" % (stat, wchan or "?", len(descendants(pid)))
+    except OSError:
+        return "gone"
 
 
 def descendants(pid: int) -> list[int]:

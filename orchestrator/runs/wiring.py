@@ -23,6 +23,7 @@ import numpy as np
 from terrain_fmu.params import TerrainParams
 from terrain_fmu.profile import load_profile, parse_profile, uniform
 
+from .. import files
 from ..packaging import build
 from ..engine.fmu import extracted
 from ..engine.master import Connection, Master, Outcome
@@ -106,8 +107,7 @@ def write_inline_profile(segments, path):
         for k, v in seg.items():
             lines.append('%s = %s' % (k, ('"%s"' % v) if isinstance(v, str) else repr(float(v))))
         lines.append("")
-    with open(path, "w", encoding="utf-8") as f:
-        f.write("\n".join(lines))
+    files.write_text(path, "\n".join(lines))
 
 
 class SetpointEvents:
