@@ -2,12 +2,23 @@
 from __future__ import annotations
 
 import math
+import os
 
 import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
+
+from .. import files  # noqa: E402
+
+
+def save(fig, path, dpi) -> None:
+    """The figure in the format its file name says (PNG by default), written atomically (a
+    failed write leaves the old image)."""
+    fmt = os.path.splitext(str(path))[1][1:].lower() or "png"
+    with files.writing(path, "wb") as f:
+        fig.savefig(f, format=fmt, dpi=dpi)
 
 
 def _contact_curve(result):
@@ -39,7 +50,7 @@ def plot_fig4(impacts, path: str, title: str = "1 kg ball from 0.5 m on k_g = 8e
     bx.set_title("energy split")
     bx.legend()
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    save(fig, path, dpi=120)
     plt.close(fig)
 
 
@@ -77,7 +88,7 @@ def plot_fig5(result, path: str) -> None:
     b2.set_ylabel("foot depth [mm]", color="tab:red")
     bx.set_title("force and foot depth in time (dotted: instance starts)", fontsize=10)
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    save(fig, path, dpi=120)
     plt.close(fig)
 
 
@@ -159,7 +170,7 @@ def plot_hops(results, path: str) -> None:
         axis.grid(alpha=0.3)
         axis.legend(fontsize=8)
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    save(fig, path, dpi=120)
     plt.close(fig)
 
 
@@ -222,7 +233,7 @@ def plot_torque(results, path: str) -> None:
         axis.grid(alpha=0.3)
         axis.legend(fontsize=8, ncol=2)
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    save(fig, path, dpi=120)
     plt.close(fig)
 
 
@@ -263,7 +274,7 @@ def plot_force_penetration(results, path: str) -> None:
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8, title="last contact on each ground", title_fontsize=8)
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    save(fig, path, dpi=120)
     plt.close(fig)
 
 
@@ -310,7 +321,7 @@ def plot_energy(results, path: str) -> None:
     handles, labels = axes[0, 0].get_legend_handles_labels()
     fig.legend(handles[::-1], labels[::-1], loc="lower center", ncol=5, fontsize=8, frameon=False)
     fig.tight_layout(rect=(0, 0.05, 1, 1))
-    fig.savefig(path, dpi=120)
+    save(fig, path, dpi=120)
     plt.close(fig)
 
 

@@ -32,7 +32,10 @@ from dataclasses import dataclass
 
 from distributed.diagnostics.plugin import WorkerPlugin
 
-from ..engine.fmu import Fmu
+from .. import files
+from ..engine import interrupt
+from ..engine.fmu import Fmu, forget_folder
+from ..runs import folder
 from ..packaging import build
 from ..runs.reference_run import run_reference
 from ..runs.wiring import ORDER, run_cosim
@@ -54,7 +57,9 @@ class FmuPlugin(WorkerPlugin):
         self.folder = None
 
     def setup(self, worker=None):
+        files.remove_orphans(tempfile.gettempdir(), "hopper_worker_fmus_")
         self.folder = tempfile.mkdtemp(prefix="hopper_worker_fmus_")
+        files.claim_owner(self.folder)
         fmus = {}
         for name, data in self.archives.items():
             path = os.path.join(self.folder, "%s.fmu" % name)
@@ -64,7 +69,8 @@ class FmuPlugin(WorkerPlugin):
         _WORKER_FMUS[self.key] = fmus
 
     def teardown(self, worker=None):
-        _WORKER_FMUS.pop(self.key, None)
+        for fmu in _WORKER_FMUS.pop(self.key, {}).values():
+            forget_folder(fmu.resources)
         if self.folder:
             shutil.rmtree(self.folder, ignore_errors=True)
 
@@ -103,17 +109,8 @@ def run_file(out_dir: str, rid: str) -> str:
 
 
 def write_json_atomic(path: str, data) -> None:
-    folder = os.path.dirname(path)
-    os.makedirs(folder, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=".tmp.", suffix=".json", dir=folder)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as f:
-            json.dump(_plain(data), f, indent=1, sort_keys=True, allow_nan=False)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    files.make_folder(os.path.dirname(path) or ".")
+    files.write_json(path, _plain(data), indent=1, sort_keys=True)
 
 
 def read_run(out_dir: str, rid: str) -> dict | None:
@@ -152,9 +149,8 @@ def write_parquet(rows: list, path: str) -> None:
                 columns.append(k)
     fields = [pa.field(c, _arrow_type([r.get(c) for r in rows])) for c in columns]
     table = pa.Table.from_pylist([{c: r.get(c) for c in columns} for r in rows], schema=pa.schema(fields))
-    tmp = path + ".tmp"
-    pq.write_table(table, tmp)
-    os.replace(tmp, path)
+    with files.writing(path, "wb") as f:
+        pq.write_table(table, f)
 
 
 def _arrow_type(values):
@@ -196,11 +192,20 @@ class SweepReport:
 
 
 def run_sweep(sweep: Sweep, out_dir: str, scheduler: str | None = None, workers: int | None = None,
-              engine: str | None = None, progress: bool = True, client=None) -> SweepReport:
+              engine: str | None = None, progress: bool = True, client=None, overwrite: bool = False) -> SweepReport:
     """Run every run of `sweep` not yet in out_dir on Dask; write rows and runs.parquet.
 
     engine: "cosim" or "reference" for every run (default: each run's run.engine). client: an
-    existing dask.distributed Client to use (then scheduler and workers are ignored)."""
+    existing dask.distributed Client to use (then scheduler and workers are ignored). out_dir
+    is locked meanwhile and must hold this sweep's results or none (runs.folder; overwrite:
+    replace another study's). A file that cannot be written raises files.FileProblem."""
+    if workers is not None and workers < 1:
+        raise ValueError("workers = %r: must be >= 1 (worker processes)" % (workers,))
+    with folder.claim(out_dir, "sweep", sweep.name, [s.name for s in sweep.specs], overwrite=overwrite):
+        return _run_sweep(sweep, out_dir, scheduler, workers, engine, progress, client)
+
+
+def _run_sweep(sweep, out_dir, scheduler, workers, engine, progress, client) -> SweepReport:
     start = time.perf_counter()
     specs = list(sweep.specs)
     if engine is not None:
@@ -220,7 +225,8 @@ def run_sweep(sweep: Sweep, out_dir: str, scheduler: str | None = None, workers:
     rows = [row for row in (read_run(out_dir, rid) for rid in ids) if row is not None]
     table = os.path.join(out_dir, "runs.parquet")
     if rows:
-        write_parquet(rows, table)
+        with interrupt.deferred():   # written whole, also on the way out of an interrupted sweep
+            write_parquet(rows, table)
     return SweepReport(len(specs), len(done), len(todo), interrupted, table, rows, time.perf_counter() - start)
 
 
@@ -235,19 +241,23 @@ def _execute(sweep, todo, out_dir, scheduler, workers, progress, client, n_done,
     """Submit `todo` ((index, spec) pairs) and write each row as it arrives; True if interrupted."""
     from distributed import Client, wait
 
-    own_cluster = cluster = None
-    if client is None:
-        if scheduler:
-            client = Client(scheduler)
-        else:
-            from distributed import LocalCluster
-            cluster = own_cluster = LocalCluster(n_workers=workers or os.cpu_count() or 1, threads_per_worker=1,
-                                                 processes=True, dashboard_address=None,
-                                                 silence_logs=logging.ERROR)
-            client = Client(cluster)
-        own_client = True
-    else:
-        own_client = False
+    own_cluster = None
+    own_client = client is None
+    try:
+        if client is None:
+            if scheduler:
+                client = Client(scheduler)
+            else:
+                from distributed import LocalCluster
+                own_cluster = LocalCluster(n_workers=workers or os.cpu_count() or 1, threads_per_worker=1,
+                                           processes=True, dashboard_address=None, silence_logs=logging.ERROR)
+                client = Client(own_cluster)
+    except KeyboardInterrupt:
+        _close(client if own_client else None, own_cluster)
+        return True
+    except BaseException:
+        _close(client if own_client else None, own_cluster)
+        raise
     bar = Bar(sweep.name, n_total, n_done, enabled=progress)
     futures = {}
     try:
@@ -285,10 +295,17 @@ def _execute(sweep, todo, out_dir, scheduler, workers, progress, client, n_done,
             f.cancel()
         return True
     finally:
-        if own_client:
+        _close(client if own_client else None, own_cluster)
+
+
+def _close(client, cluster) -> None:
+    """Close what this sweep opened; a second Ctrl-C or SIGTERM meanwhile waits (the worker
+    processes must not be left behind)."""
+    with interrupt.deferred(then=False):
+        if client is not None:
             client.close()
-        if own_cluster is not None:
-            own_cluster.close()
+        if cluster is not None:
+            cluster.close()
 
 
 def client_fmus(client) -> str:

@@ -30,7 +30,7 @@ ALLOWED = {   # orchestrator layer -> the orchestrator layers it may import
     "reference": {"reference"},
     "packaging": {"packaging"},
 }
-LEAVES = {"orchestrator", "orchestrator.paths"}   # the package itself and its leaf module of paths
+LEAVES = {"orchestrator", "orchestrator.paths", "orchestrator.files"}   # the package, its leaf modules of paths and files
 
 
 def module_name(path: Path, root: Path) -> str:
@@ -147,6 +147,8 @@ def test_the_project_keeps_its_walls_and_layers_and_has_no_import_cycle():
     assert any(d == "orchestrator.engine.fmu" for d, _ in g["orchestrator.runs.wiring"])
     assert violations(g) == []
     assert cycles(g) == []
+    for leaf in LEAVES - {"orchestrator"}:
+        assert g[leaf] == [], "%s is a leaf: it imports nothing of the project" % leaf
     assert _layer("orchestrator.api") == "api" and "orchestrator.api" in g, "the api is a layer the checker sees"
     assert {_layer(d) for d, _ in g["orchestrator.api"]} >= {"app", "studies", "runs"}
 

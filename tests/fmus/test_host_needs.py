@@ -86,9 +86,10 @@ def test_the_block_works(fmus, tmp_path):
     import zipfile
     src, dest = fmus / "robot.fmu", tmp_path / "robot.fmu"
     with zipfile.ZipFile(src) as zin, zipfile.ZipFile(dest, "w") as zout:
+        script = "resources/%s.py" % zin.read("resources/slavemodule.txt").decode().strip()
         for info in zin.infolist():
             data = zin.read(info)
-            if info.filename == "resources/robot_slave.py":
+            if info.filename == script:
                 data = b"import numpy\n" + data
             zout.writestr(info, data)
     out = run_blocked(dest, ["numpy"])
