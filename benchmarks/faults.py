@@ -5,7 +5,7 @@ paths and options, leftovers of killed processes, memory over many FMU instances
     python benchmarks/faults.py [--only CASE,CASE] [--cycles 10000] [--markdown] [--work DIR]
 
 Prints one row per case: what happened, anything lost, the message the user sees, the exit
-code, and whether that is what the program promises (docs/faults.md holds the table and the
+code, and whether that is what the program promises (the README's "Faults" section holds the table and the
 exit codes). tests/integration/test_faults.py runs every case (with fewer memory cycles).
 The command line runs in a subprocess (`python -m orchestrator.app.cli`, this checkout first
 on the path); signals go to that process alone, as `kill PID` sends them.
