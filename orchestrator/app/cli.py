@@ -173,33 +173,36 @@ def _complete(folder, scenario) -> bool:
     return True
 
 
-def _export_ssp(args) -> int:
-    from ..interop.ssp import export_ssp
-
+def _one_run(args):
+    """The run of args.scenario named by --run (default: the first), or None after saying why."""
     scenario = _load(args.scenario)
     if scenario is None:
-        return 2
+        return None
     runs = {r.name: r for r in scenario.runs}
     name = args.run or scenario.runs[0].name
     if name not in runs:
         print("error: --run %r: the scenario has runs %s" % (name, ", ".join(runs)), file=sys.stderr)
+        return None
+    return runs[name]
+
+
+def _export_ssp(args) -> int:
+    from ..interop.ssp import export_ssp
+
+    spec = _one_run(args)
+    if spec is None:
         return 2
-    print(export_ssp(runs[name], args.output))
+    print(export_ssp(spec, args.output))
     return 0
 
 
 def _export_fmu(args) -> int:
     from ..interop.container import ContainerError, export_fmu
 
-    scenario = _load(args.scenario)
-    if scenario is None:
+    spec = _one_run(args)
+    if spec is None:
         return 2
-    runs = {r.name: r for r in scenario.runs}
-    name = args.run or scenario.runs[0].name
-    if name not in runs:
-        print("error: --run %r: the scenario has runs %s" % (name, ", ".join(runs)), file=sys.stderr)
-        return 2
-    spec = runs[name]
+    name = spec.name
     if spec.schedule:
         print("warning: run %r changes its set points %d times; the FMU starts at the first and leaves the "
               "changes to its host (inputs h_des, vx_des)" % (name, len(spec.schedule)), file=sys.stderr)
