@@ -225,8 +225,13 @@ def test_compare_names_the_runs_present_on_one_side_only(tmp_path, capsys):
 
 def test_compare_of_a_folder_without_hops_is_an_error_not_a_traceback(tmp_path, capsys):
     _hops_file(tmp_path / "a", [("r", 1, 0.3)])
-    assert cli.main(["compare", str(tmp_path / "a"), str(tmp_path / "nothing")]) == 2
-    assert "nothing: no hops.csv there" in capsys.readouterr().err
+    assert cli.main(["compare", str(tmp_path / "a"), str(tmp_path / "nothing")]) == 5   # a folder problem
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "nothing" in err and "no such folder" in err and "Traceback" not in err
+    (tmp_path / "empty").mkdir()
+    assert cli.main(["compare", str(tmp_path / "a"), str(tmp_path / "empty")]) == 5
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "empty" in err and "no hops.csv" in err and "Traceback" not in err
 
 
 # --- the bad-value message of a file without [[runs]] --------------------------------------------------
