@@ -21,6 +21,7 @@ import hashlib
 import json
 import os
 import shutil
+import re
 import signal
 import subprocess
 import sys
@@ -109,6 +110,10 @@ class Started:
 
     def text(self) -> str:
         return self.log_path.read_text(errors="replace")
+
+    def hops(self) -> int:
+        """The highest hop count the run's progress line has shown so far (0 before any)."""
+        return max((int(n) for n in re.findall(r"hop +(\d+)", self.text())), default=0)
 
     def wait_for(self, check, timeout=240.0, what="the run to start stepping"):
         end = time.monotonic() + timeout
@@ -569,7 +574,7 @@ def _checkpointed(work: Path, name="ck") -> Path:
     """An interrupted checkpointed run (SIGTERM), to resume."""
     out = work / name
     job = Started(work, "run", scenario(work, LONG, "long"), "--out", out, "--checkpoint-every", "500")
-    job.wait_for(lambda: "hop   2" in job.text() and (out / "checkpoint" / "long.json").exists(), what="a checkpoint")
+    job.wait_for(lambda: job.hops() >= 2 and (out / "checkpoint" / "long.json").exists(), what="a checkpoint")
     job.signal(signal.SIGTERM)
     return out
 
@@ -620,7 +625,7 @@ def sigkill_then_resume(work: Path) -> Row:
     whole = cli("run", path, "--out", work / "whole", "--quiet")
     out = work / "ck"
     job = Started(work, "run", path, "--out", out, "--checkpoint-every", "500")
-    job.wait_for(lambda: "hop   3" in job.text())
+    job.wait_for(lambda: job.hops() >= 3)
     pid = job.proc.pid
     owned = [d for d in glob.glob(os.path.join(tempfile.gettempdir(), "hopper_fmu_*"))
              if _owner_pid(d) == pid]
@@ -656,7 +661,7 @@ def resume_finished(work: Path) -> Row:
     path = scenario(work, LONG.replace("t_end = 30.0", "t_end = 2.0"), "long")
     out = work / "ck"
     job = Started(work, "run", path, "--out", out, "--checkpoint-every", "500")
-    job.wait_for(lambda: "hop   4" in job.text())
+    job.wait_for(lambda: job.hops() >= 4)
     job.signal(signal.SIGTERM)
     resumed = cli("resume", out, "--quiet")
     whole = cli("run", path, "--out", work / "whole", "--quiet")
