@@ -131,6 +131,120 @@ def advance(state: RobotState, torque, ground: GroundInput, h: float,
     leg state at the start of the step); either is saturated to +-tau_max. The step is divided
     into ceil(h / max_substep) equal RK4 substeps (max_substep_flight, if given and larger,
     while airborne). A fall is judged at the end of the step and sets `fallen`.
+
+    The substeps run in `_substeps`, the RK4 of `_rates` written out on local floats (the same
+    operations in the same order, so the same numbers: tested against `advance_generic`).
+    """
+    s = state.copy()
+    if s.fallen:
+        return s
+    z = [float(v) for v in s.z]     # plain floats (numpy scalars would slow every operation)
+    if isinstance(torque, TorqueInput) and (torque.dtau_dgamma != 0.0 or torque.dtau_dgamma_dot != 0.0):
+        lg = rd.leg(z)
+        law, leg0 = torque, (lg.gamma, lg.gamma_dot)
+    else:
+        law, leg0 = float(rd.saturate(torque.tau if isinstance(torque, TorqueInput) else torque, p)), None
+    if max_substep_flight is not None and max_substep_flight > max_substep and airborne(ground):
+        max_substep = max_substep_flight
+    n_sub = max(1, int(math.ceil(h / max_substep - 1e-9)))
+    z, held, (s.E_impact, s.E_damp, s.E_act, s.W_ground, s.L2) = _substeps(
+        z, s.held, (s.E_impact, s.E_damp, s.E_act, s.W_ground, s.L2), law, leg0, ground, h / n_sub, n_sub, p)
+    s.fallen = rd.fall_reason(z, p)
+    s.z, s.held = z, held     # a list of floats: no numpy in the per-step path
+    return s
+
+
+def _substeps(z, held, meters, law, leg0, ground, dt, n_sub, p):
+    """n_sub RK4 substeps of dt from z: (state, held, meters), the meters (E_impact, E_damp,
+    E_act, W_ground, L2) cumulative, each substep added to them as in advance_generic."""
+    M, m, L, k, b, g, tau_max, F_stick = p.M, p.m, p.L, p.k, p.b, p.g, p.tau_max, p.F_stick
+    F0, dF_dy, dF_dvy = ground.F_g, ground.dF_dy, ground.dF_dvy
+    yf0, vyf0 = z[5], z[7]
+    linear = leg0 is not None
+    if linear:
+        tau0, dtau_dgamma, dtau_dgamma_dot = law.tau, law.dtau_dgamma, law.dtau_dgamma_dot
+        gamma0, gamma_dot0 = leg0
+    else:
+        tau_held = law
+    sqrt, atan2 = math.sqrt, math.atan2
+
+    def rates(x, y, vx, vy, xf, yf, vxf, vyf):
+        # _rates on locals: the same expressions, in the same order
+        dx, dy, dvx, dvy = xf - x, yf - y, vxf - vx, vyf - vy
+        l2 = dx * dx + dy * dy
+        l = sqrt(l2)
+        s, c = dx / l, -dy / l
+        l_dot = (dx * dvx + dy * dvy) / l
+        gamma_dot = (-dy * dvx + dx * dvy) / l2
+        if linear:
+            tau = tau0 + dtau_dgamma * (atan2(dx, -dy) - gamma0) + dtau_dgamma_dot * (gamma_dot - gamma_dot0)
+            if tau < -tau_max:       # min(max(tau, -tau_max), tau_max)
+                tau = -tau_max
+            elif tau > tau_max:
+                tau = tau_max
+        else:
+            tau = tau_held
+        F_s = k * (L - l) - b * l_dot
+        t_l = tau / l
+        fx = F_s * s + t_l * c
+        fy = -F_s * c + t_l * s
+        F = F0 + dF_dy * (yf - yf0) + dF_dvy * (vyf - vyf0)
+        if not F > 0.0:
+            F = 0.0
+        if held:
+            dxf, axf = 0.0, 0.0
+        else:
+            dxf, axf = vxf, fx / m
+        return (vx, vy, -fx / M, -fy / M - g, dxf, vyf, axf, (fy + F) / m - g,
+                b * l_dot * l_dot, tau * gamma_dot, F * vyf, l_dot * l_dot)
+
+    E_impact, E_damp, E_act, W_ground, L2 = meters
+    x, y, vx, vy, xf, yf, vxf, vyf = z
+    h2 = 0.5 * dt
+    w = dt / 6.0
+    for _ in range(n_sub):
+        F = F0 + dF_dy * (yf - yf0) + dF_dvy * (vyf - vyf0)     # rd.update_hold with linear_force
+        if not F > 0.0:
+            F = 0.0
+        if not held and F >= F_stick:
+            E_impact += 0.5 * m * vxf ** 2
+            vxf = 0.0
+            held = True
+        else:
+            held = held and F >= F_stick
+        a0, a1, a2, a3, a4, a5, a6, a7, a8, a9, a10, a11 = rates(x, y, vx, vy, xf, yf, vxf, vyf)
+        b0, b1, b2, b3, b4, b5, b6, b7, b8, b9, b10, b11 = rates(
+            x + h2 * a0, y + h2 * a1, vx + h2 * a2, vy + h2 * a3, xf + h2 * a4, yf + h2 * a5, vxf + h2 * a6,
+            vyf + h2 * a7)
+        c0, c1, c2, c3, c4, c5, c6, c7, c8, c9, c10, c11 = rates(
+            x + h2 * b0, y + h2 * b1, vx + h2 * b2, vy + h2 * b3, xf + h2 * b4, yf + h2 * b5, vxf + h2 * b6,
+            vyf + h2 * b7)
+        d0, d1, d2, d3, d4, d5, d6, d7, d8, d9, d10, d11 = rates(
+            x + dt * c0, y + dt * c1, vx + dt * c2, vy + dt * c3, xf + dt * c4, yf + dt * c5, vxf + dt * c6,
+            vyf + dt * c7)
+        x += w * (a0 + 2.0 * (b0 + c0) + d0)
+        y += w * (a1 + 2.0 * (b1 + c1) + d1)
+        vx += w * (a2 + 2.0 * (b2 + c2) + d2)
+        vy += w * (a3 + 2.0 * (b3 + c3) + d3)
+        xf += w * (a4 + 2.0 * (b4 + c4) + d4)
+        yf += w * (a5 + 2.0 * (b5 + c5) + d5)
+        vxf += w * (a6 + 2.0 * (b6 + c6) + d6)
+        vyf += w * (a7 + 2.0 * (b7 + c7) + d7)
+        E_damp += w * (a8 + 2.0 * (b8 + c8) + d8)
+        E_act += w * (a9 + 2.0 * (b9 + c9) + d9)
+        W_ground += w * (a10 + 2.0 * (b10 + c10) + d10)
+        L2 += w * (a11 + 2.0 * (b11 + c11) + d11)
+    return [x, y, vx, vy, xf, yf, vxf, vyf], held, (E_impact, E_damp, E_act, W_ground, L2)
+
+
+def advance_generic(state: RobotState, torque, ground: GroundInput, h: float,
+            p: RobotParams, max_substep: float = 2e-5, max_substep_flight: float | None = None) -> RobotState:
+    """advance as first written: the readable definition `advance` is tested against.
+
+    torque: a command in N m held over the step, or a TorqueInput (the law linearised about the
+    leg state at the start of the step); either is saturated to +-tau_max. The step is divided
+    into ceil(h / max_substep) equal RK4 substeps (max_substep_flight, if given and larger,
+    while airborne). A fall is judged at the end of the step and sets `fallen`.
     """
     s = state.copy()
     if s.fallen:

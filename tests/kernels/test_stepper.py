@@ -134,3 +134,33 @@ def test_leg_meter_integrates_l_dot_squared():
     sol = solve_ivp(aug, (0, 0.1), np.append(z0, 0.0), method="DOP853", rtol=1e-11, atol=1e-14)
     assert s.L2 == pytest.approx(sol.y[8, -1], rel=1e-6)
     assert s.E_damp == pytest.approx(p.b * s.L2, rel=1e-12)
+
+
+def test_the_written_out_substeps_give_the_numbers_of_the_generic_rk4():
+    """advance (RK4 written out on locals, the hot path) against advance_generic (the RK4 of
+    _rates as first written): bit for bit, over random states, holds starting and ending,
+    saturated and linearised torques, contact and flight steps, fixed and flight substeps."""
+    import random
+
+    from robot_fmu.stepper import TorqueInput, advance_generic
+    p = RobotParams()
+    rng = random.Random(7)
+    seen = {"hold starts": 0, "hold ends": 0, "saturated": 0}
+    for _ in range(1500):
+        z = list(rd.apex_state(0.0, rng.uniform(0.25, 0.35), rng.uniform(-1, 1), rng.uniform(-0.3, 0.3), p))
+        z[5], z[7], z[3], z[6] = rng.uniform(-0.01, 0.01), rng.uniform(-2, 2), rng.uniform(-2, 2), rng.uniform(-1, 1)
+        held = rng.random() < 0.5
+        s = RobotState(z, held, 1.0, 2.0, 0.5, -1.0, None, 0.3)
+        ground = GroundInput(rng.choice([0.0, rng.uniform(0, 300)]), rng.uniform(-1e5, 0), rng.uniform(-500, 0)) \
+            if rng.random() < 0.7 else GroundInput(0.0)
+        tau = TorqueInput(rng.uniform(-15, 15), rng.choice([0.0, -30.0]), rng.choice([0.0, -1.0])) \
+            if rng.random() < 0.7 else rng.uniform(-15, 15)
+        h = rng.choice([2e-4, 2e-3, 1e-2, 3.7e-3])
+        a, b = advance(s, tau, ground, h, p, 4e-4, 5e-4), advance_generic(s, tau, ground, h, p, 4e-4, 5e-4)
+        assert list(a.z) == list(b.z)
+        assert (a.held, a.E_damp, a.E_act, a.E_impact, a.W_ground, a.L2, a.fallen) == \
+            (b.held, b.E_damp, b.E_act, b.E_impact, b.W_ground, b.L2, b.fallen)
+        seen["hold starts"] += b.held and not held
+        seen["hold ends"] += held and not b.held
+        seen["saturated"] += abs(getattr(tau, "tau", tau)) > p.tau_max
+    assert min(seen.values()) > 20, seen
