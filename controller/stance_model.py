@@ -115,17 +115,69 @@ def _rk4(s, dt, tau, m):
             q + w * (q1 + 2 * q2 + 2 * q3 + q4))
 
 
-def _locate(s, dt, f, tau, m, f0, f1):
+def _stepper(tau, m: NominalModel):
+    """(step, lift): _rk4(s, dt, tau, m) and ground_reaction(s, tau, m) as closures over the
+    model's numbers, _accel written out (the same operations in the same order, so the same
+    results: tested against _rk4 and ground_reaction; the controller's hot loop)."""
+    M, L, k, b, g = m.M, m.L, m.k, m.b, m.g
+    sqrt, hypot = math.sqrt, math.hypot
+
+    def step(s, dt):
+        px, py, vx, vy, q = s
+        h2 = 0.5 * dt
+        l = sqrt(px * px + py * py)
+        sg, cg = -px / l, py / l
+        l_dot = (px * vx + py * vy) / l
+        F_s = k * (L - l) - b * l_dot
+        a1x, a1y, q1 = (-F_s * sg - tau * cg / l) / M, (F_s * cg - tau * sg / l) / M - g, l_dot * l_dot
+        v2x, v2y = vx + h2 * a1x, vy + h2 * a1y
+        x2, y2 = px + h2 * vx, py + h2 * vy
+        l = sqrt(x2 * x2 + y2 * y2)
+        sg, cg = -x2 / l, y2 / l
+        l_dot = (x2 * v2x + y2 * v2y) / l
+        F_s = k * (L - l) - b * l_dot
+        a2x, a2y, q2 = (-F_s * sg - tau * cg / l) / M, (F_s * cg - tau * sg / l) / M - g, l_dot * l_dot
+        v3x, v3y = vx + h2 * a2x, vy + h2 * a2y
+        x3, y3 = px + h2 * v2x, py + h2 * v2y
+        l = sqrt(x3 * x3 + y3 * y3)
+        sg, cg = -x3 / l, y3 / l
+        l_dot = (x3 * v3x + y3 * v3y) / l
+        F_s = k * (L - l) - b * l_dot
+        a3x, a3y, q3 = (-F_s * sg - tau * cg / l) / M, (F_s * cg - tau * sg / l) / M - g, l_dot * l_dot
+        v4x, v4y = vx + dt * a3x, vy + dt * a3y
+        x4, y4 = px + dt * v3x, py + dt * v3y
+        l = sqrt(x4 * x4 + y4 * y4)
+        sg, cg = -x4 / l, y4 / l
+        l_dot = (x4 * v4x + y4 * v4y) / l
+        F_s = k * (L - l) - b * l_dot
+        a4x, a4y, q4 = (-F_s * sg - tau * cg / l) / M, (F_s * cg - tau * sg / l) / M - g, l_dot * l_dot
+        w = dt / 6.0
+        return (px + w * (vx + 2 * v2x + 2 * v3x + v4x), py + w * (vy + 2 * v2y + 2 * v3y + v4y),
+                vx + w * (a1x + 2 * a2x + 2 * a3x + a4x), vy + w * (a1y + 2 * a2y + 2 * a3y + a4y),
+                q + w * (q1 + 2 * q2 + 2 * q3 + q4))
+
+    def lift(s):
+        px, py, vx, vy, _ = s
+        l = hypot(px, py)
+        sg, cg = -px / l, py / l
+        l_dot = (px * vx + py * vy) / l
+        F_s = k * (L - l) - b * l_dot
+        return F_s * cg - tau * sg / l
+
+    return step, lift
+
+
+def _locate(s, dt, f, step, f0, f1):
     """The root of f(state) inside the RK4 step of length dt from s (f0 = f(s) > 0 >= f1 at its
-    end): secant/bisection on the length of a single RK4 step from s, fourth-order accurate.
-    Returns (theta dt, state there)."""
+    end): secant/bisection on the length of a single RK4 step `step(s, theta)` from s,
+    fourth-order accurate. Returns (theta dt, state there)."""
     lo, hi, flo, fhi = 0.0, dt, f0, f1
     theta, state = dt, None
     for _ in range(40):
         theta = hi - fhi * (hi - lo) / (fhi - flo) if fhi != flo else 0.5 * (lo + hi)
         if not lo < theta < hi:
             theta = 0.5 * (lo + hi)
-        state = _rk4(s, theta, tau, m)
+        state = step(s, theta)
         ft = f(state)
         if abs(ft) < 1e-11 or hi - lo < 1e-13:
             break
@@ -141,16 +193,18 @@ def simulate_stance(td: BodyState, gamma_td: float, tau: float, m: NominalModel,
     step); returns (ok, T, l_dot_sq, gamma_lo, liftoff). Not ok if the leg collapses below
     0.2 L or no liftoff comes within 2 s."""
     s = (-m.L * math.sin(gamma_td), m.L * math.cos(gamma_td), td.vx, td.vy, 0.0)
-    lift = lambda st: ground_reaction(st, tau, m)
+    step, lift = _stepper(tau, m)
+    isfinite, floor = math.isfinite, 0.2 * m.L
     f0 = lift(s)
     t = 0.0
     while t < 2.0:
-        nxt = _rk4(s, dt, tau, m)
-        if nxt[1] < 0.2 * m.L or not all(math.isfinite(v) for v in nxt):
+        nxt = step(s, dt)
+        px, py, vx, vy, q = nxt
+        if py < floor or not (isfinite(px) and isfinite(py) and isfinite(vx) and isfinite(vy) and isfinite(q)):
             return False, math.nan, math.nan, math.nan, None
         f1 = lift(nxt)
         if f0 > 0.0 >= f1:
-            theta, out = _locate(s, dt, lift, tau, m, f0, f1)
+            theta, out = _locate(s, dt, lift, step, f0, f1)
             px, py, vx, vy, ldsq = out
             return True, t + theta, ldsq, math.atan2(-px, py), BodyState(py, vx, vy)
         s, f0, t = nxt, f1, t + dt
