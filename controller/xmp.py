@@ -19,9 +19,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from scipy.optimize import brentq, minimize_scalar
-
 from .params import MODE_FIXED, MODE_XMP, ControllerParams
+from .roots import brentq
 from .stance_model import BodyState, NominalModel, Prediction, predict_apex
 
 FLIGHT = 0
@@ -84,7 +83,7 @@ def solve_touchdown_angle(miss, gmax: float, ref: float, fallback: float, cells:
             break
         v0, v1 = val(c), val(c + 1)
         if math.isfinite(v0) and math.isfinite(v1) and v0 * v1 <= 0:
-            root = brentq(miss, grid[c], grid[c + 1], xtol=1e-12, rtol=1e-12) if v0 != v1 else grid[c]
+            root = brentq(miss, grid[c], grid[c + 1], xtol=1e-12, rtol=1e-12, fa=v0, fb=v1) if v0 != v1 else grid[c]
             if best is None or (abs(root - ref), -root) < (abs(best - ref), -best):
                 best = root
     if best is not None:
@@ -93,6 +92,7 @@ def solve_touchdown_angle(miss, gmax: float, ref: float, fallback: float, cells:
     if not finite:
         return fallback
     g_best = min(finite)[1]
+    from scipy.optimize import minimize_scalar   # the rare fallback only: scipy.optimize costs ~0.5 s to import
     res = minimize_scalar(lambda g: abs(miss(g)), bounds=(max(-gmax, g_best - gmax / 4), min(gmax, g_best + gmax / 4)),
                           method="bounded", options={"xatol": 1e-10})
     return float(res.x)

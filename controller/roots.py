@@ -1,0 +1,78 @@
+"""Brent's root finder in plain Python, so that the controller does not import scipy.optimize
+(about half a second of start-up in every process that loads the controller FMU).
+
+`brentq` follows scipy's brentq (scipy/optimize/Zeros/brentq.c, BSD licence: R. P. Brent's
+method, inverse quadratic interpolation with bisection safeguards) operation for operation, so
+it returns the same root after the same function calls (tested against scipy.optimize.brentq).
+"""
+from __future__ import annotations
+
+import math
+
+RTOL_MIN = 4 * 2.220446049250313e-16
+"""The smallest rtol scipy admits (four machine epsilons)."""
+
+
+def _div(a, b):
+    """a / b with IEEE semantics for b == 0 (as the C original computes it)."""
+    try:
+        return a / b
+    except ZeroDivisionError:
+        if a == 0.0 or a != a:
+            return math.nan
+        return math.copysign(math.inf, a) * math.copysign(1.0, b)
+
+
+def brentq(f, xa: float, xb: float, xtol: float = 2e-12, rtol: float = RTOL_MIN, maxiter: int = 100,
+           fa: float | None = None, fb: float | None = None) -> float:
+    """A root of f in [xa, xb] (f(xa), f(xb) of opposite signs) to within xtol + rtol |x|, as
+    scipy.optimize.brentq(f, xa, xb, xtol, rtol, maxiter) finds it. `fa`, `fb`: f(xa) and f(xb)
+    if the caller has them already (they are not evaluated again). ValueError when f is NaN or
+    has the same sign at both ends; RuntimeError after maxiter iterations."""
+    xpre, xcur = xa, xb
+    xblk = fblk = spre = scur = 0.0
+    fpre = f(xpre) if fa is None else fa
+    if fpre != fpre:
+        raise ValueError("brentq: f(%r) is NaN" % (xpre,))
+    fcur = f(xcur) if fb is None else fb
+    if fcur != fcur:
+        raise ValueError("brentq: f(%r) is NaN" % (xcur,))
+    if fpre == 0:
+        return xpre
+    if fcur == 0:
+        return xcur
+    if (math.copysign(1.0, fpre) < 0) == (math.copysign(1.0, fcur) < 0):
+        raise ValueError("brentq: f(a) and f(b) must have different signs")
+    for _ in range(maxiter):
+        if fpre != 0 and fcur != 0 and (math.copysign(1.0, fpre) < 0) != (math.copysign(1.0, fcur) < 0):
+            xblk, fblk = xpre, fpre
+            spre = scur = xcur - xpre
+        if abs(fblk) < abs(fcur):
+            xpre, xcur, xblk = xcur, xblk, xcur
+            fpre, fcur, fblk = fcur, fblk, fcur
+        delta = (xtol + rtol * abs(xcur)) / 2
+        sbis = (xblk - xcur) / 2
+        if fcur == 0 or abs(sbis) < delta:
+            return xcur
+        if abs(spre) > delta and abs(fcur) < abs(fpre):
+            if xpre == xblk:
+                stry = _div(-fcur * (xcur - xpre), fcur - fpre)
+            else:
+                dpre = _div(fpre - fcur, xpre - xcur)
+                dblk = _div(fblk - fcur, xblk - xcur)
+                stry = _div(-fcur * (fblk * dblk - fpre * dpre), dblk * dpre * (fblk - fpre))
+            if 2 * abs(stry) < min(abs(spre), 3 * abs(sbis) - delta):
+                spre, scur = scur, stry
+            else:
+                spre = scur = sbis
+        else:
+            spre = scur = sbis
+        xpre, fpre = xcur, fcur
+        if abs(scur) > delta:
+            xcur += scur
+        else:
+            xcur += delta if sbis > 0 else -delta
+        fcur = f(xcur)
+        if fcur != fcur:
+            raise ValueError("brentq: f(%r) is NaN" % (xcur,))
+    raise RuntimeError("brentq: no convergence after %d iterations" % maxiter)
