@@ -3,10 +3,14 @@
 - Cluster: without a scheduler address a LocalCluster with one single-threaded worker process
   per core (or `workers`); with one, the tasks go to that cluster. Workers need this project
   importable (and pythonfmu, fmpy) but not the files: the FMUs travel inside a WorkerPlugin.
-- FMUs extracted once per worker: the plugin carries the three .fmu archives; its setup writes
-  and extracts them into a temporary folder of that worker and keeps the Fmu objects until the
-  worker closes (teardown removes them). Each run instantiates fresh instances from them and
-  frees them when it ends (the master's `finally`); fmi2Reset is not used.
+- FMUs extracted and instantiated once per worker: the plugin carries the three .fmu archives;
+  its setup writes and extracts them into a temporary folder of that worker and keeps the Fmu
+  objects until the worker closes (teardown frees and removes them). A run takes an instance
+  of each from the worker's pool (ReusedFmu), and when the run ends (the master's `finally`)
+  the instance is terminated and reset (fmi2Reset: pythonfmu builds the slave object afresh,
+  every parameter at its default) and goes back to the pool for the next run, instead of being
+  freed: 0.3 ms instead of 12 to 23 ms of instantiation per FMU. An instance that cannot be
+  reset (after fmi2Fatal) is freed, and the next run instantiates a new one.
 - Isolation: a task never raises; a run that falls, meets an FMU error or raises becomes a row
   with its outcome and reason. A task lost with its worker becomes an "exception" row too.
 - On disk, in DIR: runs/<run_id>.json, written atomically by the client as each run ends;
@@ -39,7 +43,53 @@ from ..runs.wiring import ORDER, run_cosim
 from .sweep import RESULT_COLUMNS, SWEEP_ENGINES, Sweep, failure_row, inputs_of, run_id, run_row
 
 _WORKER_FMUS: dict = {}
-"""Per worker process: plugin key -> {name: Fmu}, filled by FmuPlugin.setup."""
+"""Per worker process: plugin key -> {name: ReusedFmu}, filled by FmuPlugin.setup."""
+
+
+class ReusedFmu:
+    """An extracted FMU whose instances are reset and kept for the next run instead of freed:
+    what run_cosim needs of an Fmu (`variables`, `instance(name)`), with a pool behind it."""
+
+    def __init__(self, fmu: Fmu):
+        self.fmu = fmu
+        self.variables = fmu.variables
+        self.idle: list = []
+        self.created = 0     # instances made (for tests: one per worker unless one was lost)
+
+    def instance(self, name: str, logging: bool = True):
+        if self.idle:
+            slave = self.idle.pop()
+            slave.messages.clear()
+            slave.name = name     # errors name this run's instance (the log sink keeps its key)
+            return slave
+        slave = self.fmu.instance(name, logging)
+        self.created += 1
+        sink, free = slave.name, slave.free
+
+        def recycle():
+            """The master's free(): terminate and reset, back to the pool; freed if that fails."""
+            if not slave.instantiated:
+                return
+            try:
+                slave.terminate()
+            except Exception:
+                pass
+            try:
+                slave.reset()
+            except Exception:
+                free()
+                return
+            self.idle.append(slave)
+        def release():
+            slave.name = sink
+            free()
+        slave.free = recycle
+        slave.release = release
+        return slave
+
+    def close(self):
+        while self.idle:
+            self.idle.pop().release()
 
 
 # --- the worker side ---------------------------------------------------------------------------
@@ -60,11 +110,12 @@ class FmuPlugin(WorkerPlugin):
             path = os.path.join(self.folder, "%s.fmu" % name)
             with open(path, "wb") as f:
                 f.write(data)
-            fmus[name] = Fmu(path, unzip_dir=os.path.join(self.folder, name))
+            fmus[name] = ReusedFmu(Fmu(path, unzip_dir=os.path.join(self.folder, name)))
         _WORKER_FMUS[self.key] = fmus
 
     def teardown(self, worker=None):
-        _WORKER_FMUS.pop(self.key, None)
+        for fmu in _WORKER_FMUS.pop(self.key, {}).values():
+            fmu.close()
         if self.folder:
             shutil.rmtree(self.folder, ignore_errors=True)
 

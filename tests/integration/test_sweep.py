@@ -15,7 +15,7 @@ from orchestrator.engine.fmu import Fmu
 from orchestrator.engine.master import Outcome
 from orchestrator.runs.spec import parse_scenario
 from orchestrator.studies.sweep import RESULT_COLUMNS, STANDARD_INPUTS, SweepError, parse_sweep, run_id, run_row
-from orchestrator.studies.sweep_run import FmuPlugin, _WORKER_FMUS, run_sweep, run_task
+from orchestrator.studies.sweep_run import FmuPlugin, ReusedFmu, _WORKER_FMUS, run_sweep, run_task
 
 BASE = {"run": {"step": 2e-4, "t_end": 3.0, "max_hops": 3, "decimation": 5},
         "robot": {"max_substep": 4e-5, "y0": 0.33, "vx0": 1.0},
@@ -201,10 +201,11 @@ def test_runs_on_cached_fmus_equal_a_fresh_run_and_leave_the_extraction(tmp_path
     plugin.setup()
     try:
         fmus = _WORKER_FMUS[plugin.key]
-        assert sorted(fmus) == sorted(ORDER) and all(isinstance(f, Fmu) for f in fmus.values())
+        assert sorted(fmus) == sorted(ORDER) and all(isinstance(f, ReusedFmu) for f in fmus.values())
         runs = [run_cosim(spec, str(tmp_path), progress=False, fmus=fmus) for _ in range(2)]
         for f in fmus.values():
-            assert os.path.isfile(os.path.join(f.unzip_dir, "modelDescription.xml"))
+            assert os.path.isfile(os.path.join(f.fmu.unzip_dir, "modelDescription.xml"))
+            assert f.created == 1 and len(f.idle) == 1     # the second run reused the first's instance
         for r in runs:
             assert r.outcome.reason == fresh.outcome.reason == "stop"
             assert r.hops == fresh.hops
@@ -212,6 +213,50 @@ def test_runs_on_cached_fmus_equal_a_fresh_run_and_leave_the_extraction(tmp_path
     finally:
         plugin.teardown()
     assert plugin.key not in _WORKER_FMUS and not os.path.exists(plugin.folder)
+
+
+def test_reset_instances_give_the_runs_of_fresh_ones_whatever_ran_before(tmp_path):
+    """A worker's instances are reset between runs (fmi2Reset), not freed: a sequence of
+    different runs (parameters set in one and left at their defaults in the next, a fall, an
+    FMU error) on reused instances gives each run's samples and hops exactly as on instances
+    made for it; an instance after an FMU error is reset too, and one the run made fatal is
+    replaced."""
+    from orchestrator.packaging import build
+    paths = {p.stem: str(p) for p in build.ensure_built()}
+    base = {**BASE, "run": {**BASE["run"], "max_hops": 2}}
+    specs = [
+        parse_scenario({**base, "terrain": {"k_g": 4e5, "a": 1.0, "c_a": 0.3},
+                        "robot": {**base["robot"], "k": 11000.0}}).runs[0],
+        parse_scenario({**base, "terrain": {"k_g": 2e5}}).runs[0],             # a, c_a, k at defaults again
+        parse_scenario({**base, "terrain": {"k_g": 5e4, "a": 3.0}}).runs[0],   # falls in its second stance
+        parse_scenario({**base, "controller": {"mode": 0}}).runs[0],
+    ]
+    bad = parse_scenario(base).runs[0]
+    bad.robot = {**bad.robot, "max_substep": -1.0}      # past validation: the robot FMU refuses it
+    specs.insert(2, bad)
+    specs.append(specs[0])
+    reused = {name: ReusedFmu(Fmu(paths[name])) for name in ORDER}
+    try:
+        got = [run_cosim(s, str(tmp_path), progress=False, fmus=reused) for s in specs]
+        assert [r.outcome.reason for r in got] == ["stop", "stop", "fmu_error", "fall", "stop", "stop"]
+        assert all(f.created == 1 for f in reused.values())
+        for spec, r in zip(specs, got):
+            fresh = {name: Fmu(paths[name]) for name in ORDER}
+            try:
+                want = run_cosim(spec, str(tmp_path), progress=False, fmus=fresh)
+            finally:
+                for f in fresh.values():
+                    f.cleanup()
+            # who: the fresh instance beside the pooled one is named "run.robot#2"
+            assert (r.outcome.reason, r.outcome.who, r.outcome.steps) == \
+                (want.outcome.reason, want.outcome.who and want.outcome.who.split("#")[0], want.outcome.steps)
+            assert r.outcome.message == want.outcome.message.replace("run.robot#2", "run.robot")
+            assert r.hops == want.hops and r.header == want.header
+            assert r.samples.shape == want.samples.shape and (r.samples == want.samples).all()
+    finally:
+        for f in reused.values():
+            f.close()
+            f.fmu.cleanup()
 
 
 # --- a sweep on a LocalCluster ----------------------------------------------------------------------
