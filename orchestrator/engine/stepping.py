@@ -12,6 +12,16 @@ from __future__ import annotations
 import math
 
 
+def rising_ticks(rise_speed: float, h: float, k_max: int, accel_bound: float) -> int:
+    """The largest k <= k_max such that a foot rising at `rise_speed` m/s, with at most
+    `accel_bound` m/s^2 of downward acceleration, is still rising at the end of k h seconds
+    (k h <= rise_speed / accel_bound): it moves up over the whole step, so it cannot cross a
+    surface downward in it, whatever the ground around; at least 1."""
+    if not (rise_speed > 0.0 and accel_bound > 0.0):
+        return 1
+    return max(1, min(k_max, int(math.floor(rise_speed / accel_bound / h * (1 - 1e-12)))))
+
+
 def clear_ticks(clearance: float, descent_speed: float, h: float, k_max: int, accel_bound: float) -> int:
     """The largest k <= k_max such that a foot `clearance` m above the surface, descending at
     `descent_speed` m/s (negative: rising) with at most `accel_bound` m/s^2 of downward
@@ -35,7 +45,12 @@ class ContactAdaptiveStep:
     covers gravity and the leg spring's pull on the foot while it oscillates. A rising body's
     step also ends at the first tick past its ballistic apex (t = vy / g), so that the apex is
     sampled as closely as with the base step: the body's vx changes in flight as the leg swings,
-    and the apex state is what the controller and the hops table measure. `late_contacts`
+    and the apex state is what the controller and the hops table measure. A foot that rises
+    out of a contact is below that margin for a while (in its own crater, below y = 0, on soft
+    ground for tens of ticks); while it rises and is at or above the surface under it (so the
+    terrain has no impact instance open: restitution ends when the foot reaches y_e), a step
+    may also be as long as the foot keeps rising (rising_ticks): a foot moving up cannot start
+    a contact, which needs it to cross a surface moving down. `late_contacts`
     counts flight steps longer than a tick at whose end the foot was in contact all the same
     (it should stay 0)."""
 
@@ -58,6 +73,8 @@ class ContactAdaptiveStep:
             return self.k_stance if tr["F_g"] > self.F_edge else 1
         clearance = r["foot_y"] - max(tr.get("surface_y", 0.0), 0.0) - self.margin
         k = clear_ticks(clearance, -r["foot_vy"], master.h, self.k_max, self.accel_bound)
+        if r["foot_vy"] > 0.0 and r["foot_y"] >= tr.get("surface_y", 0.0):
+            k = max(k, rising_ticks(r["foot_vy"], master.h, self.k_max, self.accel_bound))
         if r["vy"] > 0.0:
             k = min(k, max(1, int(r["vy"] / self.g / master.h)))
         self._long_flight_step = k > 1

@@ -6,7 +6,7 @@ import pytest
 
 from orchestrator.engine.master import Connection, Master
 from orchestrator.engine.observers import Recorder
-from orchestrator.engine.stepping import ContactAdaptiveStep, clear_ticks
+from orchestrator.engine.stepping import ContactAdaptiveStep, clear_ticks, rising_ticks
 from test_master import MockSlave, clock_law
 
 
@@ -132,3 +132,28 @@ def test_contact_adaptive_policy_by_phase():
     assert k * 2e-4 <= 0.05 / 9.81 < (k + 1) * 2e-4
     with pytest.raises(ValueError, match="k_max"):
         ContactAdaptiveStep(k_max=0)
+
+
+def test_rising_ticks_keep_the_foot_rising_over_the_step():
+    """v - a k h >= 0 at the largest k: the foot's upward speed cannot be used up within the
+    step by any downward acceleration up to the bound; one tick more could."""
+    h, a = 2e-4, 200.0
+    for v in (1e-4, 0.01, 0.039, 0.04, 0.3, 1.3, 50.0):
+        k = rising_ticks(v, h, 1000, a)
+        assert k == 1 or v - a * k * h >= 0.0
+        assert k == 1000 or v - a * (k + 1) * h < 0.0
+    assert rising_ticks(0.0, h, 50, a) == rising_ticks(-1.0, h, 50, a) == 1
+
+
+def test_a_foot_rising_out_of_its_crater_takes_long_steps_only_above_the_surface():
+    p = ContactAdaptiveStep(k_max=50, k_stance=10)
+    g = {"F_g": 0.0, "surface_y": -0.006}          # the crater's floor under the foot, 6 mm deep
+    rising = {"foot_y": -0.004, "foot_vy": 0.5, "vy": -0.1}
+    assert p.ticks(Values(rising, g, {"phase": 0})) == int(0.5 / 200.0 / 2e-4)   # 12: rising for 2.5 ms
+    below = {"foot_y": -0.007, "foot_vy": 0.5, "vy": -0.1}    # below the floor: restitution still open
+    assert p.ticks(Values(below, g, {"phase": 0})) == 1
+    falling = {"foot_y": -0.004, "foot_vy": -0.5, "vy": -0.1}
+    assert p.ticks(Values(falling, g, {"phase": 0})) == 1
+    assert p.ticks(Values(rising, g, {"phase": 1})) == 1      # the controller still in stance
+    apex = {"foot_y": -0.004, "foot_vy": 0.5, "vy": 0.001}    # and the ballistic apex still ends it
+    assert p.ticks(Values(apex, g, {"phase": 0})) == 1
