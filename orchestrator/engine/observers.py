@@ -14,10 +14,12 @@ from . import plaindata as pd
 
 class Recorder:
     """A sample every `decimation` base steps (ticks; with a fixed step, every decimation-th
-    step), and the first and last, of `columns` ((slave, var) pairs)."""
+    step), and the first and last, of `columns` ((slave, var) pairs). `refresh`: read the
+    master's unwatched outputs before each sample (False when every column is watched)."""
 
-    def __init__(self, columns, decimation: int = 1):
+    def __init__(self, columns, decimation: int = 1, refresh: bool = True):
         self.columns = list(columns)
+        self.refresh = refresh
         self.decimation = max(1, int(decimation))
         self.times: list[float] = []
         self.rows: list[list[float]] = []
@@ -29,7 +31,7 @@ class Recorder:
         return ["time"] + ["%s.%s" % c for c in self.columns]
 
     def _take(self, master):
-        if hasattr(master, "refresh"):
+        if self.refresh and hasattr(master, "refresh"):
             master.refresh()
         self.times.append(master.t)
         self.rows.append([float(master.values[s][v]) for s, v in self.columns])

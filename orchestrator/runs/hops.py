@@ -15,6 +15,10 @@ energy residual of the hop (J, see energy_residual)."""
 
 CONTROLLER_FIELDS = ("gamma_td", "tau_s", "k_est", "b_est", "E_gdis", "E_dampgait")
 ENERGY_FIELDS = ("E_act", "E_damp", "E_impact", "E_terrain_damping", "E_terrain_plastic", "E_mech")
+READS = {"robot": {"E_act": "Real", "E_damp": "Real", "E_impact": "Real", "E_mech": "Real"},
+         "terrain": {"E_damping": "Real", "E_plastic": "Real"},
+         "controller": {k: "Real" for k in CONTROLLER_FIELDS}}
+"""The outputs besides the watched ones that HopsObserver reads at an apex (it refreshes them)."""
 
 
 def hop_row(run, hop, t, x, y, vx, setpoints: dict, controller: dict, material, energies: dict) -> dict:

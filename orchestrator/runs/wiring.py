@@ -29,7 +29,7 @@ from ..engine.master import Connection, Master, Outcome
 from ..engine.stepping import ContactAdaptiveStep
 from ..engine.observers import Recorder
 from ..engine.progress import ProgressObserver
-from .hops import HopsObserver
+from .hops import READS as HOPS_READS, HopsObserver
 from .results import RunResult
 from .spec import COMPONENTS, RunSpec, changes_due, setpoints_at
 
@@ -143,14 +143,18 @@ class SetpointEvents:
                 master.set_external("controller", var, value)
 
 
-def run_cosim(spec: RunSpec, work_dir: str, fmu_dir=None, progress=True, fmus=None, plan=None) -> RunResult:
+def run_cosim(spec: RunSpec, work_dir: str, fmu_dir=None, progress=True, fmus=None, plan=None,
+              record=None) -> RunResult:
     """Co-simulate one run; returns what it recorded even when it failed.
 
     `fmus`: already extracted FMUs (name -> orchestrator.fmu.Fmu, e.g. a sweep worker's cache)
     to instantiate instead of building and extracting fmu_dir's; they stay extracted (the
     caller owns them), and this run's instances are freed when it ends.
     `plan` (optional, e.g. checkpoint.Plan) has attach(master, observers, spec): it may add
-    observers and returns None or the `start` of Master.run (to resume from a saved state)."""
+    observers and returns None or the `start` of Master.run (to resume from a saved state).
+    `record` (component -> {variable: type}): what to record instead of DEFAULT_RECORD (plus
+    the scenario's own `record`), e.g. a sweep's one column; outputs neither recorded nor
+    watched are then never read."""
     owned = fmus is None
     if owned:
         fmu_dir = fmu_dir or build.FMU_DIR
@@ -162,12 +166,13 @@ def run_cosim(spec: RunSpec, work_dir: str, fmu_dir=None, progress=True, fmus=No
         terrain_params["profile"] = path
     if owned:
         fmus = {name: extracted(os.path.join(fmu_dir, "%s.fmu" % name)) for name in ORDER}
-    record = {c: dict(v) for c, v in DEFAULT_RECORD.items()}
+    record = {c: dict((record or DEFAULT_RECORD).get(c, {})) for c in ORDER}
+    outputs = {c: {**record[c], **{v: t for v, t in HOPS_READS[c].items() if v not in record[c]}} for c in ORDER}
     for item in spec.record:   # before any instance exists: a bad name leaks nothing
         comp, var = item.split(".")
         if var not in fmus[comp].variables:
             raise KeyError("record: %s has no variable %r" % (comp, var))
-        record[comp][var] = fmus[comp].variables[var].type
+        record[comp][var] = outputs[comp][var] = fmus[comp].variables[var].type
     slaves = {}
     try:
         for name in ORDER:
@@ -177,10 +182,13 @@ def run_cosim(spec: RunSpec, work_dir: str, fmu_dir=None, progress=True, fmus=No
             s.free()
         raise
     try:   # until the master owns the instances (it frees them whatever happens in run)
-        master = Master(slaves, connections(spec.coupling, sensors=uses_sensor_model(spec)), ORDER, spec.algorithm, outputs=record,
+        wires = connections(spec.coupling, sensors=uses_sensor_model(spec))
+        master = Master(slaves, wires, ORDER, spec.algorithm, outputs=outputs,
                         external_inputs={"controller": setpoints_at(spec, 0, 0.0)}, watch=WATCH,
                         extrapolate=spec.coupling == "extrapolation", terminal={"robot": ("fallen", "fall")})
-        recorder = Recorder([(c, v) for c in ORDER for v in record[c]], spec.decimation)
+        hot = {(c, v) for c in WATCH for v in WATCH[c]} | {(w.src, w.src_var) for w in wires}
+        columns = [(c, v) for c in ORDER for v in record[c]]
+        recorder = Recorder(columns, spec.decimation, refresh=not set(columns) <= hot)
         hops = HopsObserver(spec.name, profile, g=spec.robot_params.g)
         observers = [recorder, hops]
         if progress:

@@ -128,6 +128,11 @@ def fmu_key(archives: dict) -> str:
     return h.hexdigest()[:12]
 
 
+RECORD = {"robot": {"E_act": "Real"}}
+"""What a sweep run records: the row needs only the actuator work between samples
+(sweep.positive_work); the rest of the default record would be read and dropped."""
+
+
 def run_task(spec, engine: str, key: str | None = None) -> dict:
     """One run on a worker: the result row (sweep.run_row), never an exception. `key` names
     the worker's extracted FMUs (FmuPlugin); the reference engine needs none."""
@@ -139,7 +144,7 @@ def run_task(spec, engine: str, key: str | None = None) -> dict:
             else:
                 if key not in _WORKER_FMUS:
                     raise RuntimeError("this worker has no FMUs %r (the FmuPlugin did not run here)" % key)
-                res = run_cosim(spec, work, progress=False, fmus=_WORKER_FMUS[key])
+                res = run_cosim(spec, work, progress=False, fmus=_WORKER_FMUS[key], record=RECORD)
         row = run_row(spec, res.outcome, res.hops, res.header, res.samples)
     except Exception as exc:
         row = failure_row("exception", "%s: %s" % (type(exc).__name__, exc))

@@ -382,3 +382,19 @@ def test_a_reference_engine_task_agrees_with_co_simulation(tmp_path):
     assert ref["final_speed_error"] == pytest.approx(co["final_speed_error"], abs=2e-3)
     assert ref["energy_per_hop"] == pytest.approx(co["energy_per_hop"], rel=0.01)
     assert ref["positive_work"] == pytest.approx(co["positive_work"], rel=0.03)
+
+
+def test_a_sweep_run_records_one_column_and_gives_the_row_of_the_full_record(tmp_path):
+    """run_task records only robot.E_act (sweep_run.RECORD): the row is the one computed
+    from the full default record, every column but the timings."""
+    from orchestrator.studies.sweep_run import RECORD
+    for kg in (4e5, 5e4):       # one completes, one falls
+        spec = parse_scenario({**BASE, "terrain": {**BASE["terrain"], "k_g": kg}}).runs[0]
+        full = run_cosim(spec, str(tmp_path), progress=False)
+        lean = run_cosim(spec, str(tmp_path), progress=False, record=RECORD)
+        assert lean.header == ["time", "robot.E_act"] and len(full.header) > 30
+        rows = [run_row(spec, r.outcome, r.hops, r.header, r.samples) for r in (full, lean)]
+        for row in rows:
+            row.pop("wall")
+        assert rows[0] == rows[1]
+        assert lean.hops == full.hops
