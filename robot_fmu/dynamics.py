@@ -89,12 +89,12 @@ def derivatives(z, tau: float, F_g: float, held: bool, p: RobotParams) -> np.nda
     return out
 
 
-def friction_force(z, tau: float, held: bool, p: RobotParams) -> float:
+def friction_force(z, tau: float, held: bool, p: RobotParams, lg: Leg | None = None) -> float:
     """Horizontal force the ground must exert to hold the foot, N, from eq. (13) with
-    x_ft'' = 0; zero when the foot is not held."""
+    x_ft'' = 0; zero when the foot is not held. `lg`: leg(z), if the caller has it."""
     if not held:
         return 0.0
-    lg = leg(z)
+    lg = leg(z) if lg is None else lg
     F_s = p.k * (p.L - lg.l) - p.b * lg.l_dot
     return -(F_s * math.sin(lg.gamma) + tau / lg.l * math.cos(lg.gamma))
 
@@ -152,7 +152,7 @@ def apex_state(x0: float, y0: float, vx0: float, gamma0: float, p: RobotParams) 
 def fall_reason(z, p: RobotParams, tol: float = 0.0) -> str | None:
     """Why the robot counts as fallen in state z, or None while it is fine. `tol` widens each
     limit slightly, for a state located exactly on one (an event root)."""
-    if not all(math.isfinite(v) for v in z):
+    if not all(map(math.isfinite, z)):
         return "non-finite state %s" % (list(map(float, z)),)
     if z[I.Y] < p.y_fall + tol:
         return "body height y = %.4g m below y_fall = %.4g m" % (z[I.Y], p.y_fall)

@@ -212,9 +212,9 @@ class RobotSlave(shell.Shell):
 
     def _write_outputs(self):
         s = self.state
-        self._write_outputs_from(s.z, self.params)
+        lg = self._write_outputs_from(s.z, self.params)
         self.stance = s.held
-        self.F_friction = dyn.friction_force(s.z, self.tau_applied, s.held, self.params)
+        self.F_friction = dyn.friction_force(s.z, self.tau_applied, s.held, self.params, lg)
         self.E_damp, self.E_act, self.E_impact, self.W_ground = s.E_damp, s.E_act, s.E_impact, s.W_ground
         self.L2 = s.L2
         self.fallen = bool(s.fallen)
@@ -225,12 +225,13 @@ class RobotSlave(shell.Shell):
 
     def _write_outputs_from(self, z, p):
         if not _all_finite(z):
-            return   # a non-finite state is a fall (logged with a discard): outputs keep the last finite state
+            return None   # a non-finite state is a fall (logged with a discard): outputs keep the last finite state
         # the order of dyn.I: body x, y, vx, vy, then the foot's
         (self.x, self.y, self.vx, self.vy, self.foot_x, self.foot_y, self.foot_vx, self.foot_vy) = map(float, z)
         lg = dyn.leg(z)
         self.gamma, self.gamma_dot, self.l, self.l_dot = lg.gamma, lg.gamma_dot, lg.l, lg.l_dot
         self.E_mech = dyn.mechanical_energy(z, p, lg.l)
+        return lg
 
     # --- FMU state: the shell's registered variables plus the integrator state ------------
     def _private_state(self):
