@@ -20,7 +20,6 @@
 """
 from __future__ import annotations
 
-import asyncio
 import copy
 import hashlib
 import json
@@ -289,7 +288,7 @@ def _with_engine(spec, engine, run_id):
 
 def _execute(sweep, todo, out_dir, scheduler, workers, progress, client, n_done, n_total) -> bool:
     """Submit `todo` ((index, spec) pairs) and write each row as it arrives; True if interrupted."""
-    from distributed import Client, wait
+    from distributed import Client, as_completed
 
     own_cluster = cluster = None
     if client is None:
@@ -314,25 +313,18 @@ def _execute(sweep, todo, out_dir, scheduler, workers, progress, client, n_done,
         for i, spec in todo:
             f = client.submit(run_task, spec, spec.engine, key, key="hopper-run-%s-%s" % (spec.name, batch))
             futures[f] = (i, spec)
-        pending = set(futures)
-        while pending:
+        for f in as_completed(futures):   # as each finishes (a `wait` on all that remain, per
+            i, spec = futures[f]             # completion, costs the client O(runs) each time)
             try:
-                finished, pending = wait(pending, timeout=1.0, return_when="FIRST_COMPLETED")
-            except (TimeoutError, asyncio.TimeoutError):
-                bar.draw()
-                continue
-            for f in finished:
-                i, spec = futures[f]
-                try:
-                    row = f.result()
-                except Exception as exc:   # the task was lost (a worker died) or could not run
-                    row = failure_row("exception", "%s: %s" % (type(exc).__name__, exc))
-                if row["outcome"] != "interrupted":
-                    full = {"run_id": spec.name, "index": i}
-                    full.update(inputs_of(spec, sweep.axes))
-                    full.update({k: row.get(k) for k in RESULT_COLUMNS})
-                    write_json_atomic(run_file(out_dir, spec.name), full)
-                bar.add(row["outcome"])
+                row = f.result()
+            except Exception as exc:   # the task was lost (a worker died) or could not run
+                row = failure_row("exception", "%s: %s" % (type(exc).__name__, exc))
+            if row["outcome"] != "interrupted":
+                full = {"run_id": spec.name, "index": i}
+                full.update(inputs_of(spec, sweep.axes))
+                full.update({k: row.get(k) for k in RESULT_COLUMNS})
+                write_json_atomic(run_file(out_dir, spec.name), full)
+            bar.add(row["outcome"])
         bar.finish()
         return False
     except KeyboardInterrupt:
