@@ -314,12 +314,37 @@ def plot_energy(results, path: str) -> None:
     plt.close(fig)
 
 
-def plot_runs(results, out_dir: str) -> list[str]:
+PLOTS = (("hops", plot_hops), ("torque", plot_torque), ("force_penetration", plot_force_penetration),
+         ("energy", plot_energy))
+"""The figures of a run folder, by file name."""
+
+
+def plot_runs(results, out_dir: str, parallel: bool = True) -> list[str]:
+    """Draw PLOTS into out_dir; returns their paths. With `parallel` (and fork and a second
+    core), a forked child draws the torque and energy figures while this process draws the
+    other two: each figure is drawn by one process only, so the files are the same; if the
+    child fails, its figures are drawn here."""
     import os
-    paths = []
-    for name, fn in (("hops", plot_hops), ("torque", plot_torque), ("force_penetration", plot_force_penetration),
-                     ("energy", plot_energy)):
-        path = os.path.join(out_dir, "%s.png" % name)
-        fn(results, path)
-        paths.append(path)
+    paths = [os.path.join(out_dir, "%s.png" % name) for name, _ in PLOTS]
+    mine, theirs = [0, 1, 2, 3], []
+    pid = None
+    if parallel and hasattr(os, "fork") and (os.cpu_count() or 1) > 1:
+        theirs = [1, 3]
+        mine = [0, 2]
+        pid = os.fork()
+        if pid == 0:   # the child: its figures, then out without running the parent's exit handlers
+            code = 1
+            try:
+                for i in theirs:
+                    PLOTS[i][1](results, paths[i])
+                code = 0
+            finally:
+                os._exit(code)
+    for i in mine:
+        PLOTS[i][1](results, paths[i])
+    if pid is not None:
+        _, status = os.waitpid(pid, 0)
+        if status != 0:
+            for i in theirs:
+                PLOTS[i][1](results, paths[i])
     return paths
