@@ -42,9 +42,9 @@ class ContactAdaptiveStep:
     ticks. In flight it is as long as clear_ticks allows for the foot's height above the surface
     less `margin` (m): surface_y is the terrain's surface under the foot (a crater's floor; 0 if
     higher), the foot's vertical velocity is taken as it is now, and `accel_bound` (m/s^2)
-    covers gravity and the leg spring's pull on the foot while it oscillates (margin 0.1 mm: the bound
-    is what keeps the foot clear; late_contacts stays 0 in every shipped run and the stability
-    sweep). A rising body's
+    covers gravity and the leg spring's pull on the foot while it oscillates (it is not a strict
+    bound: a saturated flight servo pulls the foot harder; the 1 mm margin covers that, 0.1 mm
+    did not: a late contact and a fall in the noisy-sensor Fig. 7 run). A rising body's
     step also ends at the first tick past its ballistic apex (t = vy / g), so that the apex is
     sampled as closely as with the base step: the body's vx changes in flight as the leg swings,
     and the apex state is what the controller and the hops table measure. A foot that rises
@@ -56,7 +56,7 @@ class ContactAdaptiveStep:
     counts flight steps longer than a tick at whose end the foot was in contact all the same
     (it should stay 0)."""
 
-    def __init__(self, k_max: int, k_stance: int = 1, F_edge: float = 10.0, margin: float = 1e-4,
+    def __init__(self, k_max: int, k_stance: int = 1, F_edge: float = 10.0, margin: float = 1e-3,
                  accel_bound: float = 200.0, g: float = 9.81):
         for name, k in (("k_max", k_max), ("k_stance", k_stance)):
             if not (isinstance(k, int) and k >= 1):
