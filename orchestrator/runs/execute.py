@@ -19,7 +19,6 @@ from .wiring import run_cosim
 EXIT_CODES = {"t_end": 0, "stop": 0, "fall": 3, "fmu_error": 4, "exception": 4, "interrupted": 130}
 
 
-
 def run_reference(spec, out_dir, progress=True, plan=None):
     """runs.reference_run.run_reference, imported when a run uses it (scipy's integrators
     cost half a second of start-up that `hopper run` on co-simulation does not need)."""
