@@ -1,69 +1,85 @@
-"""Scalar root finding and bounded minimization for the touchdown-angle search, on plain
-floats, so the controller FMU needs nothing beyond the standard library.
+"""Brent's root finder and bounded minimizer in plain Python, so that the controller FMU needs
+nothing beyond the standard library (and does not pay scipy.optimize's half second of start-up).
 
-`brent_root`: Brent's method (inverse quadratic interpolation, secant and bisection, R. P.
-Brent, Algorithms for Minimization without Derivatives, 1973, ch. 4, "zero"), for a bracket
-with a sign change. `brent_minimize`: Brent's bounded minimization (golden section with
-parabolic steps, ch. 5, "localmin"). Tested against scipy.optimize.brentq and
-minimize_scalar(method="bounded") in tests/kernels/test_roots.py.
+`brentq` follows scipy's brentq (scipy/optimize/Zeros/brentq.c, BSD licence: R. P. Brent's
+method, inverse quadratic interpolation with bisection safeguards) operation for operation, so
+it returns the same root after the same function calls (tested against scipy.optimize.brentq).
+`brent_minimize`: Brent's bounded minimization (golden section with parabolic steps, R. P.
+Brent, Algorithms for Minimization without Derivatives, 1973, ch. 5, "localmin"), tested against
+scipy.optimize.minimize_scalar(method="bounded").
 """
 from __future__ import annotations
 
 import math
 
 EPS = 2.220446049250313e-16
+RTOL_MIN = 4 * EPS
+"""The smallest rtol scipy admits (four machine epsilons)."""
 
 
-class RootError(ValueError):
-    pass
+def _div(a, b):
+    """a / b with IEEE semantics for b == 0 (as the C original computes it)."""
+    try:
+        return a / b
+    except ZeroDivisionError:
+        if a == 0.0 or a != a:
+            return math.nan
+        return math.copysign(math.inf, a) * math.copysign(1.0, b)
 
 
-def brent_root(f, a: float, b: float, xtol: float = 1e-12, rtol: float = 4 * EPS, maxiter: int = 200) -> float:
-    """A root of f in [a, b], where f(a) and f(b) differ in sign (or one is zero), to within
-    xtol + rtol |x|."""
-    fa, fb = f(a), f(b)
-    if fa == 0.0:
-        return a
-    if fb == 0.0:
-        return b
-    if (fa > 0) == (fb > 0):
-        raise RootError("f(a) = %r and f(b) = %r have the same sign" % (fa, fb))
-    c, fc = a, fa
-    d = e = b - a
+def brentq(f, xa: float, xb: float, xtol: float = 2e-12, rtol: float = RTOL_MIN, maxiter: int = 100,
+           fa: float | None = None, fb: float | None = None) -> float:
+    """A root of f in [xa, xb] (f(xa), f(xb) of opposite signs) to within xtol + rtol |x|, as
+    scipy.optimize.brentq(f, xa, xb, xtol, rtol, maxiter) finds it. `fa`, `fb`: f(xa) and f(xb)
+    if the caller has them already (they are not evaluated again). ValueError when f is NaN or
+    has the same sign at both ends; RuntimeError after maxiter iterations."""
+    xpre, xcur = xa, xb
+    xblk = fblk = spre = scur = 0.0
+    fpre = f(xpre) if fa is None else fa
+    if fpre != fpre:
+        raise ValueError("brentq: f(%r) is NaN" % (xpre,))
+    fcur = f(xcur) if fb is None else fb
+    if fcur != fcur:
+        raise ValueError("brentq: f(%r) is NaN" % (xcur,))
+    if fpre == 0:
+        return xpre
+    if fcur == 0:
+        return xcur
+    if (math.copysign(1.0, fpre) < 0) == (math.copysign(1.0, fcur) < 0):
+        raise ValueError("brentq: f(a) and f(b) must have different signs")
     for _ in range(maxiter):
-        if (fb > 0) == (fc > 0):          # keep the root between b and c
-            c, fc = a, fa
-            d = e = b - a
-        if abs(fc) < abs(fb):             # b is the best estimate
-            a, fa = b, fb
-            b, fb = c, fc
-            c, fc = a, fa
-        tol = 2.0 * EPS * abs(b) + 0.5 * (xtol + rtol * abs(b))
-        m = 0.5 * (c - b)
-        if abs(m) <= tol or fb == 0.0:
-            return b
-        if abs(e) >= tol and abs(fa) > abs(fb):
-            s = fb / fa
-            if a == c:                    # secant
-                p, q = 2.0 * m * s, 1.0 - s
-            else:                         # inverse quadratic interpolation
-                q, r = fa / fc, fb / fc
-                p = s * (2.0 * m * q * (q - r) - (b - a) * (r - 1.0))
-                q = (q - 1.0) * (r - 1.0) * (s - 1.0)
-            if p > 0:
-                q = -q
+        if fpre != 0 and fcur != 0 and (math.copysign(1.0, fpre) < 0) != (math.copysign(1.0, fcur) < 0):
+            xblk, fblk = xpre, fpre
+            spre = scur = xcur - xpre
+        if abs(fblk) < abs(fcur):
+            xpre, xcur, xblk = xcur, xblk, xcur
+            fpre, fcur, fblk = fcur, fblk, fcur
+        delta = (xtol + rtol * abs(xcur)) / 2
+        sbis = (xblk - xcur) / 2
+        if fcur == 0 or abs(sbis) < delta:
+            return xcur
+        if abs(spre) > delta and abs(fcur) < abs(fpre):
+            if xpre == xblk:
+                stry = _div(-fcur * (xcur - xpre), fcur - fpre)
             else:
-                p = -p
-            if 2.0 * p < min(3.0 * m * q - abs(tol * q), abs(e * q)):
-                e, d = d, p / q           # accept the interpolation
+                dpre = _div(fpre - fcur, xpre - xcur)
+                dblk = _div(fblk - fcur, xblk - xcur)
+                stry = _div(-fcur * (fblk * dblk - fpre * dpre), dblk * dpre * (fblk - fpre))
+            if 2 * abs(stry) < min(abs(spre), 3 * abs(sbis) - delta):
+                spre, scur = scur, stry
             else:
-                d = e = m                 # bisection
+                spre = scur = sbis
         else:
-            d = e = m
-        a, fa = b, fb
-        b += d if abs(d) > tol else (tol if m > 0 else -tol)
-        fb = f(b)
-    raise RootError("no convergence in %d iterations" % maxiter)
+            spre = scur = sbis
+        xpre, fpre = xcur, fcur
+        if abs(scur) > delta:
+            xcur += scur
+        else:
+            xcur += delta if sbis > 0 else -delta
+        fcur = f(xcur)
+        if fcur != fcur:
+            raise ValueError("brentq: f(%r) is NaN" % (xcur,))
+    raise RuntimeError("brentq: no convergence after %d iterations" % maxiter)
 
 
 def brent_minimize(f, lo: float, hi: float, xatol: float = 1e-10, maxiter: int = 500) -> float:

@@ -20,7 +20,7 @@ import math
 from dataclasses import dataclass
 
 from .params import MODE_FIXED, MODE_XMP, ControllerParams
-from .roots import brent_minimize, brent_root
+from .roots import brent_minimize, brentq
 from .stance_model import BodyState, NominalModel, Prediction, predict_apex
 
 FLIGHT = 0
@@ -83,7 +83,7 @@ def solve_touchdown_angle(miss, gmax: float, ref: float, fallback: float, cells:
             break
         v0, v1 = val(c), val(c + 1)
         if math.isfinite(v0) and math.isfinite(v1) and v0 * v1 <= 0:
-            root = brent_root(miss, grid[c], grid[c + 1], xtol=1e-12, rtol=1e-12) if v0 != v1 else grid[c]
+            root = brentq(miss, grid[c], grid[c + 1], xtol=1e-12, rtol=1e-12, fa=v0, fb=v1) if v0 != v1 else grid[c]
             if best is None or (abs(root - ref), -root) < (abs(best - ref), -best):
                 best = root
     if best is not None:

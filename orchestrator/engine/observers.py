@@ -15,10 +15,12 @@ from . import plaindata as pd
 
 class Recorder:
     """A sample every `decimation` base steps (ticks; with a fixed step, every decimation-th
-    step), and the first and last, of `columns` ((slave, var) pairs)."""
+    step), and the first and last, of `columns` ((slave, var) pairs). `refresh`: read the
+    master's unwatched outputs before each sample (False when every column is watched)."""
 
-    def __init__(self, columns, decimation: int = 1):
+    def __init__(self, columns, decimation: int = 1, refresh: bool = True):
         self.columns = list(columns)
+        self.refresh = refresh
         self.decimation = max(1, int(decimation))
         self.times: list[float] = []
         self.rows: list[list[float]] = []
@@ -31,7 +33,7 @@ class Recorder:
 
     @interrupt.protect   # a sample is taken whole: an interrupt waits for it
     def _take(self, master):
-        if hasattr(master, "refresh"):
+        if self.refresh and hasattr(master, "refresh"):
             master.refresh()
         row = [float(master.values[s][v]) for s, v in self.columns]
         self.times.append(master.t)

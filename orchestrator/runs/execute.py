@@ -13,7 +13,6 @@ from ..packaging import build
 from . import checkpoint
 from . import engines
 from . import folder
-from .reference_run import run_reference
 from .results import failed, write_results
 from .spec import Scenario
 from .wiring import run_cosim
@@ -27,6 +26,14 @@ EXIT_FILES = 5
 or read-only file system, in use by another hopper, holding another study's results."""
 EXIT_INTERRUPTED = EXIT_CODES["interrupted"]
 """Ctrl-C, SIGTERM or SIGHUP."""
+
+
+def run_reference(spec, out_dir, progress=True, plan=None):
+    """runs.reference_run.run_reference, imported when a run uses it (scipy's integrators
+    cost half a second of start-up that `hopper run` on co-simulation does not need)."""
+    from .reference_run import run_reference as run
+    return run(spec, out_dir, progress=progress, plan=plan)
+
 
 engines.bind("cosim", run_cosim)
 engines.bind("reference", run_reference)

@@ -1,14 +1,53 @@
-"""The controller's own root search and bounded minimization (controller.roots) against
-scipy's brentq and bounded minimize_scalar, on functions with known roots and minima, and on
-the touchdown-angle miss function itself."""
+"""The controller's own root search and bounded minimization (controller.roots) against scipy:
+brentq gives scipy's root after the same calls, on random brackets and on functions with known
+roots; brent_minimize agrees with bounded minimize_scalar; and both on the touchdown-angle miss
+function itself."""
 import math
+import random
 
 import pytest
-from scipy.optimize import brentq, minimize_scalar
+from scipy.optimize import brentq as scipy_brentq
+from scipy.optimize import minimize_scalar
 
 from controller import roots
 from controller.params import ControllerParams
+from controller.roots import brentq
 from controller.stance_model import BodyState, NominalModel, predict_apex
+
+
+def _functions(rng):
+    a0, a1, a2 = (rng.uniform(-1, 1) for _ in range(3))
+    return [lambda x: a0 + a1 * x + a2 * x ** 3, lambda x: math.tanh(5 * a1 * (x - a0)) + 0.1 * a2,
+            lambda x: (x - a0) * (x - a1) * (x - a2), lambda x: math.exp(a1 * x) - 1.5 + a0]
+
+
+def test_brentq_gives_scipys_root_after_the_same_calls():
+    rng = random.Random(5)
+    cases = 0
+    for _ in range(2500):
+        for f in _functions(rng):
+            lo, hi = sorted((rng.uniform(-2, 2), rng.uniform(-2, 2)))
+            if not f(lo) * f(hi) < 0:
+                continue
+            calls = []
+            ours = brentq(lambda x: calls.append(x) or f(x), lo, hi, xtol=1e-12, rtol=1e-12)
+            theirs, info = scipy_brentq(f, lo, hi, xtol=1e-12, rtol=1e-12, full_output=True)
+            assert ours == theirs and len(calls) == info.function_calls
+            # the ends handed in are not evaluated again, and nothing else changes
+            calls2 = []
+            again = brentq(lambda x: calls2.append(x) or f(x), lo, hi, xtol=1e-12, rtol=1e-12, fa=f(lo), fb=f(hi))
+            assert again == ours and calls2 == calls[2:]
+            cases += 1
+    assert cases > 3000
+
+
+def test_brentq_refuses_a_bracket_without_a_sign_change_and_nan():
+    with pytest.raises(ValueError, match="different signs"):
+        brentq(lambda x: x * x + 1.0, -1.0, 1.0)
+    with pytest.raises(ValueError, match="NaN"):
+        brentq(lambda x: math.nan if x > 0.2 else x, -1.0, 1.0)
+    assert brentq(lambda x: x, 0.0, 1.0) == 0.0
+
 
 CASES = [
     (lambda x: x ** 3 - 2 * x - 5, 2.0, 3.0),                    # Wallis' cubic, root 2.0945514815423265
@@ -21,22 +60,22 @@ CASES = [
 
 
 @pytest.mark.parametrize("f, a, b", CASES)
-def test_brent_root_agrees_with_scipy_brentq(f, a, b):
-    ours = roots.brent_root(f, a, b, xtol=1e-12, rtol=1e-12)
-    theirs = brentq(f, a, b, xtol=1e-12, rtol=1e-12)
+def test_brentq_agrees_with_scipy_brentq_on_known_functions(f, a, b):
+    ours = roots.brentq(f, a, b, xtol=1e-12, rtol=1e-12)
+    theirs = scipy_brentq(f, a, b, xtol=1e-12, rtol=1e-12)
     assert ours == pytest.approx(theirs, abs=4e-12)
     assert abs(f(ours)) <= abs(f(ours + 1e-9)) + abs(f(ours - 1e-9))   # a root, not just a point
 
 
 def test_known_roots():
-    assert roots.brent_root(lambda x: x * x - 2, 0, 2) == pytest.approx(math.sqrt(2), abs=1e-12)
-    assert roots.brent_root(lambda x: math.exp(x) - 10, -5, 5) == pytest.approx(math.log(10), abs=1e-12)
-    assert roots.brent_root(lambda x: x, 0.0, 1.0) == 0.0
+    assert roots.brentq(lambda x: x * x - 2, 0, 2) == pytest.approx(math.sqrt(2), abs=1e-12)
+    assert roots.brentq(lambda x: math.exp(x) - 10, -5, 5) == pytest.approx(math.log(10), abs=1e-12)
+    assert roots.brentq(lambda x: x, 0.0, 1.0) == 0.0
 
 
 def test_no_sign_change_is_an_error():
-    with pytest.raises(roots.RootError, match="same sign"):
-        roots.brent_root(lambda x: x * x + 1, -1, 1)
+    with pytest.raises(ValueError, match="different signs"):
+        roots.brentq(lambda x: x * x + 1, -1, 1)
 
 
 @pytest.mark.parametrize("f, lo, hi, x_min", [
@@ -67,6 +106,6 @@ def test_touchdown_angle_miss_function_same_root_as_scipy():
     brackets = [(a, b) for a, b in zip(grid, grid[1:]) if miss(a) * miss(b) < 0]
     assert brackets, "the aim is reachable on this gait"
     for a, b in brackets:
-        ours = roots.brent_root(miss, a, b, xtol=1e-12, rtol=1e-12)
-        assert ours == pytest.approx(brentq(miss, a, b, xtol=1e-12, rtol=1e-12), abs=1e-11)
+        ours = roots.brentq(miss, a, b, xtol=1e-12, rtol=1e-12)
+        assert ours == pytest.approx(scipy_brentq(miss, a, b, xtol=1e-12, rtol=1e-12), abs=1e-11)
         assert abs(miss(ours)) < 1e-9
