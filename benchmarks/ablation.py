@@ -32,8 +32,8 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from orchestrator.packaging import build  # noqa: E402
-from orchestrator.runs.metrics import regions, region_stats  # noqa: E402
 from orchestrator.runs.execute import run_tasks  # noqa: E402
+from orchestrator.runs.metrics import region_stats, regions  # noqa: E402
 from orchestrator.runs.spec import load_scenario  # noqa: E402
 
 OURS = {"controller": {"ident": 0, "servo_loss": 1, "apex_target": 1, "apex_correction": 1, "td_friction": 1},

@@ -21,9 +21,9 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 
 from orchestrator.packaging import build
-from orchestrator.runs.wiring import run_cosim
 from orchestrator.runs.reference_run import run_reference
 from orchestrator.runs.spec import load_scenario
+from orchestrator.runs.wiring import run_cosim
 
 ROOT = Path(__file__).resolve().parent.parent
 SCHEMES = (("gauss-seidel", "jacobian"), ("gauss-seidel", "zoh"), ("gauss-seidel", "extrapolation"),

@@ -11,9 +11,9 @@ import time
 
 from pythonfmu import FmuBuilder
 
-from orchestrator.packaging import build
 from orchestrator.engine.fmu import Fmu
 from orchestrator.engine.master import Connection, Master
+from orchestrator.packaging import build
 
 TRIVIAL = '''
 from pythonfmu import Fmi2Causality, Fmi2Slave, Real

@@ -14,9 +14,9 @@ import time
 from pathlib import Path
 
 from orchestrator.packaging import build
-from orchestrator.runs.wiring import run_cosim
 from orchestrator.runs.reference_run import run_reference
 from orchestrator.runs.spec import load_scenario
+from orchestrator.runs.wiring import run_cosim
 
 ROOT = Path(__file__).resolve().parent.parent
 RUNS = ("fig7:mp", "fig7:xmp", "fig8:xmp", "open_loop:open_loop")

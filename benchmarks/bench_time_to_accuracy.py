@@ -31,8 +31,10 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from orchestrator.packaging import build  # noqa: E402
-from orchestrator.runs import engines  # noqa: E402
-from orchestrator.runs import execute  # noqa: E402,F401  (binds cosim and reference)
+from orchestrator.runs import (
+    engines,  # noqa: E402
+    execute,  # noqa: E402,F401  (binds cosim and reference)
+)
 from orchestrator.runs.spec import load_scenario  # noqa: E402
 
 TOL_H, TOL_V = 5e-4, 5e-3
@@ -134,7 +136,7 @@ def main(argv=None):
     print("| engine | step [s] | max apex error [mm] | max speed error [m/s] | wall [s] (median of %d) | steps | ours / it |"
           % args.repeat)
     print("|---|---|---|---|---|---|---|")
-    for label, step, dh, dv, ok, wall, steps in [default] + rows:
+    for label, step, dh, dv, _ok, wall, steps in [default] + rows:
         ratio = "" if wall is None or label == default[0] else "%.3f" % (default[5] / wall)
         print("| %s | %s | %s | %s | %s | %s | %s |" % (
             label, step, "-" if dh is None else "%.3f" % (1e3 * dh), "-" if dv is None else "%.4f" % dv,

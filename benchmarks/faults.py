@@ -20,8 +20,8 @@ import errno
 import hashlib
 import json
 import os
-import shutil
 import re
+import shutil
 import signal
 import subprocess
 import sys
@@ -133,7 +133,7 @@ class Started:
         except subprocess.TimeoutExpired:
             self.kill()
             raise RuntimeError("still running %g s after %s: %s" % (timeout, signal.Signals(signum).name,
-                                                                    self.text()[-2000:]))
+                                                                    self.text()[-2000:])) from None
         finally:
             self.log.close()
 

@@ -24,11 +24,11 @@ import time
 import numpy as np
 
 from orchestrator.packaging import build
-from orchestrator.runs.wiring import run_cosim
-from orchestrator.runs.monitor import RunMonitor, energy_balance
 from orchestrator.runs.hops import add_residuals
+from orchestrator.runs.monitor import RunMonitor, energy_balance
 from orchestrator.runs.results import write_results
 from orchestrator.runs.spec import parse_scenario
+from orchestrator.runs.wiring import run_cosim
 
 FIG8_GROUND = ((4e5, 0.0), (8e4, 1.0), (8e4, 2.0), (2e5, 1.0), (2e5, 2.0))
 """(k_g in N/m^1.5, a) of the Fig. 8 regions, repeated along x every 3 m."""

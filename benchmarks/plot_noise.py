@@ -30,7 +30,8 @@ def tolerance(rows, controller):
     ok_upto, first_fall = None, None
     for lv in levels:
         runs = [r for r in rows if r["controller"] == controller and r[LEVEL] == lv]
-        if all(r["outcome"] == "settled" for r in runs) and ok_upto == (levels[levels.index(lv) - 1] if levels.index(lv) else None):
+        previous = levels[levels.index(lv) - 1] if levels.index(lv) else None
+        if all(r["outcome"] == "settled" for r in runs) and ok_upto == previous:
             ok_upto = lv
         if first_fall is None and any(r["outcome"] == "fell" for r in runs):
             first_fall = lv

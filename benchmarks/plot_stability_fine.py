@@ -91,7 +91,8 @@ def main(argv=None):
             ax = axes[row, col]
             z = grid([r for r in sub if r["outcome"] in ("settled", "not_settled")], key, xs, ys, scale)
             if limit is None:
-                mesh = ax.pcolormesh(xe, ye, z, cmap="viridis", vmin=0, vmax=max(1.0, np.nanmax(z) if np.isfinite(z).any() else 1))
+                top = max(1.0, np.nanmax(z) if np.isfinite(z).any() else 1)
+                mesh = ax.pcolormesh(xe, ye, z, cmap="viridis", vmin=0, vmax=top)
             else:
                 mesh = ax.pcolormesh(xe, ye, z, cmap="RdBu_r", vmin=-limit, vmax=limit)
             ax.set_facecolor("#dddddd")

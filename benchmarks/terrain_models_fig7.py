@@ -30,8 +30,8 @@ try:
 except ModuleNotFoundError:  # Python < 3.11
     import tomli as tomllib
 
-from orchestrator.runs.metrics import region_stats, regions  # noqa: E402
 from orchestrator.runs.execute import run_scenario  # noqa: E402
+from orchestrator.runs.metrics import region_stats, regions  # noqa: E402
 from orchestrator.runs.results import read_hops  # noqa: E402
 from orchestrator.runs.spec import parse_scenario  # noqa: E402
 from orchestrator.studies import terrain_fit as tf  # noqa: E402

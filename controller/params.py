@@ -103,5 +103,5 @@ class ControllerParams:
         if self.gamma_max >= math.pi / 2:
             raise ControllerParameterError("controller parameter gamma_max = %r: must be below pi/2" % self.gamma_max)
 
-    def replaced(self, **changes) -> "ControllerParams":
+    def replaced(self, **changes) -> ControllerParams:
         return replace(self, **changes)

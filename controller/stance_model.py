@@ -15,7 +15,6 @@ import math
 from dataclasses import dataclass
 
 
-
 @dataclass(frozen=True)
 class NominalModel:
     """M (kg), L (m), k (N/m), b (N s/m), g (m/s^2) of the nominal stance model."""

@@ -36,13 +36,16 @@ from dataclasses import dataclass, field
 import numpy as np
 import pandas as pd
 
-from . import interop  # noqa: F401  (binds the foreign engines ecos, fmpy-ssp in runs.engines)
-from . import paths
+from . import (
+    interop,  # noqa: F401  (binds the foreign engines ecos, fmpy-ssp in runs.engines)
+    paths,
+)
 from .app import animate as _animate
 from .app import plot_cmd, plots, shipped, sweep_plots
 from .app.results import ResultsError, run_names
 from .reference import experiments
-from .runs import execute, spec as _spec
+from .runs import execute
+from .runs import spec as _spec
 from .runs.engines import ENGINES
 from .runs.results import load_results
 from .runs.spec import ScenarioError
@@ -62,11 +65,11 @@ def scenarios() -> list[str]:
     return shipped.names(paths.SCENARIOS)
 
 
-def _as_scenario(source) -> "Scenario":
+def _as_scenario(source) -> Scenario:
     return scenario(source)
 
 
-def scenario(source) -> "Scenario":
+def scenario(source) -> Scenario:
     """A validated scenario: a shipped name ("fig7", see scenarios()), the path of a scenario
     file (TOML, orchestrator/runs/spec.py gives the format), or the file's tables as a dict
     ({"run": {"t_end": 2.0}, "terrain": {"k_g": 2e5}, "runs": [...]}; relative profile paths
@@ -92,7 +95,7 @@ class Scenario:
         self.specs = [self._parse(t, "scenario %s, run %r" % (name, t["name"])) for t in tables]
 
     @classmethod
-    def _from(cls, parsed: _spec.Scenario) -> "Scenario":
+    def _from(cls, parsed: _spec.Scenario) -> Scenario:
         tables = []
         for rs in parsed.runs:
             data = _spec.run_spec_data(rs)
@@ -127,7 +130,7 @@ class Scenario:
 
     def with_params(self, run=None, *, robot: dict | None = None, terrain: dict | None = None,
                     controller: dict | None = None, setpoints: dict | None = None,
-                    run_options: dict | None = None, name: str | None = None) -> "Scenario":
+                    run_options: dict | None = None, name: str | None = None) -> Scenario:
         """A new scenario with these values changed, validated like a scenario file.
 
         run: the run (name) or runs (list of names) to change; None: every run.
@@ -173,7 +176,7 @@ class Scenario:
                      for t, s in zip(tables, self.specs)]
         return out
 
-    def select(self, *runs: str) -> "Scenario":
+    def select(self, *runs: str) -> Scenario:
         """The scenario with only these runs (names), in this order."""
         idx = [self._index(r, "select") for r in runs]
         if not idx:
@@ -226,7 +229,7 @@ def _plain(value):
 
 # --- runs ----------------------------------------------------------------------------------------------
 def run(scenario, out: str | None = None, engine: str | None = None, jobs: int | None = None,
-        progress: bool | None = None) -> "Results":
+        progress: bool | None = None) -> Results:
     """Run every run of `scenario` (a Scenario, or what scenario() accepts) and return its
     Results; writes what `hopper run` writes (DIR/<run>.csv, DIR/hops.csv, the outcome
     files) into `out` (default: results/<scenario name> under the working folder).
@@ -250,7 +253,7 @@ def run(scenario, out: str | None = None, engine: str | None = None, jobs: int |
     return Results(out, done)
 
 
-def results(folder) -> "Results":
+def results(folder) -> Results:
     """The Results of a folder written earlier (`hopper run --out DIR` or run(out=DIR))."""
     folder = os.fspath(folder)
     run_names(folder)   # a clear error for a folder without runs
@@ -353,7 +356,7 @@ class Results:
 
 # --- sweeps ----------------------------------------------------------------------------------------------
 def sweep(scenario, grid: dict, run: str | None = None, out: str | None = None, name: str | None = None,
-          engine: str | None = None, workers: int | None = None, progress: bool | None = None) -> "SweepResults":
+          engine: str | None = None, workers: int | None = None, progress: bool | None = None) -> SweepResults:
     """Every combination of the `grid` axes applied to one run of `scenario`, on a local Dask
     cluster (what `hopper sweep` does); returns the SweepResults.
 

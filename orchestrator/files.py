@@ -234,7 +234,7 @@ class FolderLock:
         self.folder, self.what = os.fspath(folder), what
         self.path = os.path.join(self.folder, LOCK_FILE)
 
-    def acquire(self) -> "FolderLock":
+    def acquire(self) -> FolderLock:
         key = os.path.abspath(self.path)
         if key in FolderLock._held:
             FolderLock._held[key] += 1

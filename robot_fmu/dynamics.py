@@ -12,7 +12,6 @@ import math
 from dataclasses import dataclass
 from enum import IntEnum
 
-
 from .params import RobotParams
 
 

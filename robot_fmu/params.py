@@ -2,7 +2,6 @@
 from __future__ import annotations
 
 import math
-import numbers
 from dataclasses import dataclass, replace
 
 from fmu_common.checks import finite_number as _finite_number
@@ -66,5 +65,5 @@ class RobotParams:
             if not (good and ok(value)):
                 raise RobotParameterError("robot parameter %s = %r: %s" % (name, value, rule))
 
-    def replaced(self, **changes) -> "RobotParams":
+    def replaced(self, **changes) -> RobotParams:
         return replace(self, **changes)

@@ -9,7 +9,6 @@ import importlib
 import math
 import operator
 
-
 KERNELS = "robot_fmu"
 """Package holding the kernels; the build bundles them under a name unique to this FMU."""
 COMMON = "fmu_common"

@@ -19,7 +19,6 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-
 from . import dynamics as rd
 from .dynamics import I
 from .params import RobotParams
@@ -62,7 +61,7 @@ class RobotState:
     fallen: str | None = None
     L2: float = 0.0
 
-    def copy(self) -> "RobotState":
+    def copy(self) -> RobotState:
         return RobotState(list(self.z), self.held, self.E_damp, self.E_act, self.E_impact,
                           self.W_ground, self.fallen, self.L2)
 

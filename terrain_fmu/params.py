@@ -6,7 +6,6 @@ physically it carries s/m so that b_g * y_dot is commensurate with k_g.
 """
 from __future__ import annotations
 
-import math
 import numbers
 from dataclasses import dataclass, fields, replace
 
@@ -127,7 +126,7 @@ class TerrainParams:
         """True for Kelvin-Voigt: the damping force b_g y_dot is not multiplied by y^n."""
         return self.model == MODEL_KELVIN_VOIGT
 
-    def replaced(self, **changes) -> "TerrainParams":
+    def replaced(self, **changes) -> TerrainParams:
         """A copy with some fields changed, validated again."""
         return replace(self, **changes)
 

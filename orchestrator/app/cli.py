@@ -97,8 +97,8 @@ def _positive(value, option, what) -> bool:
 
 
 def _finish(results, out, t0) -> int:
-    from .plots import plot_runs
     from ..runs.execute import exit_code
+    from .plots import plot_runs
     from .summary import summary_table
 
     plots = plot_runs(results, out)
@@ -134,10 +134,10 @@ REPORT_SCENARIOS = ("fig7", "fig8", "fig7_paper", "fig8_paper")
 
 
 def _report(args) -> int:
-    from .plots import plot_runs
-    from .report import write_report
     from ..runs.execute import run_scenario
     from ..runs.spec import load_scenario
+    from .plots import plot_runs
+    from .report import write_report
 
     if not _positive(args.jobs, "--jobs", "parallel processes"):
         return 2

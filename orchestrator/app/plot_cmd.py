@@ -33,6 +33,7 @@ def units(header) -> dict:
     out = {"time": "s"}
     try:
         from fmpy import read_model_description
+
         from ..packaging.build import FMU_DIR
     except Exception:
         return out

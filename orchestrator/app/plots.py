@@ -258,7 +258,7 @@ def plot_force_penetration(results, path: str) -> None:
         apex_t = np.array([r["t"] for r in rows])
         spans = _regions(rows)
         last = {}   # region index -> (contact, hop): the last contact of each region
-        for k, (i0, i1) in enumerate(zip(starts, ends)):
+        for _k, (i0, i1) in enumerate(zip(starts, ends)):
             j = int(np.searchsorted(apex_t, t[i0]))
             if j >= len(rows):
                 continue           # no apex after it: the run ended in this contact's gait

@@ -9,8 +9,8 @@ from __future__ import annotations
 import os
 
 from .. import files
-from ..runs.results import read_hops
 from ..runs.metrics import LAST, SETTLE_H, SETTLE_V, region_stats, regions
+from ..runs.results import read_hops
 
 # the paper's words (Section V), by scenario, region order and controller
 CLAIMS = {

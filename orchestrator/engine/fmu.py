@@ -17,14 +17,24 @@ import tempfile
 from ctypes import CFUNCTYPE, byref, c_int, c_size_t, c_void_p, cast
 from dataclasses import dataclass
 
-from .. import files
-from ..packaging import archive
-
 from fmpy import read_model_description
 from fmpy.fmi1 import FMICallException
-from fmpy.fmi2 import (FMU2Slave, fmi2Boolean, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE,
-                       fmi2CallbackFunctions, fmi2CallbackLoggerTYPE, fmi2Integer, fmi2OK, fmi2Real, fmi2True,
-                       fmi2ValueReference)
+from fmpy.fmi2 import (
+    FMU2Slave,
+    fmi2Boolean,
+    fmi2CallbackAllocateMemoryTYPE,
+    fmi2CallbackFreeMemoryTYPE,
+    fmi2CallbackFunctions,
+    fmi2CallbackLoggerTYPE,
+    fmi2Integer,
+    fmi2OK,
+    fmi2Real,
+    fmi2True,
+    fmi2ValueReference,
+)
+
+from .. import files
+from ..packaging import archive
 
 _BARE = CFUNCTYPE(c_int)
 """An FMI get/set function called with ready ctypes arguments (component, value references,
@@ -82,7 +92,7 @@ class Fmu:
             raise
         self.variables = {v.name: v for v in self.md.modelVariables}
 
-    def instance(self, name: str, logging: bool = True) -> "FmuSlave":
+    def instance(self, name: str, logging: bool = True) -> FmuSlave:
         return FmuSlave(self, name, logging)
 
     def cleanup(self):

@@ -99,7 +99,7 @@ def _with_profile(src: str, dest: str, profile: bytes) -> None:
 def export_fmu(spec: RunSpec, path: str, fmu_dir=None) -> str:
     """Write the run `spec` as one co-simulation FMU at `path` (model identifier: the file's
     stem)."""
-    from .ssp import export_ssp   # the profile as the SSP export writes it
+    from .ssp import export_ssp  # the profile as the SSP export writes it
     why = toolbox_missing()
     if why:
         raise ContainerError("hopper export-fmu needs fmu-manipulation-toolbox: %s" % why)

@@ -18,12 +18,12 @@ import zipfile
 import numpy as np
 
 from ..engine.master import Outcome
+from ..packaging import archive
 from ..runs import engines
 from ..runs.hops import HopsObserver
 from ..runs.results import RunResult
 from ..runs.spec import RunSpec, setpoints_at
 from ..runs.wiring import DEFAULT_RECORD, ORDER, terrain_profile
-from ..packaging import archive
 from .ssp import PARAMETER_SET, PROFILE_PATH, SSV_PATH, check_ssp, component_ssv_path, export_ssp
 
 
@@ -183,6 +183,7 @@ def fmpy_read_back(ssp_path: str, parameter_set, t_end: float) -> dict:
     """The bound parameters as fmpy's simulate_ssp applies them: each component instantiated
     and initialized by fmpy.ssp.simulation.instantiate_fmu with `parameter_set`, read, freed."""
     import shutil
+
     from fmpy import extract
     from fmpy.ssp.simulation import add_path, find_components, free_fmu, instantiate_fmu
     from fmpy.ssp.ssd import read_ssd

@@ -1,32 +1,29 @@
 """SSP 1.0 export of a scenario run (interop.foreign runs the exported system in other engines).
 
 `export_ssp` writes an SSP archive: SystemStructure.ssd (the three components with their
-connectors, the connections of cosim.connections, parameter bindings, the default experiment)
+connectors, the connections of runs.wiring.connections, parameter bindings, the default experiment)
 and the FMUs under resources/. The parameters are the run's FMU parameters and the initial set
 points (controller inputs h_des, vx_des). They are bound twice, with the same values: on each
 `ssd:Component` (resources/<component>.ssv, names without prefix), which is where ecos and
 libcosim read bindings, and on the `ssd:System` (resources/parameters.ssv, names
-`component.variable`), for tools that read the system's set (fmpy). Both are valid SSP 1.0. A terrain profile file travels as resources/profile.toml, named by the
-String parameter `terrain.profile` (relative to the engine's working directory, where the
-runners put it; fmpy's simulate_ssp cannot set String parameters, so run_fmpy_ssp refuses an SSP
-with a profile instead of running it on uniform ground).
+`component.variable`), for tools that read the system's set (fmpy). Both are valid SSP 1.0. A
+terrain profile file travels as resources/profile.toml, named by the String parameter
+`terrain.profile` (relative to the engine's working directory, where the runners put it;
+fmpy's simulate_ssp cannot set String parameters, so run_fmpy_ssp refuses an SSP with a profile
+instead of running it on uniform ground).
 
 """
 from __future__ import annotations
 
-import math
 import os
 import tempfile
-import time
 import zipfile
 from xml.dom.minidom import parseString
 from xml.etree.ElementTree import Element, SubElement, tostring
 
-import numpy as np
-
 from ..packaging import archive, build
 from ..runs.spec import RunSpec, setpoints_at
-from ..runs.wiring import DEFAULT_RECORD, ORDER, connections, terrain_profile, uses_sensor_model, write_inline_profile
+from ..runs.wiring import DEFAULT_RECORD, ORDER, connections, uses_sensor_model, write_inline_profile
 
 NS = {
     "ssd": "http://ssp-standard.org/SSP1/SystemStructureDescription",

@@ -21,9 +21,7 @@ one-line message when docs/fmus.md is not current.
 """
 from __future__ import annotations
 
-import argparse
 import html
-import sys
 from pathlib import Path
 from xml.etree import ElementTree as ET
 

@@ -30,8 +30,16 @@ from scipy.integrate import solve_ivp
 
 from controller.xmp import FLIGHT, GaitController
 from terrain_fmu import law
-from terrain_fmu.contact import (COMPRESSION, RESTITUTION, ContactMemory, ContactPoint, Instance,
-                                 reach_max_compression, recompress, start_instance)
+from terrain_fmu.contact import (
+    COMPRESSION,
+    RESTITUTION,
+    ContactMemory,
+    ContactPoint,
+    Instance,
+    reach_max_compression,
+    recompress,
+    start_instance,
+)
 from terrain_fmu.params import TerrainParams
 from terrain_fmu.profile import Profile, uniform
 
@@ -335,7 +343,7 @@ class ReferenceEngine:
                 progress(t, self)
             specs = self._event_specs()
             fns = []
-            for name, g, direction in specs:
+            for _name, g, direction in specs:
                 g.terminal, g.direction = True, direction
                 fns.append(g)
             t_stop = min(t_end, mute_until) if self._muted else t_end
@@ -406,7 +414,7 @@ class ReferenceEngine:
         dY = self._rhs(t_e, Y_e)
         Y_next = Y_e + 1e-9 * dY
         out = []
-        for j, (name, g, direction) in enumerate(specs):
+        for j, (_name, g, direction) in enumerate(specs):
             if j == k or direction == 0:
                 continue
             g0, g1 = g(t_e, Y_e), g(t_e, Y_next)

@@ -19,8 +19,8 @@ from robot_fmu.params import RobotParams
 from terrain_fmu.params import TerrainParams
 
 from .. import files
-from .plants import BallParams, BallPlant, RobotPlant
 from .engine import ReferenceEngine, ReferenceResult, stop_after_hops, stop_on
+from .plants import BallParams, BallPlant, RobotPlant
 
 FIG4_LAMBDAS = (1.0, 1.5, 2.0, 3.0, 4.0)
 FIG4_COLUMNS = ("lambda_r", "v_in", "y_max", "y_e", "v_out", "E_damping", "E_plastic")

@@ -62,7 +62,8 @@ from ..engine.fmu import FmuCallError
 from ..engine.master import Outcome
 from ..engine.observers import Recorder
 from .hops import HopsObserver
-from .spec import COMPONENTS as SLAVES, ScenarioError, run_spec_data, run_spec_from_data
+from .spec import COMPONENTS as SLAVES
+from .spec import ScenarioError, run_spec_data, run_spec_from_data
 
 FORMAT = "hopper-checkpoint"
 VERSION = 2

@@ -10,9 +10,7 @@ from concurrent.futures import ProcessPoolExecutor, wait
 
 from ..engine import interrupt
 from ..packaging import build
-from . import checkpoint
-from . import engines
-from . import folder
+from . import checkpoint, engines, folder
 from .results import failed, write_results
 from .spec import Scenario
 from .wiring import run_cosim

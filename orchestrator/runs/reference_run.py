@@ -20,6 +20,7 @@ from .results import RunResult
 from .spec import RunSpec, setpoints_at
 from .wiring import terrain_profile
 
+
 def run_reference(spec: RunSpec, work_dir: str, progress: bool = True, plan=None):
     """The same run on the monolithic reference engine, recorded like a co-simulation."""
     p = spec.robot_params

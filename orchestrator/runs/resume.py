@@ -7,8 +7,7 @@ import os
 import sys
 
 from ..packaging import build
-from . import checkpoint
-from . import folder
+from . import checkpoint, folder
 from .execute import run_tasks
 from .results import RunResult, write_results
 from .spec import run_spec_from_data
@@ -49,7 +48,8 @@ def _resume_dir(out_dir, jobs, progress):
     for path in paths:
         data = checkpoint.load(path)
         if os.path.basename(path) != "%s.json" % data["run"]:
-            raise checkpoint.CheckpointError("checkpoint %s: holds run %r (expected in %s.json)" % (path, data["run"], data["run"]))
+            raise checkpoint.CheckpointError("checkpoint %s: holds run %r (expected in %s.json)"
+                                             % (path, data["run"], data["run"]))
         loaded[data["run"]] = (path, data)
     first = next(iter(loaded.values()))[1]
     for path, data in loaded.values():
@@ -58,8 +58,8 @@ def _resume_dir(out_dir, jobs, progress):
                 path, data["scenario"], data["runs"], first["scenario"], first["runs"]))
     missing = [r for r in first["runs"] if r not in loaded]
     if missing:
-        raise checkpoint.CheckpointError("%s: no checkpoint of run %s of scenario %r" % (checkpoint.folder(out_dir), ", ".join(missing),
-                                                                              first["scenario"]))
+        raise checkpoint.CheckpointError("%s: no checkpoint of run %s of scenario %r"
+                                         % (checkpoint.folder(out_dir), ", ".join(missing), first["scenario"]))
     todo = [(run_spec_from_data(data["spec"]), out_dir, "cosim", progress, checkpoint.Plan(path, resume=path))
             for path, data in loaded.values() if data["finished"] is None]
     if any(spec.engine != "cosim" for spec, *_ in todo):

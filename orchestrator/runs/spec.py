@@ -54,14 +54,13 @@ from __future__ import annotations
 import copy
 import math
 import os
+import re
 from dataclasses import dataclass, field
 
-import re
-
 from controller.params import ControllerParameterError, ControllerParams
+from fmu_common.checks import finite_number as _finite_number
 from robot_fmu.params import InitialState, RobotParameterError, RobotParams
 from robot_fmu.sensors import SensorParameterError, SensorParams
-from fmu_common.checks import finite_number as _finite_number
 from terrain_fmu.params import TerrainParameterError, TerrainParams
 from terrain_fmu.profile import load_profile, parse_profile
 
@@ -73,8 +72,8 @@ except ModuleNotFoundError:  # Python < 3.11
     import tomli as tomllib
 
 COMPONENTS = ("robot", "terrain", "controller")
-RUN_KEYS = {"engine": str, "step": float, "step_flight": float, "step_stance": float, "algorithm": str, "coupling": str, "t_end": float, "max_hops": int,
-            "record": list, "decimation": int}
+RUN_KEYS = {"engine": str, "step": float, "step_flight": float, "step_stance": float, "algorithm": str, "coupling": str,
+            "t_end": float, "max_hops": int, "record": list, "decimation": int}
 ROBOT_KEYS = ("M", "m", "L", "k", "b", "g", "tau_max", "F_stick", "y_fall", "gamma_fall", "x0", "y0", "vx0",
               "gamma0", "max_substep", "max_substep_flight", "sensor_seed", "sensor_period", "sensor_noise_F",
               "sensor_quant_F", "sensor_noise_gamma", "sensor_quant_gamma", "sensor_noise_v", "sensor_level")

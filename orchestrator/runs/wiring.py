@@ -11,26 +11,22 @@ the ground (orchestrator.stepping).
 """
 from __future__ import annotations
 
-import atexit
 import math
 import os
 import sys
-import time
-from dataclasses import dataclass
-
-import numpy as np
 
 from terrain_fmu.params import TerrainParams
 from terrain_fmu.profile import load_profile, parse_profile, uniform
 
 from .. import files
-from ..packaging import build
 from ..engine.fmu import extracted
-from ..engine.master import Connection, Master, Outcome
-from ..engine.stepping import ContactAdaptiveStep
+from ..engine.master import Connection, Master
 from ..engine.observers import Recorder
 from ..engine.progress import ProgressObserver
-from .hops import READS as HOPS_READS, HopsObserver
+from ..engine.stepping import ContactAdaptiveStep
+from ..packaging import build
+from .hops import READS as HOPS_READS
+from .hops import HopsObserver
 from .results import RunResult
 from .spec import COMPONENTS, RunSpec, changes_due, setpoints_at
 

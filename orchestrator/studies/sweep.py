@@ -47,7 +47,6 @@ import json
 import math
 import os
 from dataclasses import asdict, dataclass
-from pathlib import Path
 
 import numpy as np
 
@@ -58,9 +57,20 @@ from terrain_fmu.params import TerrainParams
 from .. import paths
 from ..runs import metrics as report
 from ..runs.engines import ENGINES
+from ..runs.spec import (
+    CONTROLLER_KEYS,
+    MAX_FILE_BYTES,
+    ROBOT_KEYS,
+    RUN_KEYS,
+    TERRAIN_KEYS,
+    RunSpec,
+    ScenarioError,
+    no_unknown,
+    parse_scenario,
+    tomllib,
+    typed,
+)
 from ..runs.wiring import terrain_profile
-from ..runs.spec import (no_unknown, typed, CONTROLLER_KEYS, MAX_FILE_BYTES, ROBOT_KEYS, RUN_KEYS, TERRAIN_KEYS, RunSpec, ScenarioError,
-                       parse_scenario, tomllib)
 
 SCENARIOS_DIR = paths.SCENARIOS
 AXIS_KEYS = {
@@ -394,9 +404,10 @@ STANDARD_INPUTS = ("terrain.k_g", "terrain.a", "terrain.beta", "terrain.c_a", "c
 RESULT_COLUMNS = ("outcome", "reason", "sim_outcome", "t_sim", "wall", "cpu", "hops", "fell_at_hop", "hops_to_settle",
                   "final_apex_error", "final_speed_error", "mean_stance_torque", "energy_per_hop",
                   "positive_work", "distance", "cost_of_transport")
-"""Units: t_sim (simulated), wall (the run's wall time), cpu (CPU time of the task's thread) in s; final_apex_error in m, final_speed_error in m/s (mean of the last
-report.LAST hops minus the set point); mean_stance_torque in N m; energy_per_hop, positive_work
-in J; distance in m; cost_of_transport dimensionless. See run_row."""
+"""Units: t_sim (simulated), wall (the run's wall time), cpu (CPU time of the task's thread) in s;
+final_apex_error in m, final_speed_error in m/s (mean of the last report.LAST hops minus the set
+point); mean_stance_torque in N m; energy_per_hop, positive_work in J; distance in m;
+cost_of_transport dimensionless. See run_row."""
 
 
 def input_value(spec: RunSpec, key: str):

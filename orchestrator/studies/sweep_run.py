@@ -38,10 +38,10 @@ from distributed.diagnostics.plugin import WorkerPlugin
 from .. import files
 from ..engine import interrupt
 from ..engine.fmu import Fmu, forget_folder
-from ..runs import folder
 from ..packaging import build
+from ..runs import folder
 from ..runs.reference_run import run_reference
-from ..runs.wiring import ORDER, run_cosim
+from ..runs.wiring import run_cosim
 from .sweep import RESULT_COLUMNS, SWEEP_ENGINES, Sweep, failure_row, inputs_of, run_id, run_row
 
 _WORKER_FMUS: dict = {}

@@ -45,8 +45,14 @@ import numpy as np
 from scipy.optimize import least_squares
 
 from terrain_fmu.contact import Terrain
-from terrain_fmu.params import (MODEL_HUNT_CROSSLEY, MODEL_KELVIN_VOIGT, MODEL_VISCOPLASTIC, MODELS,
-                                TerrainParameterError, TerrainParams)
+from terrain_fmu.params import (
+    MODEL_HUNT_CROSSLEY,
+    MODEL_KELVIN_VOIGT,
+    MODEL_VISCOPLASTIC,
+    MODELS,
+    TerrainParameterError,
+    TerrainParams,
+)
 
 from ..reference.engine import ReferenceEngine, stop_on
 from ..reference.plants import BallParams, BallPlant

@@ -9,6 +9,7 @@ import subprocess
 import sys
 import time
 
+import numpy as np
 import pytest
 
 from orchestrator import files
@@ -17,8 +18,6 @@ from orchestrator.engine import interrupt
 from orchestrator.engine.master import Outcome
 from orchestrator.runs import checkpoint, folder
 from orchestrator.runs.results import RunResult
-
-import numpy as np
 
 
 # --- the atomic writer ----------------------------------------------------------------------------
@@ -37,7 +36,7 @@ def test_an_error_inside_the_block_leaves_the_old_file_and_no_temporary(tmp_path
     with pytest.raises(ZeroDivisionError):
         with files.writing(path) as f:
             f.write("half of a new fi")
-            1 / 0
+            _ = 1 / 0
     assert path.read_text() == "old\n"
     assert os.listdir(tmp_path) == ["a.csv"]
 

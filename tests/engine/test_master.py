@@ -5,8 +5,8 @@ doStep(t, h) stamped t + h, connections seeded from the initialized outputs, Gau
 against Jacobi, failures reported with who/when/why, and every slave freed whatever happens.
 """
 import pytest
-
 from conftest import MockSlave
+
 from orchestrator.engine.master import Connection, Master
 from orchestrator.engine.observers import Recorder
 

@@ -1,13 +1,12 @@
 """Tier 4 (without FMUs): variable communication steps, the contact-adaptive step policy, input
 extrapolation and on-demand reads of the master, against mock slaves and closed forms."""
-import math
 
 import pytest
+from test_master import MockSlave, clock_law
 
 from orchestrator.engine.master import Connection, Master
 from orchestrator.engine.observers import Recorder
 from orchestrator.engine.stepping import ContactAdaptiveStep, clear_ticks, rising_ticks
-from test_master import MockSlave, clock_law
 
 
 class EveryOther:

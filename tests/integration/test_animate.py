@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from orchestrator.app import cli
 from orchestrator.app import animate as an
+from orchestrator.app import cli
 from orchestrator.app import results as rs
 
 

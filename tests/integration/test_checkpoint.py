@@ -3,7 +3,6 @@ byte equal to the uninterrupted run's; bad checkpoint files give errors naming t
 run nothing they hold; the master resumes from a snapshot (mock slaves)."""
 import copy
 import json
-import os
 import pickle
 import subprocess
 import sys
@@ -11,17 +10,15 @@ from pathlib import Path
 
 import pytest
 
-from orchestrator.runs import checkpoint, resume
-
 from orchestrator.app import cli
-
+from orchestrator.engine.master import Connection, Master
+from orchestrator.engine.observers import Recorder
+from orchestrator.runs import checkpoint, resume
 from orchestrator.runs import execute as runs
 from orchestrator.runs.checkpoint import CheckpointError
-from orchestrator.runs.wiring import run_cosim
-from orchestrator.engine.master import Connection, Master
 from orchestrator.runs.hops import HopsObserver
-from orchestrator.engine.observers import Recorder
 from orchestrator.runs.spec import load_scenario, parse_scenario, run_spec_data, run_spec_from_data
+from orchestrator.runs.wiring import run_cosim
 
 ROOT = Path(__file__).resolve().parents[2]
 

@@ -12,11 +12,18 @@ import pytest
 from scipy.integrate import solve_ivp
 
 from controller.params import ControllerParams
-from controller.stance_model import BodyState, NominalModel, predict_apex, stance_rhs, ground_reaction
-from controller.xmp import (HoppingController, Sensors, desired_energy, identify_consistent, identify_paper,
-                            liftoff_energy, stance_torque)
-from orchestrator.runs.metrics import region_stats, regions
+from controller.stance_model import BodyState, NominalModel, ground_reaction, predict_apex, stance_rhs
+from controller.xmp import (
+    HoppingController,
+    Sensors,
+    desired_energy,
+    identify_consistent,
+    identify_paper,
+    liftoff_energy,
+    stance_torque,
+)
 from orchestrator.runs.execute import run_scenario
+from orchestrator.runs.metrics import region_stats, regions
 from orchestrator.runs.spec import load_scenario
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -191,7 +198,7 @@ def fig7(tmp_path_factory):
 
 def final_errors(result):
     out = []
-    for run, k, key, group in regions(result.hops):
+    for _run, _k, key, group in regions(result.hops):
         st = region_stats(group)
         out.append((key, st))
     return out

@@ -3,9 +3,9 @@ coupling scheme, and the shipped Fig. 7 run (the default scheme: contact-adaptiv
 against the accuracy target of the performance work."""
 import pytest
 
-from orchestrator.runs.wiring import run_cosim
 from orchestrator.runs.reference_run import run_reference
 from orchestrator.runs.spec import parse_scenario
+from orchestrator.runs.wiring import run_cosim
 
 pytestmark = pytest.mark.slow
 
@@ -55,6 +55,7 @@ def test_running_first_four_hops(tmp_path, algorithm, coupling, steps, tol_h):
 
 def test_fig5_drop_cosimulated_matches_the_reference(tmp_path):
     from pathlib import Path
+
     from orchestrator.runs.spec import load_scenario
     spec = load_scenario(str(Path(__file__).resolve().parents[2] / "scenarios" / "fig5.toml")).runs[0]
     co, ref = run_cosim(spec, str(tmp_path), progress=False), run_reference(spec, str(tmp_path), progress=False)
@@ -89,6 +90,7 @@ def test_fig7_xmp_as_shipped_meets_the_accuracy_target(tmp_path):
     every apex within 0.5 mm in height and 0.005 m/s in speed, the same number of hops, and
     no long flight step that ended in a contact."""
     from pathlib import Path
+
     from orchestrator.runs.spec import load_scenario
     spec = next(r for r in load_scenario(str(Path(__file__).resolve().parents[2] / "scenarios" / "fig7.toml")).runs
                 if r.name == "xmp")

@@ -6,10 +6,10 @@ import math
 
 import pytest
 
-from orchestrator.runs.wiring import run_cosim
-from orchestrator.runs.monitor import RunMonitor, energy_balance
 from orchestrator.runs.hops import add_residuals
+from orchestrator.runs.monitor import RunMonitor, energy_balance
 from orchestrator.runs.spec import parse_scenario
+from orchestrator.runs.wiring import run_cosim
 
 HOPS = 60
 CAPACITY = 16

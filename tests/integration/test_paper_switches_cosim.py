@@ -5,10 +5,10 @@ from pathlib import Path
 
 import pytest
 
-from orchestrator.runs.wiring import run_cosim
 from orchestrator.runs.metrics import region_stats, regions
 from orchestrator.runs.reference_run import run_reference
 from orchestrator.runs.spec import load_scenario, parse_scenario
+from orchestrator.runs.wiring import run_cosim
 
 ROOT = Path(__file__).resolve().parent.parent.parent
 pytestmark = pytest.mark.slow

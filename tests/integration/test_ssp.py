@@ -139,7 +139,7 @@ def test_engines_apply_parameters_that_differ_from_the_fmu_defaults(tmp_path, en
         starts.update({"%s.%s" % (comp, v.name): v.start for v in md.modelVariables})
     expected = foreign.bound_parameters(path)
     for comp, items in expected.items():      # the test's premise: nothing is at its default
-        for name, vtype, value in items:
+        for name, _vtype, value in items:
             assert float(starts["%s.%s" % (comp, name)]) != float(value), "%s.%s" % (comp, name)
     report = {}
     fn = {"ecos": foreign.run_ecos, "libcosim": libcosim.run_libcosim, "fmpy": foreign.run_fmpy_ssp}[engine]

@@ -2,7 +2,6 @@
 the per-worker FMU cache, and a 4-run sweep on a Dask LocalCluster (rows, outcomes, resume,
 a fall as a row, values against direct run_cosim calls)."""
 import json
-import math
 import os
 
 import pyarrow.parquet as pq
@@ -10,12 +9,12 @@ import pytest
 from distributed import LocalCluster
 
 from orchestrator.app import cli
-from orchestrator.runs.wiring import ORDER, run_cosim
 from orchestrator.engine.fmu import Fmu
 from orchestrator.engine.master import Outcome
 from orchestrator.runs.spec import parse_scenario
+from orchestrator.runs.wiring import ORDER, run_cosim
 from orchestrator.studies.sweep import RESULT_COLUMNS, STANDARD_INPUTS, SweepError, parse_sweep, run_id, run_row
-from orchestrator.studies.sweep_run import FmuPlugin, ReusedFmu, _WORKER_FMUS, run_sweep, run_task
+from orchestrator.studies.sweep_run import _WORKER_FMUS, FmuPlugin, ReusedFmu, run_sweep, run_task
 
 BASE = {"run": {"step": 2e-4, "t_end": 3.0, "max_hops": 3, "decimation": 5},
         "robot": {"max_substep": 4e-5, "y0": 0.33, "vx0": 1.0},

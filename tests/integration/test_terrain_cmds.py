@@ -3,9 +3,9 @@ line naming the file, column and value for a bad data file (no traceback)."""
 import os
 import subprocess
 import sys
-import tomllib
 
 import pytest
+import tomllib
 
 from orchestrator.app.cli import main
 from orchestrator.studies import terrain_fit as tf

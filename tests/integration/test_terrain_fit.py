@@ -6,10 +6,10 @@ synthetic_* functions: the reference engine's motion, the kernel's force, Gaussi
 coverage check is |estimate - truth| <= 3.5 standard errors, and the standard errors must be
 small enough to mean something (a fit with huge error bars would cover anything)."""
 import math
-import tomllib
 
 import numpy as np
 import pytest
+import tomllib
 
 from orchestrator.runs.spec import parse_scenario
 from orchestrator.studies import terrain_fit as tf

@@ -11,12 +11,19 @@ import numpy as np
 import pytest
 from scipy.optimize import brentq
 
-from orchestrator.reference.plants import BallParams, BallPlant
 from orchestrator.reference.engine import ReferenceEngine, stop_on
+from orchestrator.reference.plants import BallParams, BallPlant
 from terrain_fmu import law
 from terrain_fmu.contact import Terrain
-from terrain_fmu.params import (MODEL_HUNT_CROSSLEY, MODEL_KELVIN_VOIGT, MODEL_VISCOPLASTIC, YE_RULE_EXACT,
-                                YE_RULE_PAPER, TerrainParameterError, TerrainParams)
+from terrain_fmu.params import (
+    MODEL_HUNT_CROSSLEY,
+    MODEL_KELVIN_VOIGT,
+    MODEL_VISCOPLASTIC,
+    YE_RULE_EXACT,
+    YE_RULE_PAPER,
+    TerrainParameterError,
+    TerrainParams,
+)
 from terrain_fmu.terrain_slave import TerrainSlave
 
 G = 9.81

@@ -13,8 +13,8 @@ import pytest
 
 from controller.params import MODE_FIXED, ControllerParams
 from controller.xmp import GaitController
-from orchestrator.reference.plants import BallPlant, RobotPlant
 from orchestrator.reference.engine import ReferenceEngine, stop_after_hops, stop_on
+from orchestrator.reference.plants import BallPlant, RobotPlant
 from robot_fmu import dynamics as rd
 from robot_fmu.dynamics import I
 from robot_fmu.params import RobotParams

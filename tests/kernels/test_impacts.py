@@ -11,8 +11,8 @@ import pytest
 from scipy.integrate import solve_ivp
 
 from orchestrator.reference import experiments as ex
-from orchestrator.reference.plants import BallPlant
 from orchestrator.reference.engine import ReferenceEngine, stop_on
+from orchestrator.reference.plants import BallPlant
 from terrain_fmu import law
 from terrain_fmu.contact import Terrain, reach_max_compression, start_instance
 from terrain_fmu.params import YE_RULE_EXACT, YE_RULE_PAPER, TerrainParams

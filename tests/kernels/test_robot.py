@@ -9,10 +9,10 @@ import math
 import numpy as np
 import pytest
 
-from orchestrator.reference.plants import RobotPlant
-from orchestrator.reference.engine import ReferenceEngine, stop_after_hops
 from controller.params import MODE_FIXED, ControllerParams
 from controller.xmp import GaitController
+from orchestrator.reference.engine import ReferenceEngine, stop_after_hops
+from orchestrator.reference.plants import RobotPlant
 from robot_fmu import dynamics as rd
 from robot_fmu.dynamics import I
 from robot_fmu.params import RobotParameterError, RobotParams

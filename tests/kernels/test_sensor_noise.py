@@ -6,8 +6,17 @@ import statistics
 
 import pytest
 
-from robot_fmu.sensors import (CH_F, CH_GAMMA, CH_VX, SensorParameterError, SensorParams, measure, quantize,
-                               sample_index, standard_normal)
+from robot_fmu.sensors import (
+    CH_F,
+    CH_GAMMA,
+    CH_VX,
+    SensorParameterError,
+    SensorParams,
+    measure,
+    quantize,
+    sample_index,
+    standard_normal,
+)
 
 N = 20000
 

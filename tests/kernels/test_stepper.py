@@ -6,8 +6,8 @@ import pytest
 
 from controller.params import MODE_FIXED, ControllerParams
 from controller.xmp import GaitController, Sensors
-from orchestrator.reference.plants import RobotPlant
 from orchestrator.reference.engine import ReferenceEngine, stop_after_hops
+from orchestrator.reference.plants import RobotPlant
 from robot_fmu import dynamics as rd
 from robot_fmu.params import RobotParams
 from robot_fmu.stepper import GroundInput, RobotState, advance, ground_force
@@ -82,6 +82,7 @@ def test_torque_jacobian_applies_the_flight_servo_continuously():
     follow the continuous closed loop of an independent DOP853 solution (to 2e-6, the limit
     the saturation's kink sets), while holding the command over each step does not."""
     from scipy.integrate import solve_ivp
+
     from robot_fmu.stepper import TorqueInput
     p = RobotParams()
     kp, kd, g_td = 150.0, 2.4, 0.2

@@ -17,8 +17,15 @@ from hypothesis import HealthCheck, assume, given, note, settings
 from hypothesis import strategies as st
 
 from terrain_fmu import law
-from terrain_fmu.contact import (COMPRESSION, RESTITUTION, ContactMemory, ContactPoint, Terrain,
-                                 reach_max_compression, start_instance)
+from terrain_fmu.contact import (
+    COMPRESSION,
+    RESTITUTION,
+    ContactMemory,
+    ContactPoint,
+    Terrain,
+    reach_max_compression,
+    start_instance,
+)
 from terrain_fmu.params import YE_RULE_EXACT, YE_RULE_PAPER, TerrainParams
 
 # --- hypothesis profiles ------------------------------------------------------------------

@@ -6,7 +6,7 @@ import math
 
 import pytest
 
-from controller.params import (DEPARTURES, PAPER_RECIPE, SWITCHES, ControllerParameterError, ControllerParams)
+from controller.params import DEPARTURES, PAPER_RECIPE, SWITCHES, ControllerParameterError, ControllerParams
 from controller.xmp import HoppingController, Sensors
 
 P = ControllerParams(mode=1)
