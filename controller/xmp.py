@@ -210,7 +210,7 @@ class GaitController:
         """Sampled hosts: update gait integrals from this sample (nothing to sum in open loop)."""
 
 
-# --- MP and x-MP (PHYSICS.md section 4) --------------------------------------------------------
+# --- MP and x-MP (docs/physics.md, section 4) --------------------------------------------------------
 
 IDENT_CONSISTENT = 0
 """k' <- k' (T_pred / dt_s)^2, b' = (E_gdis + E_damp) / I_pred: eqs. (16), (20) applied to the

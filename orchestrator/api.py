@@ -15,7 +15,7 @@ DataFrames.
 Every value is in SI units, as in scenario files: lengths in m, speeds in m/s, times in s,
 forces in N, torques in N m, energies in J, k_g in N/m^n (N/m^1.5 with the default n = 1.5).
 Parameter names are those of the scenario files (orchestrator/runs/spec.py) and of the FMUs
-(INTERFACES.md, docs/fmus.md).
+(the public interface (docs/fmus.md), docs/fmus.md).
 
 Mistakes raise an exception whose message is the whole explanation, naming the value:
 ScenarioError (a scenario or a parameter), SweepError (a sweep grid), ResultsError (a results

@@ -1,7 +1,7 @@
 """Equations of motion of the two-mass robot, eqs. (11)-(15), as pure functions.
 
 State vector z (named indices in `I`): body (x, y, vx, vy) and foot (x_ft, y_ft, vx_ft, vy_ft),
-m and m/s. Conventions (PHYSICS.md section 1): y up; leg angle gamma from the vertical,
+m and m/s. Conventions (docs/physics.md, section 1): y up; leg angle gamma from the vertical,
 positive when the foot is ahead, x_ft = x + l sin(gamma), y_ft = y - l cos(gamma); hip torque
 tau > 0 pushes the foot forward, its force tau/l acts on the foot perpendicular to the leg and
 the reaction on the body; the leg force F_s = k (L - l) - b l_dot pushes body and foot apart.
@@ -128,7 +128,7 @@ def hold(z, p: RobotParams):
 
 
 def update_hold(z, held: bool, F_g: float, p: RobotParams):
-    """Static friction rule (PHYSICS.md section 3): the foot is held while F_g >= F_stick.
+    """Static friction rule (docs/physics.md, section 3): the foot is held while F_g >= F_stick.
     Returns (state, held, touchdown loss in J); holding starts by zeroing vx_ft."""
     if not held and F_g >= p.F_stick:
         z, lost = hold(z, p)

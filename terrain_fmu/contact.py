@@ -6,7 +6,7 @@ Two layers:
 - `Terrain`, one call per sample: foot state in, `ContactResult` out. It remembers, per contact
   point along x, the permanent depth y_e, the impact index i and lambda_r (bounded memory).
 
-Contact rules (PHYSICS.md section 2): a contact starts only when the foot moves into the
+Contact rules (docs/physics.md, section 3): a contact starts only when the foot moves into the
 ground (y_dot > 0) across the surface at its current position. A foot that is below the local
 surface without having crossed it (it swung sideways out of a crater) is "submerged": it makes
 no contact until it has risen above the surface (bulldozing is neglected, assumption iii).

@@ -4,7 +4,7 @@ One `Spring` covers the three contact models of TerrainParams.model: the Hunt-Cr
 F = (stiffness + b_g y_dot) (y - y_ref)^n of eqs. (4) and (6) (viscoplastic, Hunt-Crossley), and
 with `linear_damping` the Kelvin-Voigt form F = stiffness (y - y_ref)^n + b_g y_dot (n = 1).
 
-Conventions (PHYSICS.md section 1): y is the penetration depth, positive downward
+Conventions (docs/physics.md, section 1): y is the penetration depth, positive downward
 (y = -foot_y), y_dot its rate, positive when moving into the ground. The force acts upward on
 the foot and is never negative: wherever the bracket of eq. (6) or its base is not positive the
 force is zero (the ground never pulls).

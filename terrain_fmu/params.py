@@ -12,7 +12,7 @@ from dataclasses import dataclass, fields, replace
 from fmu_common.checks import finite_number as _finite_number
 
 YE_RULE_EXACT = 0
-"""y_e from force continuity at maximum compression, valid for any n (PHYSICS.md erratum)."""
+"""y_e from force continuity at maximum compression, valid for any n (docs/physics.md erratum)."""
 YE_RULE_PAPER = 1
 """y_e from the paper's eq. (10): exact only for n = 2; the force jumps at y_max otherwise."""
 

@@ -10,7 +10,7 @@ from ..engine import plaindata as pd
 HOPS_COLUMNS = ("run", "hop", "t", "x", "apex_height", "apex_vx", "h_des", "vx_des", "gamma_td", "tau_s",
                 "k_est", "b_est", "E_gdis", "E_dampgait", "k_g", "a",
                 "E_act", "E_damp", "E_impact", "E_terrain_damping", "E_terrain_plastic", "E_mech", "E_residual")
-"""hops.csv: the columns of INTERFACES.md, then cumulative energies at the apex (J), then the
+"""hops.csv: the columns of the public interface (docs/fmus.md), then cumulative energies at the apex (J), then the
 energy residual of the hop (J, see energy_residual)."""
 
 

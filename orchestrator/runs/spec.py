@@ -25,7 +25,7 @@ Format (all values SI; every key is optional unless marked)::
     record = ["robot.y", "terrain.F_g"]   # extra variables to record (component.variable)
     decimation = 10                       # record every n-th step
 
-    [robot]        # robot FMU parameters by their INTERFACES.md names (M, m, L, ..., y0, vx0);
+    [robot]        # robot FMU parameters by their the public interface (docs/fmus.md) names (M, m, L, ..., y0, vx0);
                    # sensor_* (robot_fmu/sensors.py): any of them makes the controller read the
                    # robot's sensor outputs (noise, resolution) instead of the true signals
     [terrain]      # terrain FMU parameters (k_g, c_a, n, a, beta, ye_rule, footprint, profile,

@@ -85,7 +85,7 @@ SWEEP_ENGINES = tuple(name for name, engine in ENGINES.items() if engine.sweeps)
 MATERIAL_KEYS = ("k_g", "c_a", "n", "a", "beta")
 MAX_RUNS = 100_000
 INITIAL_STATE = vars(InitialState())
-"""The robot's initial apex state when a scenario leaves it out (INTERFACES.md defaults)."""
+"""The robot's initial apex state when a scenario leaves it out (the public interface (docs/fmus.md) defaults)."""
 CONTROLLER_NAMES = {0: "MP", 1: "x-MP", 2: "fixed"}
 
 

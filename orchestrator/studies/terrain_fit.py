@@ -1,6 +1,6 @@
 """Terrain parameters from measurements: least-squares fits of the contact models to data.
 
-Two forms of data (CSV, SI units, the conventions of the terrain FMU, PHYSICS.md section 1):
+Two forms of data (CSV, SI units, the conventions of the terrain FMU, docs/physics.md, section 1):
 
 - contact form: columns `t` [s], `foot_y` [m] (foot height, the undeformed surface at 0, up
   positive), `foot_vy` [m/s], `F_g` [N] (vertical ground force on the foot), optionally

@@ -2,7 +2,7 @@
 by load_scenario, before anything runs, with a ScenarioError naming the key (and the value).
 Sweep files (issue 8, orchestrator/sweep.py) live on another branch and are not tested here.
 
-The rules asserted are those of the scenario docstring, INTERFACES.md and the parameter
+The rules asserted are those of the scenario docstring, the public interface (docs/fmus.md) and the parameter
 docstrings (e.g. masses and stiffnesses positive, step in [1e-7, 0.1] s).
 """
 import pytest

@@ -44,7 +44,7 @@ def test_every_real_has_a_declared_unit(fmus):
         for sv in md.find("ModelVariables"):
             if sv[0].tag == "Real":
                 assert sv[0].get("unit") in declared, "%s.%s" % (name, sv.get("name"))
-    # the dimensionless ones (INTERFACES.md: c_a, n, a, beta have unit "1")
+    # the dimensionless ones (the public interface (docs/fmus.md): c_a, n, a, beta have unit "1")
     t = {sv.get("name"): sv[0].get("unit") for sv in fmus["terrain"][0].find("ModelVariables")}
     assert [t[k] for k in ("c_a", "n", "a", "beta")] == ["1"] * 4 and t["k_g"] == "N/m^1.5"
 

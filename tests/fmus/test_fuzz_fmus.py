@@ -5,7 +5,7 @@ Every case runs in a worker subprocess, so a segfault is counted (as "crash") in
 killing pytest. A case passes when it ends in correct behaviour, or in fmi2Error / fmi2Discard
 with a logged reason that names the bad variable; never in fmi2Fatal, an unlogged failure, an
 accepted bad value, a crash or a hang. The rules a case is judged by are written in the fuzz
-script from INTERFACES.md and the FMI 2.0 state machine, not read from the FMUs.
+script from the public interface (docs/fmus.md) and the FMI 2.0 state machine, not read from the FMUs.
 """
 import importlib.util
 import math

@@ -1,4 +1,4 @@
-"""Tier 1: the contact rules of PHYSICS.md that a gait on deformable ground needs.
+"""Tier 1: the contact rules of docs/physics.md that a gait on deformable ground needs.
 
 - A contact starts only when the foot moves into the ground across the surface at its position.
 - No bulldozing: a foot below the local surface that did not cross it (it left a crater

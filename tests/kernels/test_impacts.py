@@ -1,6 +1,6 @@
 """Tier 1 and 4: impacts on the viscoplastic terrain, checked against independent results.
 
-Independent references used here: the figures quoted in PHYSICS.md (computed outside this code),
+Independent references used here: the figures quoted in docs/physics.md (computed outside this code),
 a Hunt-Crossley ODE written out in the test itself, the ball's own kinetic and potential energy,
 and a second integrator (Radau against DOP853).
 """
@@ -106,7 +106,7 @@ def test_force_is_continuous_at_max_compression_under_exact_rule_and_jumps_under
         paper, _ = reach_max_compression(
             start_instance(1, 0.0, 1.0, p.replaced(ye_rule=YE_RULE_PAPER)), y_max)
         jump = law.force(y_max, 0.0, paper.spring) / F_c
-        # (lambda_r / lambda_c)^(1 - n/2): +19 % for a ratio of 2 with n = 1.5 (PHYSICS.md)
+        # (lambda_r / lambda_c)^(1 - n/2): +19 % for a ratio of 2 with n = 1.5 (docs/physics.md)
         assert jump == pytest.approx(lr ** 0.25, rel=1e-12)
     assert 2.0 ** 0.25 == pytest.approx(1.19, abs=5e-3)
 

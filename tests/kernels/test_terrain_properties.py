@@ -1,4 +1,4 @@
-"""Property-based tests of the viscoplastic terrain kernel (PHYSICS.md section 2, eqs. 4-10).
+"""Property-based tests of the viscoplastic terrain kernel (docs/physics.md, section 2, eqs. 4-10).
 
 Every test asserts a physical property derived here by hand (sign of a force, continuity,
 an energy balance, a closed-form ratio, a finite-difference derivative), never a number read
@@ -373,7 +373,7 @@ def drive(p: TerrainParams, traj: Trajectory, h: float, hop_sites: bool) -> Run:
         assert r.E_stored >= 0.0, where
         prev_Ed, prev_Ep = r.E_damping, r.E_plastic
 
-        # phases and impact instances (eqs. 6-7, PHYSICS.md section 2)
+        # phases and impact instances (eqs. 6-7, docs/physics.md, section 2)
         if r.phase != -1:
             # eq. (6): compression while y_dot >= 0, restitution while y_dot < 0
             assert r.phase == (COMPRESSION if y_dot >= 0.0 else RESTITUTION), where
