@@ -106,8 +106,14 @@ def main(argv=None):
     fig.legend(handles, [n.replace("_", " ") for n, _ in OUTCOMES], loc="upper center", ncol=4,
                bbox_to_anchor=(0.5, 1.02))
     cpu = [r["cpu"] for r in rows if r.get("cpu") is not None]
-    fig.suptitle("stability map: %d runs (%d k_g x %d max lambda x MP, x-MP), 25 hops each%s" % (
-        len(rows), len(xs), len(ys), "; median %.2f s CPU per run" % statistics.median(cpu) if cpu else ""), y=1.05)
+    total = len(rows)
+    meta = os.path.join(args.folder, "sweep.json")
+    if os.path.exists(meta):
+        with open(meta, encoding="utf-8") as f:
+            total = len(json.load(f).get("runs", [])) or total
+    fig.suptitle("stability map: %s runs (%d k_g x %d max lambda x MP, x-MP), 25 hops each%s" % (
+        "%d" % len(rows) if len(rows) >= total else "PARTIAL: %d of %d" % (len(rows), total), len(xs), len(ys),
+        "; median %.2f s CPU per run" % statistics.median(cpu) if cpu else ""), y=1.05)
     fig.savefig(args.out, dpi=110, bbox_inches="tight")
     print("wrote %s (%d runs)" % (args.out, len(rows)))
 
