@@ -5,6 +5,7 @@ data), its results written. Nothing may come from the checkout itself."""
 from __future__ import annotations
 
 import os
+import shutil
 import subprocess
 import sys
 import zipfile
@@ -18,8 +19,15 @@ ROOT = Path(__file__).resolve().parents[2]
 @pytest.fixture(scope="module")
 def wheel(tmp_path_factory):
     out = tmp_path_factory.mktemp("wheel")
+    # from a copy of what the wheel is made of: setuptools keeps a build/ folder in the source
+    # tree, and a stale one from an earlier build would put modules that no longer exist into it
+    src = tmp_path_factory.mktemp("source")
+    for name in ("pyproject.toml", "README.md"):
+        shutil.copy2(ROOT / name, src / name)
+    for name in ("terrain_fmu", "robot_fmu", "controller", "fmu_common", "orchestrator", "scenarios", "sweeps"):
+        shutil.copytree(ROOT / name, src / name, ignore=shutil.ignore_patterns("__pycache__", "*.pyc"))
     subprocess.run([sys.executable, "-m", "pip", "wheel", "--no-deps", "--quiet",
-                    "-w", str(out), str(ROOT)], check=True, cwd=str(out))
+                    "-w", str(out), str(src)], check=True, cwd=str(out))
     (path,) = out.glob("deformable_hopper-*.whl")
     return path
 
@@ -32,6 +40,8 @@ def test_the_wheel_carries_the_code_the_scenarios_the_sweeps_and_the_shim_source
                      "robot_fmu/robot_slave.py", "controller/controller_slave.py"):
         assert expected in names, expected
     assert not any(n.startswith(("tests/", "benchmarks/", "fmus/")) for n in names)
+    stale = [n for n in names if n.endswith(".py") and not (ROOT / n).is_file()]
+    assert stale == [], "modules in the wheel that the sources no longer have"
 
 
 def test_a_fresh_venv_installs_the_wheel_and_runs_hopper_from_another_folder(wheel, tmp_path):
