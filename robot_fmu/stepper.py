@@ -121,6 +121,21 @@ def airborne(ground: GroundInput) -> bool:
     return ground.F_g <= 0.0 and ground.dF_dy == 0.0 and ground.dF_dvy == 0.0
 
 
+def _step_setup(s, torque, ground, h, p, max_substep, max_substep_flight):
+    """What both steppers start from: the state as plain floats (numpy scalars would slow every
+    operation), the torque held (saturated) or the law linearised about the leg state now, and
+    the number of equal RK4 substeps (max_substep_flight while airborne, if larger)."""
+    z = [float(v) for v in s.z]
+    if isinstance(torque, TorqueInput) and (torque.dtau_dgamma != 0.0 or torque.dtau_dgamma_dot != 0.0):
+        lg = rd.leg(z)
+        law, leg0 = torque, (lg.gamma, lg.gamma_dot)
+    else:
+        law, leg0 = float(rd.saturate(torque.tau if isinstance(torque, TorqueInput) else torque, p)), None
+    if max_substep_flight is not None and max_substep_flight > max_substep and airborne(ground):
+        max_substep = max_substep_flight
+    return z, law, leg0, max(1, int(math.ceil(h / max_substep - 1e-9)))
+
+
 def advance(state: RobotState, torque, ground: GroundInput, h: float,
             p: RobotParams, max_substep: float = 2e-5, max_substep_flight: float | None = None) -> RobotState:
     """Return the state after one communication step of h seconds.
@@ -136,15 +151,7 @@ def advance(state: RobotState, torque, ground: GroundInput, h: float,
     s = state.copy()
     if s.fallen:
         return s
-    z = [float(v) for v in s.z]     # plain floats (numpy scalars would slow every operation)
-    if isinstance(torque, TorqueInput) and (torque.dtau_dgamma != 0.0 or torque.dtau_dgamma_dot != 0.0):
-        lg = rd.leg(z)
-        law, leg0 = torque, (lg.gamma, lg.gamma_dot)
-    else:
-        law, leg0 = float(rd.saturate(torque.tau if isinstance(torque, TorqueInput) else torque, p)), None
-    if max_substep_flight is not None and max_substep_flight > max_substep and airborne(ground):
-        max_substep = max_substep_flight
-    n_sub = max(1, int(math.ceil(h / max_substep - 1e-9)))
+    z, law, leg0, n_sub = _step_setup(s, torque, ground, h, p, max_substep, max_substep_flight)
     z, held, (s.E_impact, s.E_damp, s.E_act, s.W_ground, s.L2) = _substeps(
         z, s.held, (s.E_impact, s.E_damp, s.E_act, s.W_ground, s.L2), law, leg0, ground, h / n_sub, n_sub, p)
     s.fallen = rd.fall_reason(z, p)
@@ -247,15 +254,7 @@ def advance_generic(state: RobotState, torque, ground: GroundInput, h: float,
     s = state.copy()
     if s.fallen:
         return s
-    z = [float(v) for v in s.z]     # plain floats (numpy scalars would slow every operation)
-    if isinstance(torque, TorqueInput) and (torque.dtau_dgamma != 0.0 or torque.dtau_dgamma_dot != 0.0):
-        lg = rd.leg(z)
-        law, leg0 = torque, (lg.gamma, lg.gamma_dot)
-    else:
-        law, leg0 = float(rd.saturate(torque.tau if isinstance(torque, TorqueInput) else torque, p)), None
-    if max_substep_flight is not None and max_substep_flight > max_substep and airborne(ground):
-        max_substep = max_substep_flight
-    n_sub = max(1, int(math.ceil(h / max_substep - 1e-9)))
+    z, law, leg0, n_sub = _step_setup(s, torque, ground, h, p, max_substep, max_substep_flight)
     dt = h / n_sub
     yf0, vyf0 = z[I.YF], z[I.VYF]
     held = s.held
