@@ -40,6 +40,7 @@ def main():
     shipped.terrain = {k: v for k, v in shipped.terrain.items() if k != "segment"}
     shipped.terrain["k_g"] = 4e5
     shipped.max_hops, shipped.t_end = 0, args.t_end
+    shipped.schedule = []   # set-point changes at x = 4, 8 m (not reached in 2 s); SSP engines refuse them
     jacobi = copy.deepcopy(shipped)
     jacobi.algorithm, jacobi.step, jacobi.step_stance, jacobi.step_flight = "jacobi", args.step, None, None
     gs = copy.deepcopy(jacobi)

@@ -51,11 +51,15 @@ ENGINES = {
 }
 
 
-def shipped_spec(hops: int | None):
+def shipped_spec(hops: int | None, held: bool = False):
+    """The shipped Fig. 7 x-MP run; held: without its set-point changes (h_des 0.32 m throughout),
+    the experiment an exported SSP carries (the SSP engines refuse the changes)."""
     spec = copy.deepcopy(next(r for r in load_scenario(str(ROOT / "scenarios" / "fig7.toml")).runs
                               if r.name == "xmp"))
     if hops:
         spec.max_hops = hops
+    if held:
+        spec.schedule = []
     return spec
 
 
@@ -100,9 +104,12 @@ def main(argv=None):
     if any(ENGINES[e][1] not in ("cosim", "reference") for e in args.engines):
         import orchestrator.interop  # noqa: F401  (binds the foreign engines)
     build.ensure_built()
-    spec = shipped_spec(args.hops)
-    print("Fig. 7 x-MP%s; target: every apex within %.1f mm, %.3f m/s of the reference engine" % (
-        "" if not args.hops else " (first %d hops)" % args.hops, 1e3 * TOL_H, TOL_V))
+    held = any(not engines.ENGINES[ENGINES[e][1]].schedules for e in args.engines)
+    spec = shipped_spec(args.hops, held)
+    print("Fig. 7 x-MP%s%s; target: every apex within %.1f mm, %.3f m/s of the reference engine" % (
+        "" if not args.hops else " (first %d hops)" % args.hops,
+        ", set points held (h_des 0.32 m, vx_des 0.8 m/s: the SSP carries no changes), for every engine" if held
+        else "", 1e3 * TOL_H, TOL_V))
     print("load average before: %.2f %.2f %.2f" % os.getloadavg())
     with tempfile.TemporaryDirectory(prefix="bench_tta_") as work:
         ref, ref_wall = timed("reference", spec, work)

@@ -23,6 +23,7 @@ import os
 import re
 import shutil
 import signal
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -750,7 +751,7 @@ MEMORY = r'''
 import gc, json, os, sys
 from orchestrator.packaging import build
 from orchestrator.engine.fmu import extracted
-name, cycles = sys.argv[1], int(sys.argv[2])
+name, cycles, warm = sys.argv[1], int(sys.argv[2]), int(sys.argv[3])
 build.ensure_built(log=lambda m: None)
 fmu = extracted(str(build.fmu_path([s for s in build.SPECS if s.identifier == name][0])))
 
@@ -764,38 +765,68 @@ def cycle(n):
         s.initialize({})
         s.free()
 
-cycle(min(cycles, 500))   # first-time costs (caches, arenas) before the measured cycles
+cycle(warm)   # first-time costs (caches, arenas)
 gc.collect()
-r0, p0, m0 = rss(), len(sys.path), len(sys.modules)
-cycle(cycles)
-gc.collect()
-print(json.dumps({"rss": rss() - r0, "path": len(sys.path) - p0, "modules": len(sys.modules) - m0}))
+r0, p0, m0, b0 = rss(), len(sys.path), len(sys.modules), sys.getallocatedblocks()
+samples = [r0]
+for k in range(10):   # resident memory after each tenth of the cycles
+    cycle(cycles * (k + 1) // 10 - cycles * k // 10)
+    gc.collect()
+    samples.append(rss())
+print(json.dumps({"rss": samples[-1] - r0, "path": len(sys.path) - p0, "modules": len(sys.modules) - m0,
+                  "blocks": sys.getallocatedblocks() - b0, "cycles": cycles,
+                  "steps": [b - a for a, b in zip(samples, samples[1:])]}))
 '''
 
+WARM_UP = 500
+'''Cycles before the measured ones (first-time costs: caches, arenas).'''
 
-def memory_growth(name: str, cycles: int) -> dict:
-    res = subprocess.run([sys.executable, "-c", MEMORY, name, str(cycles)], cwd=str(ROOT), env=env(),
+
+def steady_growth(g: dict) -> float:
+    '''Resident memory gained per cycle at the steady rate: the median of the gains within each
+    tenth of the measured cycles, over the cycles of a tenth. A leak grows in every tenth; a
+    process also takes a few steps of about 0.5 MB in its first 10,000 cycles and is flat after
+    them, while its count of Python blocks does not move (the robot FMU, measured to 27,500
+    cycles: +532 KB by cycle 2,500, +464 KB near 10,000, nothing after): CPython's table of
+    interned strings is rebuilt larger (tracemalloc: one block, allocated in sys.intern). A step
+    falls in one tenth, and moves the median only when it falls in five.'''
+    tenth = len(g["steps"])
+    return statistics.median(g["steps"]) * tenth / g["cycles"]
+
+
+def memory_growth(name: str, cycles: int, warm: int = WARM_UP) -> dict:
+    res = subprocess.run([sys.executable, "-c", MEMORY, name, str(cycles), str(warm)], cwd=str(ROOT), env=env(),
                          capture_output=True, text=True, timeout=3600)
     if res.returncode != 0:
         raise RuntimeError(res.stderr[-2000:])
     return json.loads(res.stdout.strip().splitlines()[-1])
 
 
-MEMORY_BOUND = 4096
-"""Bytes of resident memory per instantiate-and-free cycle above which the case fails (the
-build before the entry module leaked about 25 KB per terrain instance)."""
+MEMORY_BOUND = 64
+'''Bytes of resident memory per instantiate-and-free cycle at the steady rate (steady_growth)
+above which the case fails. pythonfmu's own fmi2Instantiate leaks about 1.2 KB a cycle (the status shim now
+parks freed instances and serves the next instantiation from them); the build before the entry
+module leaked about 25 KB per terrain instance.'''
+
+BLOCKS_NOISE, BLOCKS_BOUND = 200, 0.02
+'''Python object blocks (sys.getallocatedblocks) gained over the measured cycles above which the
+case fails: BLOCKS_NOISE (the count moves by about +-150 between two moments of a process that
+holds nothing more) plus BLOCKS_BOUND per cycle. pythonfmu's leak was 14 blocks a cycle.'''
 
 
 def memory_case(cycles: int):
     def memory(work: Path) -> Row:
-        """Instantiate-and-free cycles of each FMU in one process: resident memory and sys.path."""
+        '''Instantiate-and-free cycles of each FMU in one process: resident memory, Python blocks, sys.path.'''
         grown = {n: memory_growth(n, cycles) for n in ("terrain", "robot", "controller")}
-        per = {n: g["rss"] / cycles for n, g in grown.items()}
-        good = all(g["path"] == 0 and g["modules"] == 0 for g in grown.values()) and max(per.values()) < MEMORY_BOUND
-        return ok_row("%d instances of each FMU created and freed in one process" % cycles, "sys.path +%s; RSS +%s" % (
-            "/".join(str(g["path"]) for g in grown.values()),
-            ", ".join("%s %.1f MB (%.2f KB/instance)" % (n, g["rss"] / 2**20, per[n] / 1024)
-                      for n, g in grown.items())), [], "(none)", 0, 0, good, json.dumps(grown))
+        per = {n: steady_growth(g) for n, g in grown.items()}
+        good = all(g["path"] == 0 and g["modules"] == 0 and g["blocks"] <= BLOCKS_NOISE + BLOCKS_BOUND * cycles
+                   for g in grown.values()) and max(per.values()) < MEMORY_BOUND
+        return ok_row("%d instances of each FMU created and freed in one process (after %d)" % (cycles, WARM_UP),
+                      "sys.path +%s; Python blocks %s; RSS %s" % (
+                          "/".join(str(g["path"]) for g in grown.values()),
+                          "/".join("%+d" % g["blocks"] for g in grown.values()),
+                          ", ".join("%s %+.0f KB, steady %.1f B/instance" % (n, g["rss"] / 1024, per[n])
+                                    for n, g in grown.items())), [], "(none)", 0, 0, good, json.dumps(grown))
     memory.__name__ = "memory"
     return memory
 

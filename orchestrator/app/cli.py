@@ -192,6 +192,10 @@ def _export_ssp(args) -> int:
     spec = _one_run(args)
     if spec is None:
         return 2
+    if spec.schedule:
+        print("warning: run %r changes its set points %d times; the SSP carries the first (controller.h_des, "
+              "controller.vx_des) and an engine running it will not change them" % (spec.name, len(spec.schedule)),
+              file=sys.stderr)
     print(export_ssp(spec, args.output))
     return 0
 

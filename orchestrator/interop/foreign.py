@@ -31,6 +31,17 @@ class ParametersNotApplied(RuntimeError):
     """An engine did not apply a parameter of the SSP."""
 
 
+class ScheduleNotApplied(ValueError):
+    """A run that changes its set points, given to an engine that runs the exported SSP (which
+    carries only the initial set points)."""
+
+
+def refuse_schedule(spec: RunSpec, engine: str) -> None:
+    why = engines.schedule_refusal(spec, engine)
+    if why:
+        raise ScheduleNotApplied(why)
+
+
 def bound_parameters(ssp_path: str) -> dict:
     """{component: [(variable, type, value)]} of the component-level parameter sets of an
     exported SSP (values as typed: float, int, str)."""
@@ -128,6 +139,7 @@ def run_ecos(spec: RunSpec, work_dir: str, fmu_dir=None, ssp_path: str | None = 
     """Run the exported system in ecos (ecospy) and read its CSV back. `report`, if given,
     receives the parameters read back ({component.variable: value})."""
     from ecospy import EcosSimulation
+    refuse_schedule(spec, "ecos")
     ssp_path = ssp_path or export_ssp(spec, os.path.join(work_dir, "%s.ssp" % spec.name), fmu_dir)
     check_ssp(ssp_path)
     expected = bound_parameters(ssp_path)
@@ -216,6 +228,7 @@ def run_fmpy_ssp(spec: RunSpec, work_dir: str, fmu_dir=None, ssp_path: str | Non
     FMI call itself and raises at the first error; that becomes an fmu_error outcome."""
     from fmpy.ssp.simulation import simulate_ssp
     from fmpy.ssp.ssd import read_ssv
+    refuse_schedule(spec, "fmpy-ssp")
     ssp_path = ssp_path or export_ssp(spec, os.path.join(work_dir, "%s.ssp" % spec.name), fmu_dir)
     check_ssp(ssp_path)   # fmpy unpacks the SSP and its FMUs itself
     params = read_ssv(ssp_path, resource=SSV_PATH)

@@ -46,6 +46,7 @@ def run_libcosim(spec: RunSpec, work_dir: str, fmu_dir=None, ssp_path: str | Non
     """Run the exported system in libcosim (in a child process) and read its series back.
     `report`, if given, receives the parameters read back ({component.variable: value}) and
     the child's wall time."""
+    foreign.refuse_schedule(spec, "libcosim")
     ssp_path = ssp_path or export_ssp(spec, os.path.join(work_dir, "%s.ssp" % spec.name), fmu_dir)
     check_ssp(ssp_path)
     foreign.extract_profile(ssp_path, work_dir)

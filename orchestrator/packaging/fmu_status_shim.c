@@ -262,7 +262,9 @@ typedef struct {
     size_t n_vars;
     KnownState *states;
     size_t n_states, cap_states;
-    fmi2CallbackFunctions inner_cb; /* what pythonfmu logs through: shim_logger, then the host's logger */
+    fmi2CallbackFunctions *inner_cb; /* what pythonfmu logs through (it keeps the pointer): shim_logger, then
+                                        the host's logger; its componentEnvironment is this Shim */
+    char *key;                       /* what a parked instance must match to serve this one (see park) */
     int log_on;                     /* the host's debug logging (fmi2Instantiate, fmi2SetDebugLogging) */
     char **log_categories;          /* ... and its categories (none: all) */
     size_t n_log_categories;
@@ -289,7 +291,7 @@ static void shim_logger(fmi2ComponentEnvironment env, fmi2String instance, fmi2S
             show = category && strcmp(category, s->log_categories[i]) == 0;
     }
     if (show)
-        s->cb->logger(s->cb->componentEnvironment, instance ? instance : (s->name ? s->name : ""), st,
+        s->cb->logger(s->cb->componentEnvironment, s->name ? s->name : (instance ? instance : ""), st,
                       category ? category : "", "%s", message ? message : "");
 }
 
@@ -607,8 +609,9 @@ static int verified(unsigned long long hash, const void *cached, int add) {
    have imported the module, and pythonfmu's own import reports the error safely. Otherwise 0
    with Python's message in msg. The module code runs side-effect free by the slaves' rules. */
 static int python_imports(const char *source, const char *path, const char *dir, const char *module, char *msg,
-                          size_t cap) {
+                          size_t cap, unsigned long long *script_hash) {
     PyApi py;
+    *script_hash = fnv1a(module, source);
     if (!python_api(&py) || !py.IsInitialized()) return 1;
     int gil = py.GILState_Ensure();
     int ok = 0;
@@ -616,7 +619,7 @@ static int python_imports(const char *source, const char *path, const char *dir,
     PyObj *sys_path = py.SysGetObject("path"); /* borrowed */
     PyObj *modules = py.SysGetObject("modules");
     PyObj *cached = modules ? py.DictGetItemString(modules, module) : NULL;
-    unsigned long long hash = fnv1a(module, source);
+    unsigned long long hash = *script_hash;
     if (verified(hash, cached, 0)) {
         py.GILState_Release(gil);
         return 1;
@@ -667,8 +670,9 @@ done:
     return ok;
 }
 
-/* the slave script pythonfmu will load exists and imports; 0 with the reason in msg */
-static int check_slave_script(const char *dir, char *msg, size_t cap) {
+/* the slave script pythonfmu will load exists and imports; 0 with the reason in msg. Its hash
+   (module name and source) in *script_hash. */
+static int check_slave_script(const char *dir, char *msg, size_t cap, unsigned long long *script_hash) {
     char *module = read_resource(dir, "slavemodule.txt", 4096);
     if (!module) {
         snprintf(msg, cap, "cannot read %s/slavemodule.txt (the name of the slave script)", dir);
@@ -691,7 +695,7 @@ static int check_slave_script(const char *dir, char *msg, size_t cap) {
         return 0;
     }
     char why[1200];
-    int ok = python_imports(source, path, dir, module, why, sizeof why);
+    int ok = python_imports(source, path, dir, module, why, sizeof why, script_hash);
     free(source);
     free(module);
     if (!ok) snprintf(msg, cap, "the slave script %s does not import:\n%s", path, why);
@@ -829,10 +833,109 @@ EXPORT const char *fmi2GetVersion(void) { return "2.0"; }
 
 typedef fmi2Component (*InstantiateFn)(fmi2String, fmi2Type, fmi2String, fmi2String, const fmi2CallbackFunctions *,
                                        fmi2Boolean, fmi2Boolean);
+typedef void (*FreeFn)(fmi2Component);
+
+/* --- parked instances -------------------------------------------------------------------------
+ * pythonfmu 0.7.0 leaks about a kilobyte of Python objects each time it constructs an instance
+ * (findClass re-runs the slave script and keeps, for every class it defines, a list of its MRO
+ * and each entry's repr and UTF-8 bytes; the resource path it puts on sys.path), so a process
+ * that instantiates and frees an FMU many times (a sweep worker, a host that re-creates
+ * instances per run) grows without bound. fmi2FreeInstance therefore resets the instance
+ * (pythonfmu's fmi2Reset builds a new Python slave object from the class: the state of a fresh
+ * instance) and parks it; fmi2Instantiate takes a parked instance whose key matches (the same
+ * slave script by hash, GUID, resource location and visibility) instead of constructing one.
+ * The host's callbacks and instance name are the new ones: pythonfmu logs through a callback
+ * structure the shim owns and rewrites, and shim_logger names the current instance. At most
+ * N_PARKED are kept; the oldest beyond that is freed for real. FMU states the host did not free
+ * are freed before parking (they belonged to the freed instance). */
+#define N_PARKED 16
+
+typedef struct {
+    fmi2Component inner;
+    fmi2CallbackFunctions *inner_cb;
+    char *key;
+    char *types, *kinds;
+    size_t n_vars;
+} Parked;
+
+static Parked g_parked[N_PARKED];
+static size_t g_n_parked;
+
+/* the parked instance for key, removed from the park, into *out; 0 if none */
+static int unpark(const char *key, Parked *out) {
+    int found = 0;
+    lock();
+    for (size_t i = g_n_parked; i-- > 0 && !found;) { /* the most recently parked first */
+        if (strcmp(g_parked[i].key, key) == 0) {
+            *out = g_parked[i];
+            memmove(g_parked + i, g_parked + i + 1, (g_n_parked - i - 1) * sizeof *g_parked);
+            g_n_parked--;
+            found = 1;
+        }
+    }
+    unlock();
+    return found;
+}
+
+static void free_parked(Parked *p) {
+    INNER(fmi2FreeInstance, FreeFn)(p->inner);
+    free(p->inner_cb);
+    free(p->key);
+    free(p->types);
+    free(p->kinds);
+}
+
+/* reset s's inner instance and park it; 0 (nothing changed but its states) if it cannot be */
+static int park(Shim *s) {
+    if (s->fatal || !s->inner || !s->key) return 0;
+    for (size_t i = 0; i < s->n_states; i++) {
+        fmi2FMUstate st = s->states[i].ptr;
+        INNER(fmi2FreeFMUstate, fmi2Status(*)(fmi2Component, fmi2FMUstate *))(s->inner, &st);
+    }
+    s->n_states = 0;
+    s->inner_cb->componentEnvironment = NULL; /* shim_logger drops what the reset logs */
+    if (INNER(fmi2Reset, fmi2Status(*)(fmi2Component))(s->inner) > fmi2Warning) return 0;
+    Parked p = {s->inner, s->inner_cb, s->key, s->types, s->kinds, s->n_vars}, evicted = {0};
+    lock();
+    if (g_n_parked == N_PARKED) {
+        evicted = g_parked[0];
+        memmove(g_parked, g_parked + 1, (N_PARKED - 1) * sizeof *g_parked);
+        g_n_parked--;
+    }
+    g_parked[g_n_parked++] = p;
+    unlock();
+    if (evicted.inner) free_parked(&evicted); /* outside the lock: it takes the GIL */
+    s->inner = NULL;
+    s->inner_cb = NULL;
+    s->key = NULL;
+    s->types = s->kinds = NULL;
+    return 1;
+}
+
+/* the key of an instance: what a parked one must have been instantiated with */
+static char *instance_key(unsigned long long script_hash, fmi2String guid, const char *where, fmi2Boolean visible) {
+    const char *g = guid ? guid : "";
+    size_t n = strlen(g) + strlen(where) + 40;
+    char *key = malloc(n);
+    if (key) snprintf(key, n, "%016llx %d %s %s", script_hash, visible != 0, g, where);
+    return key;
+}
+
+static void free_shim(Shim *s) {
+    free(s->inner_cb);
+    free(s->key);
+    free(s->name);
+    free(s->types);
+    free(s->kinds);
+    free(s->states);
+    free_log_categories(s);
+    free(s);
+}
 
 EXPORT fmi2Component fmi2Instantiate(fmi2String name, fmi2Type type, fmi2String guid, fmi2String resources,
                                      const fmi2CallbackFunctions *cb, fmi2Boolean visible, fmi2Boolean logging) {
     char msg[1800], dir[PATH_MAX_LEN], location[3 * PATH_MAX_LEN];
+    unsigned long long script_hash = 0;
     Shim pending = {0}; /* logs through the host's logger before the instance exists */
     pending.cb = cb;
     pending.name = (char *)(name ? name : "");
@@ -863,40 +966,54 @@ EXPORT fmi2Component fmi2Instantiate(fmi2String name, fmi2Type type, fmi2String 
         shim_log(&pending, fmi2Error, "fmi2Instantiate: the resource location is empty or too long");
         return NULL;
     }
-    if (!check_slave_script(dir, msg, sizeof msg)) {
+    if (!check_slave_script(dir, msg, sizeof msg, &script_hash)) {
         char text[sizeof msg + 40];
         snprintf(text, sizeof text, "fmi2Instantiate refused: %s", msg);
         shim_log(&pending, fmi2Error, text);
         return NULL;
     }
+    const char *where = pythonfmu_location(dir, location, sizeof location) ? location : resources;
     Shim *s = calloc(1, sizeof(Shim));
-    if (!s || !(s->name = strdup(name))) {
-        free(s);
+    if (!s || !(s->name = strdup(name)) || !(s->key = instance_key(script_hash, guid, where, visible))) {
+        if (s) free_shim(s);
         shim_log(&pending, fmi2Error, "fmi2Instantiate: out of memory");
         return NULL;
     }
     s->cb = cb;
-    s->inner_cb = *cb;
-    s->inner_cb.logger = shim_logger;
-    s->inner_cb.componentEnvironment = s;
     s->log_on = logging != 0;
-    const char *where = pythonfmu_location(dir, location, sizeof location) ? location : resources;
-    /* pythonfmu always logs (to shim_logger, which applies the host's choice) */
-    s->inner = INNER(fmi2Instantiate, InstantiateFn)(name, type, guid, where, &s->inner_cb, visible, 1);
-    if (!s->inner) {
-        free(s->name);
-        free(s);
-        return NULL;
+    Parked p;
+    if (unpark(s->key, &p)) {
+        s->inner = p.inner;
+        s->inner_cb = p.inner_cb;
+        s->types = p.types;
+        s->kinds = p.kinds;
+        s->n_vars = p.n_vars;
+        free(p.key);
+        *s->inner_cb = *cb;
+        s->inner_cb->logger = shim_logger;
+        s->inner_cb->componentEnvironment = s;
+    } else {
+        if (!(s->inner_cb = malloc(sizeof *s->inner_cb))) {
+            free_shim(s);
+            shim_log(&pending, fmi2Error, "fmi2Instantiate: out of memory");
+            return NULL;
+        }
+        *s->inner_cb = *cb;
+        s->inner_cb->logger = shim_logger;
+        s->inner_cb->componentEnvironment = s;
+        /* pythonfmu always logs (to shim_logger, which applies the host's choice) */
+        s->inner = INNER(fmi2Instantiate, InstantiateFn)(name, type, guid, where, s->inner_cb, visible, 1);
+        if (!s->inner) {
+            free_shim(s);
+            return NULL;
+        }
+        load_variables(s, dir);
     }
     s->mode = MODE_INSTANTIATED;
-    load_variables(s, dir);
     if (!register_live(s)) {
-        INNER(fmi2FreeInstance, void (*)(fmi2Component))(s->inner);
+        INNER(fmi2FreeInstance, FreeFn)(s->inner);
         shim_log(&pending, fmi2Error, "fmi2Instantiate: out of memory");
-        free(s->types);
-        free(s->kinds);
-        free(s->name);
-        free(s);
+        free_shim(s);
         return NULL;
     }
     return s;
@@ -914,15 +1031,11 @@ EXPORT void fmi2FreeInstance(fmi2Component c) {
         /* the Python state is released: pythonfmu's destructor would run Python code */
         if (!told_exiting) report("fmi2FreeInstance", "the process is exiting; the instance is left to the OS");
         told_exiting = 1;
-    } else if (s->inner) {
-        INNER(fmi2FreeInstance, void (*)(fmi2Component))(s->inner);
+        s->inner_cb = NULL; /* pythonfmu's instance keeps the pointer */
+    } else if (s->inner && !park(s)) {
+        INNER(fmi2FreeInstance, FreeFn)(s->inner);
     }
-    free(s->name);
-    free(s->types);
-    free(s->kinds);
-    free(s->states);
-    free_log_categories(s);
-    free(s);
+    free_shim(s);
 }
 
 /* forward with a guard and a mode check; ARGS are the arguments after the component */

@@ -16,6 +16,7 @@ class EngineInfo:
     fmus: bool = True          # needs the built FMUs
     checkpoints: bool = False  # can write checkpoints and resume
     sweeps: bool = False       # may run sweep points
+    schedules: bool = True     # applies a run's set-point changes ([[setpoints.change]])
     provider: str = "orchestrator.runs"
 
 
@@ -23,11 +24,11 @@ ENGINES = {
     "cosim": EngineInfo("the three FMUs through our master (fmpy)", checkpoints=True, sweeps=True),
     "reference": EngineInfo("the monolithic reference engine (solve_ivp with events)", fmus=False, sweeps=True),
     "ecos": EngineInfo("the SSP exported from the scenario, run by the C++ engine ecos",
-                       provider="orchestrator.interop"),
+                       provider="orchestrator.interop", schedules=False),
     "fmpy-ssp": EngineInfo("the SSP exported from the scenario, run by fmpy.ssp.simulate_ssp",
-                           provider="orchestrator.interop"),
+                           provider="orchestrator.interop", schedules=False),
     "libcosim": EngineInfo("the SSP exported from the scenario, run by libcosim (libcosimpy)",
-                           provider="orchestrator.interop"),
+                           provider="orchestrator.interop", schedules=False),
 }
 _RUNNERS: dict = {}
 
@@ -37,6 +38,16 @@ def bind(name: str, runner) -> None:
     if name not in ENGINES:
         raise KeyError("engine %r is not in runs.engines.ENGINES" % name)
     _RUNNERS[name] = runner
+
+
+def schedule_refusal(spec, name: str) -> str | None:
+    """Why engine `name` cannot run `spec` as written (it changes its set points and the engine
+    runs an exported SSP, which carries only the initial ones), or None."""
+    if not spec.schedule or ENGINES[name].schedules:
+        return None
+    return ("run %r changes its set points %d times ([[setpoints.change]]); engine %r runs the exported SSP, which "
+            "carries only the initial set points, so it would run another experiment: use engine cosim, or a "
+            "scenario without the changes" % (spec.name, len(spec.schedule), name))
 
 
 def runner(name: str):

@@ -60,8 +60,11 @@ def run_scenario(scenario: Scenario, out_dir: str, engine: str | None = None, jo
     checkpoints of an earlier run in out_dir are removed either way. out_dir is locked for the
     run and must hold this scenario's results or none (runs.folder; `overwrite`: replace another
     scenario's); a file that cannot be written raises files.FileProblem."""
-    for spec in scenario.runs:   # every engine known and available before anything runs
+    for spec in scenario.runs:   # every engine known and available, and able to run it, before anything runs
         engines.runner(engine or spec.engine)
+        why = engines.schedule_refusal(spec, engine or spec.engine)
+        if why:
+            raise ValueError(why)
     if checkpoint_every:
         plain = [spec.name for spec in scenario.runs if not engines.ENGINES[engine or spec.engine].checkpoints]
         if plain:

@@ -12,6 +12,7 @@ from fmpy.ssp.ssd import read_ssd, read_ssv
 
 from orchestrator.app import cli
 from orchestrator.interop import foreign, libcosim, ssp
+from orchestrator.runs import engines
 from orchestrator.runs.spec import load_scenario
 from orchestrator.runs.wiring import ORDER, connections, run_cosim
 
@@ -36,6 +37,7 @@ def fig7(run="xmp", max_hops=3, t_end=0.9):
     # the other engines step at a fixed step with Jacobi; ours does the same here
     spec.max_hops, spec.t_end, spec.algorithm = max_hops, t_end, "jacobi"
     spec.step_stance = spec.step_flight = None
+    spec.schedule = []   # its set-point changes (at x = 4 and 8 m, not reached here) are refused by SSP engines
     return spec
 
 
@@ -260,3 +262,21 @@ def test_export_ssp_cli_and_bad_run_name(tmp_path, capsys):
 
 def test_order_is_the_gauss_seidel_order():
     assert ORDER == ("robot", "terrain", "controller") or list(ORDER) == ["robot", "terrain", "controller"]
+
+
+@pytest.mark.parametrize("engine", ["ecos", "libcosim", "fmpy-ssp"])
+def test_an_ssp_engine_refuses_a_run_that_changes_its_set_points(tmp_path, engine, capsys):
+    """The SSP carries only the initial set points: Fig. 7 in ecos used to run with h_des = 0.32 m
+    throughout (31.8 mm off the reference's apexes after x = 4 m, 72 hops instead of 66), without
+    a word. Now the run is refused before anything runs (exit 2, the reason named), and the
+    export warns."""
+    spec = copy.deepcopy(next(r for r in load_scenario(str(ROOT / "scenarios" / "fig7.toml")).runs if r.name == "xmp"))
+    with pytest.raises(foreign.ScheduleNotApplied, match="changes its set points 2 times"):
+        engines.runner(engine)(spec, str(tmp_path))
+    assert not list(tmp_path.iterdir())                       # nothing exported, nothing run
+    assert cli.main(["run", "fig7", "--master", engine, "--out", str(tmp_path / "out"), "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert "engine %r runs the exported SSP" % engine in err and "Traceback" not in err, err
+    assert not (tmp_path / "out").exists()
+    assert cli.main(["export-ssp", "fig7", "-o", str(tmp_path / "f.ssp")]) == 0
+    assert "changes its set points 2 times" in capsys.readouterr().err
