@@ -97,7 +97,8 @@ def brent_minimize(f, lo: float, hi: float, xatol: float = 1e-10, maxiter: int =
         if abs(x - mid) <= tol2 - 0.5 * (b - a):
             return x
         parabolic = False
-        if abs(e) > tol1:                 # try a parabola through x, w, v
+        if abs(e) > tol1 and math.isfinite(fx + fw + fv):   # try a parabola through x, w, v (none
+            # through an infinite value: it would be NaN, and refused below, with numpy's warning)
             r = (x - w) * (fx - fv)
             q = (x - v) * (fx - fw)
             p = (x - v) * q - (x - w) * r

@@ -4,6 +4,7 @@ roots; brent_minimize agrees with bounded minimize_scalar; and both on the touch
 function itself."""
 import math
 import random
+import warnings
 
 import pytest
 from scipy.optimize import brentq as scipy_brentq
@@ -88,6 +89,25 @@ def test_brent_minimize_agrees_with_scipy_bounded(f, lo, hi, x_min):
     ours = roots.brent_minimize(f, lo, hi, xatol=1e-10)
     theirs = minimize_scalar(f, bounds=(lo, hi), method="bounded", options={"xatol": 1e-10}).x
     assert ours == pytest.approx(x_min, abs=1e-7)
+    assert ours == pytest.approx(theirs, abs=1e-7)
+
+
+def test_brent_minimize_with_infinite_values_warns_nothing_and_finds_the_minimum():
+    """The controller's |miss| is numpy's inf where a predicted stance fails (a fall on soft
+    ground): a parabola through an infinite value is NaN, which the search refuses anyway (it
+    takes a golden-section step), but numpy warned "invalid value encountered in scalar
+    subtract" on the user's terminal first. Skipping that parabola changes nothing else."""
+    import numpy as np
+
+    def f(x):
+        return np.float64(np.inf) if x < 0.2 else np.float64(abs(x - 0.6))
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        ours = roots.brent_minimize(f, 0.0, 1.0, xatol=1e-10)
+    assert ours == pytest.approx(0.6, abs=1e-7)
+    theirs = minimize_scalar(lambda x: float(f(x)), bounds=(0.0, 1.0), method="bounded",
+                             options={"xatol": 1e-10}).x
     assert ours == pytest.approx(theirs, abs=1e-7)
 
 
