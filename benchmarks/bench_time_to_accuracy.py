@@ -8,8 +8,12 @@ interface Jacobians) at the same accuracy; wall times side by side, medians of r
 
 Engines (ENGINES; add a peer by its runs.engines name, e.g. "ecos", "libcosim", "fmpy-ssp",
 which run the SSP exported from the scenario once orchestrator.interop is importable):
-- ours-jacobi: our master, Jacobi, inputs held over the step (how the peer engines couple),
-  the scenario's robot substeps (4e-4 s, 5e-4 s airborne), the same FMUs;
+- ours-jacobi: our master, Jacobi, inputs held over the step (the robot's Jacobian inputs
+  dF_dy, dF_dvy, dtau_* left at 0), the scenario's robot substeps (4e-4 s, 5e-4 s airborne),
+  the same FMUs;
+- ours-jacobi-jacobian: our master, Jacobi, the Jacobian inputs connected: how the exported SSP
+  wires the FMUs, so ecos and libcosim compute this run (bit for bit at the same step:
+  tests/integration/test_ssp.py);
 - ours-gauss-seidel: our master, Gauss-Seidel with the interface Jacobians, fixed steps.
 For each engine the steps are tried from the largest down; the first that meets the target
 is timed (`--repeat` runs, median wall, FMU instantiation included, as a user runs it).
@@ -43,6 +47,8 @@ STEPS = (1e-3, 5e-4, 4e-4, 3e-4, 2e-4, 1.5e-4, 1e-4, 5e-5)
 """Fixed steps tried, largest first, s."""
 ENGINES = {
     "ours-jacobi": ("our master, Jacobi, inputs held", "cosim", {"algorithm": "jacobi", "coupling": "zoh"}),
+    "ours-jacobi-jacobian": ("our master, Jacobi, Jacobians (as the SSP)", "cosim",
+                             {"algorithm": "jacobi", "coupling": "jacobian"}),
     "ours-gauss-seidel": ("our master, Gauss-Seidel, Jacobians", "cosim",
                           {"algorithm": "gauss-seidel", "coupling": "jacobian"}),
     "ecos": ("ecos on the exported SSP", "ecos", {}),

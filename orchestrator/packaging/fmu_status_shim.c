@@ -32,6 +32,10 @@
  *     NULL with the reason logged;
  *   - it passes pythonfmu a resource location pythonfmu decodes correctly (pythonfmu decodes
  *     only %20 and only the "file://" form);
+ *   - it parks freed instances (reset) and serves the next fmi2Instantiate of the same FMU from
+ *     them, since pythonfmu's fmi2Instantiate leaks Python objects at every call (see "parked
+ *     instances" below); and it answers fmi2LastSuccessfulTime and fmi2Terminated itself, since
+ *     pythonfmu's fmi2Reset clears neither;
  *   - process exit (Linux): pythonfmu keeps its interpreter state in a static std::shared_ptr
  *     whose destructor runs from exit() before the library's own unload hook
  *     (finalizePythonInterpreter), which then reads the freed state. This shim (linked
@@ -52,6 +56,7 @@
 #include <dlfcn.h>
 #include <pthread.h>
 #endif
+#include <math.h>
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
@@ -265,6 +270,9 @@ typedef struct {
     fmi2CallbackFunctions *inner_cb; /* what pythonfmu logs through (it keeps the pointer): shim_logger, then
                                         the host's logger; its componentEnvironment is this Shim */
     char *key;                       /* what a parked instance must match to serve this one (see park) */
+    double last_time;                /* fmi2LastSuccessfulTime (NaN before any step), and */
+    int terminated;                  /* fmi2Terminated, as pythonfmu defines them; kept here since
+                                        pythonfmu's fmi2Reset clears neither */
     int log_on;                     /* the host's debug logging (fmi2Instantiate, fmi2SetDebugLogging) */
     char **log_categories;          /* ... and its categories (none: all) */
     size_t n_log_categories;
@@ -1010,6 +1018,7 @@ EXPORT fmi2Component fmi2Instantiate(fmi2String name, fmi2Type type, fmi2String 
         load_variables(s, dir);
     }
     s->mode = MODE_INSTANTIATED;
+    s->last_time = NAN;
     if (!register_live(s)) {
         INNER(fmi2FreeInstance, FreeFn)(s->inner);
         shim_log(&pending, fmi2Error, "fmi2Instantiate: out of memory");
@@ -1094,9 +1103,23 @@ FORWARD(fmi2SetRealInputDerivatives, 0, (1 << MODE_INIT) | (1 << MODE_STEPPING),
 FORWARD(fmi2GetRealOutputDerivatives, 1, (1 << MODE_STEPPING) | (1 << MODE_TERMINATED), (fmi2Component c, const fmi2ValueReference vr[], size_t n, const fmi2Integer o[], fmi2Real v[]), (s->inner, vr, n, o, v))
 FORWARD(fmi2CancelStep, 0, 1 << MODE_STEPPING, (fmi2Component c), (s->inner))
 FORWARD(fmi2GetStatus, 1, ANY, (fmi2Component c, const fmi2StatusKind k, fmi2Status *v), (s->inner, k, v))
-FORWARD(fmi2GetRealStatus, 1, ANY, (fmi2Component c, const fmi2StatusKind k, fmi2Real *v), (s->inner, k, v))
+EXPORT fmi2Status fmi2GetRealStatus(fmi2Component c, const fmi2StatusKind k, fmi2Real *v) {
+    GUARD("fmi2GetRealStatus", 1);
+    if (k == fmi2LastSuccessfulTime && v) {
+        *v = s->last_time;
+        return fmi2OK;
+    }
+    return track(s, INNER(fmi2GetRealStatus, fmi2Status(*)(fmi2Component, const fmi2StatusKind, fmi2Real *))(s->inner, k, v));
+}
 FORWARD(fmi2GetIntegerStatus, 1, ANY, (fmi2Component c, const fmi2StatusKind k, fmi2Integer *v), (s->inner, k, v))
-FORWARD(fmi2GetBooleanStatus, 1, ANY, (fmi2Component c, const fmi2StatusKind k, fmi2Boolean *v), (s->inner, k, v))
+EXPORT fmi2Status fmi2GetBooleanStatus(fmi2Component c, const fmi2StatusKind k, fmi2Boolean *v) {
+    GUARD("fmi2GetBooleanStatus", 1);
+    if (k == fmi2Terminated && v) {
+        *v = s->terminated;
+        return fmi2OK;
+    }
+    return track(s, INNER(fmi2GetBooleanStatus, fmi2Status(*)(fmi2Component, const fmi2StatusKind, fmi2Boolean *))(s->inner, k, v));
+}
 FORWARD(fmi2GetStringStatus, 1, ANY, (fmi2Component c, const fmi2StatusKind k, fmi2String *v), (s->inner, k, v))
 
 /* a forwarded call that moves the state machine from one mode (bit set) to mode `to` */
@@ -1124,8 +1147,15 @@ EXPORT fmi2Status fmi2ExitInitializationMode(fmi2Component c) {
 EXPORT fmi2Status fmi2DoStep(fmi2Component c, fmi2Real t, fmi2Real h, fmi2Boolean no_set_prior) {
     GUARD("fmi2DoStep", 0);
     if (!mode_ok(s, "fmi2DoStep", 1 << MODE_STEPPING)) return fmi2Error;
-    return slave_verdict(
-        s, INNER(fmi2DoStep, fmi2Status(*)(fmi2Component, fmi2Real, fmi2Real, fmi2Boolean))(s->inner, t, h, no_set_prior));
+    fmi2Status st = INNER(fmi2DoStep, fmi2Status(*)(fmi2Component, fmi2Real, fmi2Real, fmi2Boolean))(s->inner, t, h,
+                                                                                                 no_set_prior);
+    if (st == fmi2OK) {
+        s->last_time = t + h;
+    } else if (st == fmi2Discard) { /* pythonfmu: the step did not advance, and the slave wants to stop */
+        s->last_time = t;
+        s->terminated = 1;
+    }
+    return slave_verdict(s, st);
 }
 
 /* a reset or a restored state clears an error (not a fatal: that instance is gone) */
@@ -1137,6 +1167,8 @@ EXPORT fmi2Status fmi2Reset(fmi2Component c) {
     if (st <= fmi2Warning) {
         s->errored = 0;
         s->mode = MODE_INSTANTIATED;
+        s->last_time = NAN;
+        s->terminated = 0;
     }
     return track(s, st);
 }

@@ -46,6 +46,9 @@ from .sweep import RESULT_COLUMNS, SWEEP_ENGINES, Sweep, failure_row, inputs_of,
 
 _WORKER_FMUS: dict = {}
 """Per worker process: plugin key -> {name: ReusedFmu}, filled by FmuPlugin.setup."""
+_WORKER_FOLDERS: dict = {}
+"""key -> the worker's FMU folder (owner recorded): each run's scratch folder is made inside it,
+so a worker killed mid-run leaves nothing the next worker's setup does not remove."""
 
 
 class ReusedFmu:
@@ -116,8 +119,10 @@ class FmuPlugin(WorkerPlugin):
                 f.write(data)
             fmus[name] = ReusedFmu(Fmu(path, unzip_dir=os.path.join(self.folder, name)))
         _WORKER_FMUS[self.key] = fmus
+        _WORKER_FOLDERS[self.key] = self.folder
 
     def teardown(self, worker=None):
+        _WORKER_FOLDERS.pop(self.key, None)
         for fmu in _WORKER_FMUS.pop(self.key, {}).values():
             fmu.close()
             forget_folder(fmu.fmu.resources)
@@ -143,7 +148,7 @@ def run_task(spec, engine: str, key: str | None = None) -> dict:
     the worker's extracted FMUs (FmuPlugin); the reference engine needs none."""
     t0, cpu0 = time.perf_counter(), time.thread_time()
     try:
-        with tempfile.TemporaryDirectory(prefix="hopper_run_") as work:
+        with tempfile.TemporaryDirectory(prefix="hopper_run_", dir=_WORKER_FOLDERS.get(key)) as work:
             if engine == "reference":
                 res = run_reference(spec, work, progress=False)
             else:

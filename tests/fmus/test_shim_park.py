@@ -201,3 +201,48 @@ def test_instantiate_and_free_cycles_leave_no_python_objects_behind(fmu_dir):
         out = _result(_host(FLAT_HOST, fmu_dir / ("%s.fmu" % name)))
         assert out["path"] == 0 and out["compiles"] == 0, (name, out)
         assert out["blocks"] < 300, (name, out)
+
+
+STATUS_HOST = PRELUDE + """
+from fmpy.fmi2 import fmi2LastSuccessfulTime, fmi2Terminated
+out = {}
+a = instance("falls")
+# the leg starts at 0.5 rad and falls past 0.50001 rad under the full hip torque in the second
+# step (gamma - gamma0 = tau t^2 / (2 m L^2): 5.6e-6 rad at 1e-4 s, 2.2e-5 rad at 2e-4 s)
+a.setReal([VR["gamma0"], VR["gamma_fall"]], [0.5, 0.50001])
+a.setupExperiment(startTime=0.0); a.enterInitializationMode(); a.exitInitializationMode()
+a.setReal([VR["tau"]], [10.0])
+a.doStep(0.0, 1e-4)
+try:
+    a.doStep(1e-4, 1e-4)
+except Exception as exc:
+    out["first"] = type(exc).__name__
+out["first_terminated"] = a.getBooleanStatus(fmi2Terminated)
+out["first_time"] = a.getRealStatus(fmi2LastSuccessfulTime)
+a.freeInstance()
+b = instance("next")
+out["served"] = not b.constructed
+out["next_terminated"] = b.getBooleanStatus(fmi2Terminated)
+out["next_time"] = repr(b.getRealStatus(fmi2LastSuccessfulTime))
+b.setupExperiment(startTime=0.0); b.enterInitializationMode(); b.exitInitializationMode()
+b.doStep(0.0, 2e-4)
+out["next_time_after"] = b.getRealStatus(fmi2LastSuccessfulTime)
+b.reset()                                     # a host's own reset clears them too
+out["after_reset"] = [b.getBooleanStatus(fmi2Terminated), repr(b.getRealStatus(fmi2LastSuccessfulTime))]
+b.freeInstance()
+print("RESULT", json.dumps(out))
+"""
+
+
+def test_a_served_instance_reports_the_status_of_a_fresh_one(fmu_dir):
+    """pythonfmu keeps fmi2Terminated and fmi2LastSuccessfulTime in its C++ component and its
+    fmi2Reset clears neither: a served (or host-reset) instance would say it had terminated,
+    because the instance before it fell. The shim keeps them."""
+    out = _result(_host(STATUS_HOST, fmu_dir / "robot.fmu"))
+    assert out["first"] == "FMICallException", out           # fmpy raises on the discard
+    assert out["first_terminated"], out
+    assert out["first_time"] == 1e-4, out                    # the fall: the step from 1e-4 did not advance
+    assert out["served"], out
+    assert not out["next_terminated"] and out["next_time"] == "nan", out
+    assert out["next_time_after"] == 2e-4, out
+    assert not out["after_reset"][0] and out["after_reset"][1] == "nan", out

@@ -3,11 +3,14 @@ the per-worker FMU cache, and a 4-run sweep on a Dask LocalCluster (rows, outcom
 a fall as a row, values against direct run_cosim calls)."""
 import json
 import os
+import tempfile
+from unittest import mock
 
 import pyarrow.parquet as pq
 import pytest
 from distributed import LocalCluster
 
+from orchestrator import files
 from orchestrator.app import cli
 from orchestrator.engine.fmu import Fmu
 from orchestrator.engine.master import Outcome
@@ -209,6 +212,18 @@ def test_runs_on_cached_fmus_equal_a_fresh_run_and_leave_the_extraction(tmp_path
             assert r.outcome.reason == fresh.outcome.reason == "stop"
             assert r.hops == fresh.hops
             assert (r.samples == fresh.samples).all()
+        # a task's scratch folder is made inside the worker's folder, whose owner is recorded:
+        # a worker killed mid-run leaves nothing that the next setup does not sweep
+        seen = []
+        real = tempfile.TemporaryDirectory
+
+        def spy(*args, **kwargs):
+            seen.append(kwargs.get("dir"))
+            return real(*args, **kwargs)
+        with mock.patch("tempfile.TemporaryDirectory", spy):
+            row = run_task(spec, "cosim", plugin.key)
+        assert row["outcome"] != "exception", row
+        assert seen == [plugin.folder] and os.path.isfile(os.path.join(plugin.folder, files.OWNER_FILE))
     finally:
         plugin.teardown()
     assert plugin.key not in _WORKER_FMUS and not os.path.exists(plugin.folder)
