@@ -1,12 +1,14 @@
 """Tier 3: the status shim's park of freed instances (issue 17.7).
 
-pythonfmu 0.7.0's fmi2Instantiate leaks about 1.2 KB of Python objects per call (its findClass
+pythonfmu 0.7.0's fmi2Instantiate leaks about 1.1 KB of Python objects per call (14 objects) (its findClass
 re-runs the slave script and keeps a list of each class's MRO with a repr and UTF-8 bytes per
 entry). The shim resets a freed instance and parks it; the next fmi2Instantiate with the same
 script, GUID, resource location and visibility is served from the park. These tests check that
 a served instance is indistinguishable from a fresh one to the host, that pythonfmu really
 constructs nothing then (its findClass compiles the slave script: the "compile" audit event),
-that nothing crosses between different keys, and that the process's memory stays flat.
+that nothing crosses between different keys, that a served instance reports the status of a
+fresh one (fmi2Terminated, fmi2LastSuccessfulTime), and that the process's Python objects stay
+flat (resident memory over 10,000 cycles: benchmarks/faults.py and tests/integration/test_faults.py).
 
 Each host runs in a fresh interpreter, as in test_shim_exit.py.
 """
