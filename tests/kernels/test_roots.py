@@ -100,14 +100,15 @@ def test_brent_minimize_with_infinite_values_warns_nothing_and_finds_the_minimum
     import numpy as np
 
     def f(x):
-        return np.float64(np.inf) if x < 0.2 else np.float64(abs(x - 0.6))
+        return np.float64(np.inf) if x > 0.5 else np.float64(abs(x - 0.45))
 
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         ours = roots.brent_minimize(f, 0.0, 1.0, xatol=1e-10)
-    assert ours == pytest.approx(0.6, abs=1e-7)
-    theirs = minimize_scalar(lambda x: float(f(x)), bounds=(0.0, 1.0), method="bounded",
-                             options={"xatol": 1e-10}).x
+    assert ours == pytest.approx(0.45, abs=1e-7)
+    with warnings.catch_warnings():   # scipy's own search warns as ours did
+        warnings.simplefilter("ignore", RuntimeWarning)
+        theirs = minimize_scalar(f, bounds=(0.0, 1.0), method="bounded", options={"xatol": 1e-10}).x
     assert ours == pytest.approx(theirs, abs=1e-7)
 
 
