@@ -183,6 +183,14 @@ class Master:
         for names, read in self.ports[name].getters:
             vals.update(zip(names, read()))
 
+    def read_now(self, name: str, var: str):
+        """One output of slave `name` as it is now (one FMI get), for a step policy that needs
+        it only now and then; not kept in `values`."""
+        slave = self.slaves[name]
+        vtype = slave.type_of(var)
+        get = slave.get_real if vtype == "Real" else slave.get_integer if vtype == "Integer" else slave.get_boolean
+        return get(slave.refs([var]))[0]
+
     def refresh(self) -> None:
         """Read the outputs that are not watched (records) at the current time."""
         if self._fresh:

@@ -75,12 +75,21 @@ class ContactAdaptiveStep:
             return self.k_stance if tr["F_g"] > self.F_edge else 1
         clearance = r["foot_y"] - max(tr.get("surface_y", 0.0), 0.0) - self.margin
         k = clear_ticks(clearance, -r["foot_vy"], master.h, self.k_max, self.accel_bound)
-        if r["foot_vy"] > 0.0 and r["foot_y"] >= tr.get("surface_y", 0.0):
+        if r["foot_vy"] > 0.0 and (r["foot_y"] >= tr.get("surface_y", 0.0) or self._no_contact(master)):
             k = max(k, rising_ticks(r["foot_vy"], master.h, self.k_max, self.accel_bound))
         if r["vy"] > 0.0:
             k = min(k, max(1, int(r["vy"] / self.g / master.h)))
         self._long_flight_step = k > 1
         return k
+
+    @staticmethod
+    def _no_contact(master) -> bool:
+        """The terrain has no impact instance open (its phase is -1), read now: a foot that
+        slid out of its crater at the end of a stance is below `surface_y` (the undeformed
+        level beside the crater) with no force and no instance, and rises out of the ground as
+        out of a contact; a touchdown needs the foot moving down."""
+        read = getattr(master, "read_now", None)
+        return read is not None and read("terrain", "phase") == -1
 
     def to_data(self) -> dict:
         """What the policy keeps between steps (for checkpoints), as plain data."""

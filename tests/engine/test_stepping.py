@@ -156,3 +156,36 @@ def test_a_foot_rising_out_of_its_crater_takes_long_steps_only_above_the_surface
     assert p.ticks(Values(rising, g, {"phase": 1})) == 1      # the controller still in stance
     apex = {"foot_y": -0.004, "foot_vy": 0.5, "vy": 0.001}    # and the ballistic apex still ends it
     assert p.ticks(Values(apex, g, {"phase": 0})) == 1
+
+
+class Probed(Values):
+    """Values with the master's read_now: the terrain's phase as the FMU would report it now."""
+
+    def __init__(self, *args, terrain_phase=-1, **kwargs):
+        super().__init__(*args, **kwargs)
+        self.terrain_phase, self.reads = terrain_phase, []
+
+    def read_now(self, name, var):
+        self.reads.append((name, var))
+        return self.terrain_phase
+
+
+def test_a_foot_that_slid_out_of_its_crater_rises_in_long_steps_when_no_contact_is_open():
+    """At the end of a stance on soft plastic ground the foot slides (F_g below F_stick) and
+    leaves its crater's footprint: below the undeformed level, with no force and no impact
+    instance, surface_y reads 0 (no crater there). Rising, it cannot touch down (a touchdown
+    needs it moving down), so it may take steps as long as it keeps rising, as above the
+    surface; measured: 15 one-tick steps a hop before, 14.6 % of a stability run's steps.
+    The terrain's phase is read only in that case; an open instance keeps the base tick."""
+    p = ContactAdaptiveStep(k_max=50, k_stance=10)
+    g = {"F_g": 0.0, "surface_y": 0.0}
+    slid = {"foot_y": -0.004, "foot_vy": 0.9, "vy": -0.1}
+    free = Probed(slid, g, {"phase": 0}, terrain_phase=-1)
+    assert p.ticks(free) == int(0.9 / 200.0 / 2e-4) and free.reads == [("terrain", "phase")]   # 22
+    assert p.ticks(Probed(slid, g, {"phase": 0}, terrain_phase=1)) == 1     # restitution still open
+    assert p.ticks(Values(slid, g, {"phase": 0})) == 1                       # no read_now: as before
+    above = Probed({"foot_y": 0.004, "foot_vy": 0.9, "vy": -0.1}, g, {"phase": 0})
+    p.ticks(above)
+    assert above.reads == []                                                 # above the surface: no read
+    falling = Probed({"foot_y": -0.004, "foot_vy": -0.9, "vy": -0.1}, g, {"phase": 0})
+    assert p.ticks(falling) == 1 and falling.reads == []
