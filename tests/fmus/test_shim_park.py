@@ -198,11 +198,12 @@ print("RESULT", json.dumps({"blocks": sys.getallocatedblocks() - b0, "path": len
 def test_instantiate_and_free_cycles_leave_no_python_objects_behind(fmu_dir):
     """Without the park (pythonfmu alone) a plain fmpy host gains about 15 Python blocks, one
     compile of the slave script and one sys.path entry per cycle (600 cycles: +9000 blocks,
-    +600 entries); with it, the block count moves by its noise (about +-100) only."""
+    +600 entries); with it, the block count moves by its noise only (-100 to +300 over 600
+    cycles, and no more over 2400: +69 for the controller)."""
     for name in ("terrain", "robot", "controller"):
         out = _result(_host(FLAT_HOST, fmu_dir / ("%s.fmu" % name)))
         assert out["path"] == 0 and out["compiles"] == 0, (name, out)
-        assert out["blocks"] < 300, (name, out)
+        assert out["blocks"] < 1000, (name, out)   # noise up to about +300 (controller); the leak: +9000
 
 
 STATUS_HOST = PRELUDE + """
