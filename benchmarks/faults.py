@@ -808,10 +808,11 @@ above which the case fails. pythonfmu's own fmi2Instantiate leaks about 1.2 KB a
 parks freed instances and serves the next instantiation from them); the build before the entry
 module leaked about 25 KB per terrain instance.'''
 
-BLOCKS_NOISE, BLOCKS_BOUND = 200, 0.02
+BLOCKS_NOISE, BLOCKS_BOUND = 500, 0.02
 '''Python object blocks (sys.getallocatedblocks) gained over the measured cycles above which the
-case fails: BLOCKS_NOISE (the count moves by about +-150 between two moments of a process that
-holds nothing more) plus BLOCKS_BOUND per cycle. pythonfmu's leak was 14 blocks a cycle.'''
+case fails: BLOCKS_NOISE (the count moves by up to about 300 between two moments of a process
+that holds nothing more) plus BLOCKS_BOUND per cycle. pythonfmu's leak was 14 blocks a cycle
+(7,000 over the test's 500 cycles).'''
 
 
 def memory_case(cycles: int):
