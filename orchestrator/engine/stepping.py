@@ -50,9 +50,11 @@ class ContactAdaptiveStep:
     and the apex state is what the controller and the hops table measure. A foot that rises
     out of a contact is below that margin for a while (in its own crater, below y = 0, on soft
     ground for tens of ticks); while it rises and is at or above the surface under it (so the
-    terrain has no impact instance open: restitution ends when the foot reaches y_e), a step
-    may also be as long as the foot keeps rising (rising_ticks): a foot moving up cannot start
-    a contact, which needs it to cross a surface moving down. `late_contacts`
+    terrain has no impact instance open: restitution ends when the foot reaches y_e), or below
+    it with the terrain reporting no instance open (its phase, read at that step: a foot that
+    slid out of its crater's footprint rises out of the ground beside it), a step may also be as
+    long as the foot keeps rising (rising_ticks): a foot moving up cannot start a contact,
+    which needs it to cross a surface moving down. `late_contacts`
     counts flight steps longer than a tick at whose end the foot was in contact all the same
     (it should stay 0)."""
 
