@@ -187,9 +187,7 @@ class Master:
         """One output of slave `name` as it is now (one FMI get), for a step policy that needs
         it only now and then; not kept in `values`."""
         slave = self.slaves[name]
-        vtype = slave.type_of(var)
-        get = slave.get_real if vtype == "Real" else slave.get_integer if vtype == "Integer" else slave.get_boolean
-        return get(slave.refs([var]))[0]
+        return _reader(slave, slave.type_of(var), slave.refs([var]))()[0]
 
     def refresh(self) -> None:
         """Read the outputs that are not watched (records) at the current time."""
