@@ -990,25 +990,23 @@ EXPORT fmi2Component fmi2Instantiate(fmi2String name, fmi2Type type, fmi2String 
     s->cb = cb;
     s->log_on = logging != 0;
     Parked p;
-    if (unpark(s->key, &p)) {
+    int served = unpark(s->key, &p);
+    if (served) {
         s->inner = p.inner;
         s->inner_cb = p.inner_cb;
         s->types = p.types;
         s->kinds = p.kinds;
         s->n_vars = p.n_vars;
         free(p.key);
-        *s->inner_cb = *cb;
-        s->inner_cb->logger = shim_logger;
-        s->inner_cb->componentEnvironment = s;
-    } else {
-        if (!(s->inner_cb = malloc(sizeof *s->inner_cb))) {
-            free_shim(s);
-            shim_log(&pending, fmi2Error, "fmi2Instantiate: out of memory");
-            return NULL;
-        }
-        *s->inner_cb = *cb;
-        s->inner_cb->logger = shim_logger;
-        s->inner_cb->componentEnvironment = s;
+    } else if (!(s->inner_cb = malloc(sizeof *s->inner_cb))) {
+        free_shim(s);
+        shim_log(&pending, fmi2Error, "fmi2Instantiate: out of memory");
+        return NULL;
+    }
+    *s->inner_cb = *cb; /* the host's callbacks, pythonfmu's messages through shim_logger */
+    s->inner_cb->logger = shim_logger;
+    s->inner_cb->componentEnvironment = s;
+    if (!served) {
         /* pythonfmu always logs (to shim_logger, which applies the host's choice) */
         s->inner = INNER(fmi2Instantiate, InstantiateFn)(name, type, guid, where, s->inner_cb, visible, 1);
         if (!s->inner) {
