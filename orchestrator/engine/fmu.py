@@ -212,6 +212,9 @@ class FmuSlave:
     def set_real(self, vrs, values) -> None:
         self._call("setReal", vrs, values)
 
+    def set_integer(self, vrs, values) -> None:
+        self._call("setInteger", vrs, values)
+
     # --- the per-step hot path: value-reference and value arrays built once -----------------
     def reader(self, vtype: str, vrs):
         """A function returning the current values of `vrs` (a list), with one fmi2Get call
@@ -235,18 +238,28 @@ class FmuSlave:
 
     def real_writer(self, vrs):
         """A function setting the Real inputs `vrs` from a list of numbers (one fmi2SetReal)."""
+        return self._writer(vrs, fmi2Real, "fmi2SetReal", lambda values: self.set_real(vrs, [float(v) for v in values]))
+
+    def integer_writer(self, vrs):
+        """A function setting the Integer inputs `vrs` from a list of whole numbers (one
+        fmi2SetInteger)."""
+        return self._writer(vrs, fmi2Integer, "fmi2SetInteger",
+                            lambda values: self.set_integer(vrs, [int(v) for v in values]))
+
+    def _writer(self, vrs, ctype, fname, fallback):
         n = len(vrs)
-        vr_array, buf = (fmi2ValueReference * n)(*vrs), (fmi2Real * n)()
-        raw = self._bare("fmi2SetReal")
+        vr_array, buf = (fmi2ValueReference * n)(*vrs), (ctype * n)()
+        raw = self._bare(fname)
         if raw is None:
-            return lambda values: self.set_real(vrs, [float(v) for v in values])
+            return fallback
         component, n = c_void_p(self.slave.component), c_size_t(n)
+        as_int = ctype is fmi2Integer
 
         def write(values):
-            buf[:] = values
+            buf[:] = [int(v) for v in values] if as_int else values
             status = raw(component, vr_array, n, buf)
             if status > 1:
-                raise FmuCallError(self.name, "fmi2SetReal", status, self.messages)
+                raise FmuCallError(self.name, fname, status, self.messages)
         return write
 
     def _raw(self, fname):

@@ -18,7 +18,7 @@ Call order the master guarantees:
    outputs read after doStep(t, h) are stamped t + h; observers.after_step(n + 1, t + h);
 4. a slave that returns discard or error stops the run: the outcome names who, when and why;
 5. `finally`: every slave is freed, whatever happened.
-Per slave and step: one set for its Real inputs, one get per type of its *watched* outputs
+Per slave and step: one set per type of its inputs, one get per type of its *watched* outputs
 (connection sources and `watch`); the other outputs asked for (records) are read on demand by
 refresh(), which observers call before they look at them, and once more before the slaves are
 freed.
@@ -42,7 +42,7 @@ def _known(snapshot):
 
 @dataclass(frozen=True)
 class Connection:
-    """Output `src_var` of slave `src` feeds input `dst_var` of slave `dst` (Real)."""
+    """Output `src_var` of slave `src` feeds input `dst_var` of slave `dst` (Real or Integer, by the FMUs' types)."""
 
     src: str
     src_var: str
@@ -78,13 +78,14 @@ class Outcome:
 
 @dataclass
 class _Port:
-    """Resolved value references of one slave: Real inputs, and outputs by type."""
+    """Resolved value references of one slave: inputs (Real or Integer), and outputs by type."""
 
     in_names: list = field(default_factory=list)
     in_vrs: list = field(default_factory=list)
+    in_types: list = field(default_factory=list)  # FMI type of each input
     out: dict = field(default_factory=dict)     # type -> (names, vrs), read every step
     cold: dict = field(default_factory=dict)    # type -> (names, vrs), read by refresh()
-    setter: object = None                       # batched Real input writer
+    setter: object = None                       # batched input writer (one FMI set per type)
     getters: list = field(default_factory=list)       # [(names, reader)] for `out`
     cold_getters: list = field(default_factory=list)  # [(names, reader)] for `cold`
 
@@ -104,11 +105,32 @@ def _reader(slave, vtype, vrs):
     return lambda: get(vrs)
 
 
-def _writer(slave, vrs):
-    """A function setting the Real inputs `vrs` from a list (one batched FMI set)."""
-    if hasattr(slave, "real_writer"):
-        return slave.real_writer(vrs)
-    return lambda values: slave.set_real(vrs, [float(v) for v in values])
+def _writer(slave, vrs, types=None):
+    """A function setting the inputs `vrs` from a list (one batched FMI set per type): Real,
+    or Integer where `types` says so."""
+    if not types or all(t == "Real" for t in types):
+        if hasattr(slave, "real_writer"):
+            return slave.real_writer(vrs)
+        return lambda values: slave.set_real(vrs, [float(v) for v in values])
+    reals = [i for i, t in enumerate(types) if t == "Real"]
+    ints = [i for i, t in enumerate(types) if t == "Integer"]
+    if len(reals) + len(ints) != len(types):
+        raise ValueError("inputs of type %s cannot be connected" % sorted(set(types) - {"Real", "Integer"}))
+    set_reals = _writer(slave, [vrs[i] for i in reals]) if reals else None
+    int_vrs = [vrs[i] for i in ints]
+    set_ints = slave.integer_writer(int_vrs) if hasattr(slave, "integer_writer") else \
+        (lambda values: slave.set_integer(int_vrs, [int(v) for v in values]))
+
+    def write(values):
+        if set_reals is not None:
+            set_reals([values[i] for i in reals])
+        set_ints([values[i] for i in ints])
+    return write
+
+
+def _type_of(slave, var) -> str:
+    """The FMI type of a slave's variable (Real for slaves that do not say)."""
+    return slave.type_of(var) if hasattr(slave, "type_of") else "Real"
 
 
 class FixedStep:
@@ -143,13 +165,14 @@ class Master:
         self.external = {name: dict(v) for name, v in (external_inputs or {}).items()}
         hot = {name: dict(v) for name, v in ((outputs if watch is None else watch) or {}).items()}
         for c in self.connections:
-            hot.setdefault(c.src, {})[c.src_var] = "Real"
+            hot.setdefault(c.src, {})[c.src_var] = _type_of(slaves[c.src], c.src_var)
         self.ports = {}
         for name, slave in slaves.items():
             port = _Port()
             port.in_names = [c.dst_var for c in self.connections if c.dst == name] + list(self.external.get(name, {}))
             port.in_vrs = slave.refs(port.in_names) if port.in_names else []
-            port.setter = _writer(slave, port.in_vrs) if port.in_vrs else None
+            port.in_types = [_type_of(slave, v) for v in port.in_names]
+            port.setter = _writer(slave, port.in_vrs, port.in_types) if port.in_vrs else None
             watched = hot.get(name, {})
             cold = {v: t for v, t in (outputs or {}).get(name, {}).items() if v not in watched}
             port.out = {t: (names, slave.refs(names)) for t, names in _by_type(watched).items()}
@@ -227,9 +250,10 @@ class Master:
             known = [(src, var) in _known(snapshot) for src, var in self._feeds[name]]
             known += [True] * len(self.external.get(name, {}))
             vrs = [vr for vr, k in zip(port.in_vrs, known) if k]
+            types = [t for t, k in zip(port.in_types, known) if k]
             vals = [v for v, k in zip(self._inputs_for(name, snapshot, partial=True), known) if k]
             if vrs:
-                self.slaves[name].set_real(vrs, [float(v) for v in vals])
+                _writer(self.slaves[name], vrs, types)(vals)
             return
         port.setter(self._inputs_for(name, snapshot))
 

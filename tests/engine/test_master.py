@@ -125,3 +125,42 @@ def test_recorder_decimates_but_keeps_the_last_sample():
 def test_unknown_algorithm_is_rejected():
     with pytest.raises(ValueError, match="algorithm"):
         Master({}, [], [], algorithm="newton")
+
+
+def test_integer_connections_go_through_integer_calls():
+    """A connection between Integer variables is read with get_integer and written with
+    set_integer (the master reads each variable by its FMI type), beside Real ones in one
+    input batch; the values arrive as they left."""
+
+    class Typed(MockSlave):
+        def __init__(self, *args, types=None, **kwargs):
+            super().__init__(*args, **kwargs)
+            self.types, self.int_reads = dict(types or {}), []
+
+        def type_of(self, name):
+            return self.types.get(name, "Real")
+
+        def get_integer(self, vrs):
+            self.int_reads.append(tuple(vrs))
+            return [int(self.values[self.names[vr]]) for vr in vrs]
+
+        def set_integer(self, vrs, values):
+            assert all(isinstance(v, int) for v in values)
+            self.calls.append(("set_integer", tuple(values)))
+            for vr, v in zip(vrs, values):
+                self.values[self.names[vr]] = v
+
+    def src_law(s, t, h):
+        s.values["form"] = int(round((t + h) / 0.1)) % 3
+        s.values["x"] = t + h
+
+    src = Typed("src", {"form": 0, "x": 0.0}, src_law, types={"form": "Integer"})
+    seen = []
+    dst = Typed("dst", {"form_in": 0, "x_in": 0.0}, lambda s, t, h: seen.append((s.values["form_in"], s.values["x_in"])),
+                types={"form_in": "Integer"})
+    Master({"src": src, "dst": dst}, [Connection("src", "form", "dst", "form_in"), Connection("src", "x", "dst", "x_in")],
+           ["src", "dst"]).run({}, 0.0, 0.1, 4)
+    assert [f for f, _ in seen] == [1, 2, 0, 1]
+    assert [x for _, x in seen] == pytest.approx([0.1, 0.2, 0.3, 0.4])
+    assert src.int_reads and all(len(r) == 1 for r in src.int_reads)
+    assert ("set_integer", (2,)) in dst.calls
