@@ -33,6 +33,15 @@ VARIABLES = (
     ("F_g", "input", "Real", "N", "vertical ground force on the foot", None),
     ("dF_dy", "input", "Real", "N/m", "terrain Jacobian dF_g/dfoot_y for implicit contact over the step (0 = hold F_g)", None),
     ("dF_dvy", "input", "Real", "N.s/m", "terrain Jacobian dF_g/dfoot_vy (0 = hold F_g)", None),
+    ("law", "input", "Integer", "", "the terrain's force law for the step, integrated over it instead of F_g and its "
+     "Jacobian: 0 none (use F_g, dF_dy, dF_dvy), 1 Hunt-Crossley, 2 Kelvin-Voigt (the terrain's output of that name)",
+     (0, 2)),
+    ("law_y_ref", "input", "Real", "m", "foot height at which the terrain's spring is unloaded", None),
+    ("law_stiffness", "input", "Real", "N/m^1.5", "stiffness of the terrain's spring (N/m^n)", None),
+    ("law_b_g", "input", "Real", "N.s/m^2.5", "damping of the terrain's spring", None),
+    ("law_n", "input", "Real", "1", "force exponent of the terrain's spring", None),
+    ("law_stiffness_r", "input", "Real", "N/m^1.5", "the stiffness the spring hands over to at maximum compression", None),
+    ("law_ratio", "input", "Real", "1", "the hand-over of the unloaded level at maximum compression, in [0, 1]", None),
     ("dtau_dgamma", "input", "Real", "N.m/rad", "controller Jacobian dtau/dgamma: the torque law is applied linearised over "
                                                "the step (0 = hold tau)", None),
     ("dtau_dgamma_dot", "input", "Real", "N.m.s/rad", "controller Jacobian dtau/dgamma_dot (0 = hold tau)", None),
@@ -102,7 +111,12 @@ _SUBSTEPS = ("max_substep", "max_substep_flight")
 _INITIAL = vars(params_mod.InitialState())
 _REAL_OUTPUTS = tuple(v[0] for v in VARIABLES if v[1] == "output" and v[2] == "Real")
 _INPUTS = ("tau", "F_g", "dF_dy", "dF_dvy", "dtau_dgamma", "dtau_dgamma_dot")
+_LAW = ("law_y_ref", "law_stiffness", "law_b_g", "law_n", "law_stiffness_r", "law_ratio")
+_LAW_RULES = {"law_stiffness": (lambda v: v >= 0.0, "must be >= 0"), "law_b_g": (lambda v: v >= 0.0, "must be >= 0"),
+              "law_n": (lambda v: v > 0.0, "must be > 0"), "law_stiffness_r": (lambda v: v >= 0.0, "must be >= 0"),
+              "law_ratio": (lambda v: 0.0 <= v <= 1.0, "must be in [0, 1]")}
 _READ_INPUTS, _READ_OUTPUTS = operator.attrgetter(*_INPUTS), operator.attrgetter(*_REAL_OUTPUTS)
+_READ_LAW = operator.attrgetter(*_LAW)
 
 MAX_SUBSTEPS = 10 ** 6
 """Most RK4 substeps one doStep may take (20 s of simulated time at the default max_substep):
@@ -119,6 +133,9 @@ class RobotSlave(shell.Shell):
         super().__init__(**kwargs)
         self.modelName = "robot"
         self.tau = self.F_g = self.dF_dy = self.dF_dvy = self.dtau_dgamma = self.dtau_dgamma_dot = 0.0
+        self.law = 0
+        self.law_y_ref = self.law_stiffness = self.law_b_g = self.law_stiffness_r = 0.0
+        self.law_n, self.law_ratio = 1.5, 1.0
         for name in ("x", "y", "vx", "vy", "foot_x", "foot_y", "foot_vx", "foot_vy", "gamma", "gamma_dot",
                      "l", "l_dot", "F_friction", "E_damp", "E_mech", "E_act", "E_impact", "W_ground", "tau_applied", "L2"):
             setattr(self, name, 0.0)
@@ -136,7 +153,7 @@ class RobotSlave(shell.Shell):
         self.foot_vx_sensor = self.foot_vy_sensor = 0.0
         self.sensor_params = None
         self._t_now = 0.0
-        self.max_substep_flight = 5e-4
+        self.max_substep_flight = 1e-3   # as every locomotion scenario runs
         self.state = None
         self.params = None
         self.register(VARIABLES)
@@ -188,9 +205,14 @@ class RobotSlave(shell.Shell):
             return False
         if self.state.fallen:
             return self._discard("robot has fallen: %s" % self.state.fallen)
-        ground = stepper.GroundInput(max(self.F_g, 0.0), self.dF_dy, self.dF_dvy)
+        if self.law == 0:
+            ground = stepper.GroundInput(max(self.F_g, 0.0), self.dF_dy, self.dF_dvy)
+        else:
+            problem = self._law_problem(current_time)
+            if problem:
+                return self._fail(problem)
+            ground = stepper.GroundInput(max(self.F_g, 0.0), self.dF_dy, self.dF_dvy, self.law, *_READ_LAW(self))
         torque = stepper.TorqueInput(self.tau, self.dtau_dgamma, self.dtau_dgamma_dot)
-        foot0 = self.state.z[dyn.I.YF], self.state.z[dyn.I.VYF]
         try:
             self.state = stepper.advance(self.state, torque, ground, step_size, self.params, self.max_substep,
                                          self.max_substep_flight)
@@ -199,8 +221,7 @@ class RobotSlave(shell.Shell):
                               % (current_time, type(exc).__name__, exc, self._inputs_text()))
         self.tau_applied = dyn.saturate(self.tau, self.params)
         self._t_now = current_time + step_size
-        z1 = self.state.z
-        self._F_end = stepper.linear_force(z1[dyn.I.YF], z1[dyn.I.VYF], foot0[0], foot0[1], ground)
+        self._F_end = self.state.F_end
         self._write_outputs()
         bad = [] if _all_finite(_READ_OUTPUTS(self)) else [n for n in _REAL_OUTPUTS
                                                              if not math.isfinite(getattr(self, n))]
@@ -210,6 +231,18 @@ class RobotSlave(shell.Shell):
         if self.state.fallen:
             return self._discard("robot fell in the step from t = %r: %s" % (current_time, self.state.fallen))
         return True
+
+    def _law_problem(self, t):
+        """Why the terrain's law inputs cannot be integrated (naming the input), or None."""
+        if self.law not in (1, 2) or isinstance(self.law, bool):
+            return "robot input law = %r at t = %r: must be 0, 1 or 2" % (self.law, t)
+        for name in _LAW:
+            value = getattr(self, name)
+            ok, rule = _LAW_RULES.get(name, (lambda v: True, "must be finite"))
+            finite = isinstance(value, (int, float)) and math.isfinite(value)
+            if not (finite and ok(value)):
+                return "robot input %s = %r at t = %r: %s" % (name, value, t, rule if finite else "must be finite")
+        return None
 
     def _inputs_text(self):
         return ", ".join("%s = %r" % (n, getattr(self, n)) for n in

@@ -10,9 +10,19 @@ follows the controller's law through its Jacobian (the flight PD is linear in ga
 Static friction holds the foot while the force is at least F_stick (decided per substep); a hold
 starting stops the foot horizontally and books its kinetic energy as E_impact.
 
+Or the terrain hands over its force law for the step (GroundInput.law > 0): the spring of the
+impact instance open at the start of the step, F = (K + B d_dot) d^n (Hunt-Crossley form) or
+F = K d^n + B d_dot (Kelvin-Voigt), d = y_ref - y_ft the penetration below the spring's unloaded
+level, clamped at zero; and, while compressing, the spring it hands over to at maximum
+compression: stiffness K_r, unloaded level y_ref' = y_turn + (y_ref - y_turn) ratio, where y_turn
+is the lowest foot height (force continuity, eq. 9; ratio = 1 and K_r = K: no hand-over). The robot
+then integrates the nonlinear force itself, locating the first turn of the foot from moving down
+to moving up between substeps (one hand-over per step: the master keeps steps on plastic ground
+short enough for that); the terrain samples the foot at the end of the step as always.
+
 Substeps are at most max_substep long, or max_substep_flight when the ground force is zero over
-the whole step (F_g and both partials zero: the foot is in the air, where the stiffest motion is
-the foot on the leg spring, omega = sqrt(k / m)).
+the whole step (F_g and both partials zero, no law: the foot is in the air, where the stiffest
+motion is the foot on the leg spring, omega = sqrt(k / m)).
 """
 from __future__ import annotations
 
@@ -23,15 +33,37 @@ from . import dynamics as rd
 from .dynamics import I
 from .params import RobotParams
 
+LAW_NONE, LAW_HUNT_CROSSLEY, LAW_KELVIN_VOIGT = 0, 1, 2
+"""GroundInput.law: F_g and its partials only; the terrain's spring in Hunt-Crossley form; in
+Kelvin-Voigt form."""
+
 
 @dataclass(frozen=True)
 class GroundInput:
     """Terrain outputs at the start of the step: F_g (N) and its partials with respect to the
-    foot height (N/m) and vertical velocity (N s/m); zero partials mean zero-order hold."""
+    foot height (N/m) and vertical velocity (N s/m); zero partials mean zero-order hold.
+
+    With law > 0, the terrain's force law for the step instead (module docstring): law_y_ref (m,
+    the foot height at which the spring is unloaded), law_stiffness (N/m^n), law_b_g
+    (N s/m^(n+1), N s/m in Kelvin-Voigt form), law_n, and the hand-over at maximum compression,
+    law_stiffness_r (N/m^n) and law_ratio (in [0, 1])."""
 
     F_g: float
     dF_dy: float = 0.0
     dF_dvy: float = 0.0
+    law: int = LAW_NONE
+    law_y_ref: float = 0.0
+    law_stiffness: float = 0.0
+    law_b_g: float = 0.0
+    law_n: float = 1.5
+    law_stiffness_r: float = 0.0
+    law_ratio: float = 1.0
+
+    @property
+    def hands_over(self) -> bool:
+        """The law changes at maximum compression (the terrain is compressing an instance
+        that leaves a permanent depth or stiffens)."""
+        return self.law != LAW_NONE and (self.law_ratio != 1.0 or self.law_stiffness_r != self.law_stiffness)
 
 
 @dataclass(frozen=True)
@@ -60,10 +92,13 @@ class RobotState:
     W_ground: float = 0.0
     fallen: str | None = None
     L2: float = 0.0
+    F_end: float = 0.0
+    """N, the ground force model at the end of the last step (what the foot force sensor
+    reads); not part of the FMU state: the next step recomputes it."""
 
     def copy(self) -> RobotState:
         return RobotState(list(self.z), self.held, self.E_damp, self.E_act, self.E_impact,
-                          self.W_ground, self.fallen, self.L2)
+                          self.W_ground, self.fallen, self.L2, self.F_end)
 
 
 def linear_force(yf: float, vyf: float, yf0: float, vyf0: float, g: GroundInput) -> float:
@@ -71,6 +106,36 @@ def linear_force(yf: float, vyf: float, yf0: float, vyf0: float, g: GroundInput)
     zero; (yf0, vyf0) is the foot state the terrain's outputs belong to."""
     F = g.F_g + g.dF_dy * (yf - yf0) + g.dF_dvy * (vyf - vyf0)
     return F if F > 0.0 else 0.0
+
+
+def law_force(yf: float, vyf: float, y_ref: float, stiffness: float, g: GroundInput) -> float:
+    """The terrain's force law at foot height yf (m) and vertical velocity vyf (m/s), N, for
+    the spring unloaded at foot height y_ref with the given stiffness (g.law, g.law_b_g,
+    g.law_n the rest); zero above y_ref and wherever the law would pull."""
+    d = y_ref - yf
+    if not d > 0.0:
+        return 0.0
+    if g.law == LAW_KELVIN_VOIGT:
+        F = stiffness * d ** g.law_n - g.law_b_g * vyf
+    else:
+        bracket = stiffness - g.law_b_g * vyf
+        F = bracket * d ** g.law_n if bracket > 0.0 else 0.0
+    return F if F > 0.0 else 0.0
+
+
+def turn_height(yf0: float, vyf0: float, yf1: float, vyf1: float, dt: float) -> float:
+    """The lowest foot height in a substep of dt (s) from (yf0, vyf0 <= 0) to (yf1, vyf1 > 0),
+    m: the foot's velocity taken as linear across the substep."""
+    if not vyf0 < 0.0:
+        return yf0
+    s = -vyf0 * dt / (vyf1 - vyf0)
+    return min(yf0 + 0.5 * vyf0 * s, yf0, yf1)
+
+
+def handed_over(y_turn: float, y_ref: float, g: GroundInput) -> float:
+    """The unloaded level of the restitution spring after maximum compression at foot height
+    y_turn, m: y_turn + (y_ref - y_turn) ratio (eq. 9's y_e^i in foot heights)."""
+    return y_turn + (y_ref - y_turn) * g.law_ratio
 
 
 def ground_force(z, z0, g: GroundInput) -> float:
@@ -86,10 +151,11 @@ def linear_torque(gamma: float, gamma_dot: float, gamma0: float, gamma_dot0: flo
     return min(max(tau, -tau_max), tau_max)
 
 
-def _rates(z, torque, leg0, yf0, vyf0, ground, held, p):
-    """dz/dt of eqs. (11)-(15) on plain floats (the hot loop), plus the rates of the meters:
-    leg damping b l_dot^2, actuator tau gamma_dot, ground work F vy_ft, l_dot^2. `torque` is a
-    number (held) or a TorqueInput linearised about leg0 = (gamma0, gamma_dot0)."""
+def _rates(z, torque, leg0, yf0, vyf0, ground, held, p, spring=None):
+    """dz/dt of eqs. (11)-(15) on plain floats, plus the rates of the meters: leg damping
+    b l_dot^2, actuator tau gamma_dot, ground work F vy_ft, l_dot^2. `torque` is a number (held)
+    or a TorqueInput linearised about leg0 = (gamma0, gamma_dot0); `spring` (y_ref, stiffness)
+    with the terrain's law, else the force is linearised about (yf0, vyf0)."""
     x, y, vx, vy, xf, yf, vxf, vyf = z
     dx, dy, dvx, dvy = xf - x, yf - y, vxf - vx, vyf - vy
     l2 = dx * dx + dy * dy
@@ -103,7 +169,7 @@ def _rates(z, torque, leg0, yf0, vyf0, ground, held, p):
     t_l = tau / l
     fx = F_s * s + t_l * c          # leg force on the foot, horizontal
     fy = -F_s * c + t_l * s
-    F = linear_force(yf, vyf, yf0, vyf0, ground)
+    F = linear_force(yf, vyf, yf0, vyf0, ground) if spring is None else law_force(yf, vyf, *spring, ground)
     if held:
         dxf, axf = 0.0, 0.0
     else:
@@ -117,8 +183,8 @@ def _axpy(z, a, k):
 
 
 def airborne(ground: GroundInput) -> bool:
-    """The ground force is zero over the whole step (no contact at its start)."""
-    return ground.F_g <= 0.0 and ground.dF_dy == 0.0 and ground.dF_dvy == 0.0
+    """The ground force is zero over the whole step (no contact at its start, no law)."""
+    return ground.F_g <= 0.0 and ground.dF_dy == 0.0 and ground.dF_dvy == 0.0 and ground.law == LAW_NONE
 
 
 def _step_setup(s, torque, ground, h, p, max_substep, max_substep_flight):
@@ -152,19 +218,26 @@ def advance(state: RobotState, torque, ground: GroundInput, h: float,
     if s.fallen:
         return s
     z, law, leg0, n_sub = _step_setup(s, torque, ground, h, p, max_substep, max_substep_flight)
-    z, held, (s.E_impact, s.E_damp, s.E_act, s.W_ground, s.L2) = _substeps(
+    yf0, vyf0 = z[5], z[7]
+    z, held, (s.E_impact, s.E_damp, s.E_act, s.W_ground, s.L2), spring = _substeps(
         z, s.held, (s.E_impact, s.E_damp, s.E_act, s.W_ground, s.L2), law, leg0, ground, h / n_sub, n_sub, p)
     s.fallen = rd.fall_reason(z, p)
     s.z, s.held = z, held     # a list of floats: no numpy in the per-step path
+    s.F_end = linear_force(z[5], z[7], yf0, vyf0, ground) if spring is None else \
+        law_force(z[5], z[7], spring[0], spring[1], ground)
     return s
 
 
 def _substeps(z, held, meters, law, leg0, ground, dt, n_sub, p):
-    """n_sub RK4 substeps of dt from z: (state, held, meters), the meters (E_impact, E_damp,
-    E_act, W_ground, L2) cumulative, each substep added to them as in advance_generic."""
+    """n_sub RK4 substeps of dt from z: (state, held, meters, spring), the meters (E_impact,
+    E_damp, E_act, W_ground, L2) cumulative, each substep added to them as in advance_generic;
+    spring is None, or with the terrain's law the (y_ref, stiffness) active at the end."""
     M, m, L, k, b, g, tau_max, F_stick = p.M, p.m, p.L, p.k, p.b, p.g, p.tau_max, p.F_stick
     F0, dF_dy, dF_dvy = ground.F_g, ground.dF_dy, ground.dF_dvy
     yf0, vyf0 = z[5], z[7]
+    kind = ground.law
+    y_ref, K, B, n_law = ground.law_y_ref, ground.law_stiffness, ground.law_b_g, ground.law_n
+    turn_pending = ground.hands_over
     linear = leg0 is not None
     if linear:
         tau0, dtau_dgamma, dtau_dgamma_dot = law.tau, law.dtau_dgamma, law.dtau_dgamma_dot
@@ -193,7 +266,16 @@ def _substeps(z, held, meters, law, leg0, ground, dt, n_sub, p):
         t_l = tau / l
         fx = F_s * s + t_l * c
         fy = -F_s * c + t_l * s
-        F = F0 + dF_dy * (yf - yf0) + dF_dvy * (vyf - vyf0)
+        if kind == 0:
+            F = F0 + dF_dy * (yf - yf0) + dF_dvy * (vyf - vyf0)
+        elif yf < y_ref:    # law_force, written out
+            if kind == 2:
+                F = K * (y_ref - yf) ** n_law - B * vyf
+            else:
+                F = K - B * vyf
+                F = F * (y_ref - yf) ** n_law if F > 0.0 else 0.0
+        else:
+            F = 0.0
         if not F > 0.0:
             F = 0.0
         if held:
@@ -208,7 +290,10 @@ def _substeps(z, held, meters, law, leg0, ground, dt, n_sub, p):
     h2 = 0.5 * dt
     w = dt / 6.0
     for _ in range(n_sub):
-        F = F0 + dF_dy * (yf - yf0) + dF_dvy * (vyf - vyf0)     # rd.update_hold with linear_force
+        if kind == 0:
+            F = F0 + dF_dy * (yf - yf0) + dF_dvy * (vyf - vyf0)     # rd.update_hold with linear_force
+        else:
+            F = law_force(yf, vyf, y_ref, K, ground)
         if not F > 0.0:
             F = 0.0
         if not held and F >= F_stick:
@@ -217,6 +302,7 @@ def _substeps(z, held, meters, law, leg0, ground, dt, n_sub, p):
             held = True
         else:
             held = held and F >= F_stick
+        yf_s, vyf_s = yf, vyf
         a0, a1, a2, a3, a4, a5, a6, a7, a8, a9, a10, a11 = rates(x, y, vx, vy, xf, yf, vxf, vyf)
         b0, b1, b2, b3, b4, b5, b6, b7, b8, b9, b10, b11 = rates(
             x + h2 * a0, y + h2 * a1, vx + h2 * a2, vy + h2 * a3, xf + h2 * a4, yf + h2 * a5, vxf + h2 * a6,
@@ -239,7 +325,11 @@ def _substeps(z, held, meters, law, leg0, ground, dt, n_sub, p):
         E_act += w * (a9 + 2.0 * (b9 + c9) + d9)
         W_ground += w * (a10 + 2.0 * (b10 + c10) + d10)
         L2 += w * (a11 + 2.0 * (b11 + c11) + d11)
-    return [x, y, vx, vy, xf, yf, vxf, vyf], held, (E_impact, E_damp, E_act, W_ground, L2)
+        if turn_pending and vyf > 0.0 >= vyf_s:    # maximum compression in this substep: the hand-over
+            y_ref = handed_over(turn_height(yf_s, vyf_s, yf, vyf, dt), y_ref, ground)
+            K, turn_pending = ground.law_stiffness_r, False
+    spring = None if kind == 0 else (y_ref, K)
+    return [x, y, vx, vy, xf, yf, vxf, vyf], held, (E_impact, E_damp, E_act, W_ground, L2), spring
 
 
 def advance_generic(state: RobotState, torque, ground: GroundInput, h: float,
@@ -258,19 +348,31 @@ def advance_generic(state: RobotState, torque, ground: GroundInput, h: float,
     dt = h / n_sub
     yf0, vyf0 = z[I.YF], z[I.VYF]
     held = s.held
+    spring = None if ground.law == LAW_NONE else (ground.law_y_ref, ground.law_stiffness)
+    turn_pending = ground.hands_over
+
+    def force(z):
+        if spring is None:
+            return linear_force(z[I.YF], z[I.VYF], yf0, vyf0, ground)
+        return law_force(z[I.YF], z[I.VYF], spring[0], spring[1], ground)
+
     for _ in range(n_sub):
-        z, held, lost = rd.update_hold(z, held, linear_force(z[I.YF], z[I.VYF], yf0, vyf0, ground), p)
+        z, held, lost = rd.update_hold(z, held, force(z), p)
         s.E_impact += lost
-        k1, d1, a1, w1, q1 = _rates(z, law, leg0, yf0, vyf0, ground, held, p)
-        k2, d2, a2, w2, q2 = _rates(_axpy(z, 0.5 * dt, k1), law, leg0, yf0, vyf0, ground, held, p)
-        k3, d3, a3, w3, q3 = _rates(_axpy(z, 0.5 * dt, k2), law, leg0, yf0, vyf0, ground, held, p)
-        k4, d4, a4, w4, q4 = _rates(_axpy(z, dt, k3), law, leg0, yf0, vyf0, ground, held, p)
+        k1, d1, a1, w1, q1 = _rates(z, law, leg0, yf0, vyf0, ground, held, p, spring)
+        k2, d2, a2, w2, q2 = _rates(_axpy(z, 0.5 * dt, k1), law, leg0, yf0, vyf0, ground, held, p, spring)
+        k3, d3, a3, w3, q3 = _rates(_axpy(z, 0.5 * dt, k2), law, leg0, yf0, vyf0, ground, held, p, spring)
+        k4, d4, a4, w4, q4 = _rates(_axpy(z, dt, k3), law, leg0, yf0, vyf0, ground, held, p, spring)
         w = dt / 6.0
-        z = [zi + w * (a + 2.0 * (b + c) + d) for zi, a, b, c, d in zip(z, k1, k2, k3, k4)]
+        z_start, z = z, [zi + w * (a + 2.0 * (b + c) + d) for zi, a, b, c, d in zip(z, k1, k2, k3, k4)]
         s.E_damp += w * (d1 + 2.0 * (d2 + d3) + d4)
         s.E_act += w * (a1 + 2.0 * (a2 + a3) + a4)
         s.W_ground += w * (w1 + 2.0 * (w2 + w3) + w4)
         s.L2 += w * (q1 + 2.0 * (q2 + q3) + q4)
+        if turn_pending and z[I.VYF] > 0.0 >= z_start[I.VYF]:   # maximum compression in this substep: the hand-over
+            y_turn = turn_height(z_start[I.YF], z_start[I.VYF], z[I.YF], z[I.VYF], dt)
+            spring, turn_pending = (handed_over(y_turn, spring[0], ground), ground.law_stiffness_r), False
     s.fallen = rd.fall_reason(z, p)
     s.z, s.held = z, held     # a list of floats: no numpy in the per-step path
+    s.F_end = force(z)
     return s

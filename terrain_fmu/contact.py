@@ -170,6 +170,7 @@ class ContactResult:
     phase:      -1 free, COMPRESSION or RESTITUTION.
     dF_dy, dF_dvy: N/m, N s/m, partials of F with respect to foot_y and foot_vy.
     E_damping, E_plastic: J, cumulative terrain losses; E_stored: J, elastic energy held now.
+    law:        the force law for the next step (Law), for a foot that integrates it itself.
     """
 
     F: float
@@ -183,6 +184,42 @@ class ContactResult:
     E_damping: float
     E_plastic: float
     E_stored: float
+    law: Law | None = None
+
+
+LAW_NONE, LAW_HUNT_CROSSLEY, LAW_KELVIN_VOIGT = 0, 1, 2
+
+
+@dataclass(frozen=True)
+class Law:
+    """The force law of the impact instance open now, in the foot's frame, for the next step:
+    F = (stiffness - b_g foot_vy) (y_ref - foot_y)^n (form LAW_HUNT_CROSSLEY, eq. 6) or
+    stiffness (y_ref - foot_y)^n - b_g foot_vy (LAW_KELVIN_VOIGT), clamped at zero. At the next
+    maximum compression (the foot turning from moving down to moving up, at its lowest height
+    y_turn) the spring hands over to stiffness_r with y_ref' = y_turn + (y_ref - y_turn) ratio
+    (eq. 9): in compression that of this instance; in restitution that of the instance a
+    recompression would start (which starts with this same spring, lambda_c^{i+1} = lambda_r^i
+    from y_e^i). ratio = 1 and stiffness_r = stiffness: no hand-over (viscoelastic ground).
+    Form LAW_NONE: no instance open, no force."""
+
+    form: int = LAW_NONE
+    y_ref: float = 0.0
+    stiffness: float = 0.0
+    b_g: float = 0.0
+    n: float = 1.5
+    stiffness_r: float = 0.0
+    ratio: float = 1.0
+
+
+def instance_law(inst: Instance | None, surface: float) -> Law:
+    """The Law of an open instance (None: none open; `surface` is then the depth under the foot)."""
+    if inst is None:
+        return Law(y_ref=-surface)
+    s, p = inst.spring, inst.params
+    form = LAW_KELVIN_VOIGT if s.linear_damping else LAW_HUNT_CROSSLEY
+    nxt = inst if inst.phase == COMPRESSION else recompress(inst)
+    return Law(form, -s.y_ref, s.stiffness, s.b_g, s.n, nxt.lambda_r * p.k_g,
+               law.handover_ratio(p.ye_rule, nxt.lambda_c, nxt.lambda_r, p.n))
 
 
 class Terrain:
@@ -244,7 +281,7 @@ class Terrain:
         self.prev = (t, y, y_dot)
         self.prev_dissipation = dissipation
         return ContactResult(F, max(0.0, y), -surface, index, F > 0.0, phase, -dF, -dFv,
-                             self.E_damping, self.E_plastic, stored)
+                             self.E_damping, self.E_plastic, stored, instance_law(inst, surface))
 
     def _maybe_touch_down(self, foot_x, y, y_dot, prev):
         surface = self.memory.surface_depth(foot_x)

@@ -152,6 +152,19 @@ def y_e(rule: int, y_max: float, y_e_prev: float, lam_c: float, lam_r: float, n:
     raise ValueError("ye_rule = %r: must be 0 or 1" % (rule,))
 
 
+def handover_ratio(rule: int, lam_c: float, lam_r: float, n: float) -> float:
+    """r of y_e^i = y_max - (y_max - y_e^{i-1}) r, in [0, 1]: (lambda_c / lambda_r)^(1/n) by the
+    exact rule, sqrt(lambda_c / lambda_r) by the paper's; 1 (no permanent depth) where
+    lambda_c >= lambda_r, as reach_max_compression clamps y_e^i to y_e^{i-1}."""
+    if rule == YE_RULE_EXACT:
+        r = (lam_c / lam_r) ** (1.0 / n)
+    elif rule == YE_RULE_PAPER:
+        r = math.sqrt(lam_c / lam_r)
+    else:
+        raise ValueError("ye_rule = %r: must be 0 or 1" % (rule,))
+    return min(r, 1.0)
+
+
 def plastic_loss(compression: Spring, restitution: Spring, y_max: float) -> float:
     """Energy lost to permanent deformation at maximum compression, J.
 

@@ -48,6 +48,18 @@ VARIABLES = (
     ("dF_dy", "output", "Real", "N/m", "partial derivative of F_g with respect to foot_y, now", None),
     ("dF_dvy", "output", "Real", "N.s/m", "partial derivative of F_g with respect to foot_vy, now", None),
     ("phase", "output", "Integer", "", "-1 no contact, 0 compression, 1 restitution", None),
+    ("law", "output", "Integer", "", "the force law for the next step, for a robot that integrates it itself: 0 none (no "
+     "impact instance open, no force), 1 F_g = (law_stiffness - law_b_g foot_vy) (law_y_ref - foot_y)^law_n, 2 F_g = "
+     "law_stiffness (law_y_ref - foot_y)^law_n - law_b_g foot_vy; where foot_y < law_y_ref, clamped at zero", None),
+    ("law_y_ref", "output", "Real", "m", "foot height at which the active spring is unloaded (-y_e of eq. 6)", None),
+    ("law_stiffness", "output", "Real", "N/m^1.5", "stiffness of the active spring, lambda k_g (N/m^n)", None),
+    ("law_b_g", "output", "Real", "N.s/m^2.5", "damping of the active spring, b_g (N s/m^(n+1); N s/m with law 2)", None),
+    ("law_n", "output", "Real", "1", "force exponent of the active spring", None),
+    ("law_stiffness_r", "output", "Real", "N/m^1.5", "the stiffness lambda_r k_g the spring hands over to at the next "
+     "maximum compression (in restitution: that of the instance a recompression starts)", None),
+    ("law_ratio", "output", "Real", "1", "at the next maximum compression (lowest foot height y_turn) the unloaded level "
+     "becomes y_turn + (law_y_ref - y_turn) law_ratio, eq. 9 (1 with law_stiffness_r = law_stiffness: no hand-over)",
+     None),
     ("k_g", "parameter", "Real", "N/m^1.5", "terrain stiffness k_g of eq. (4), N/m^n", (0.0, None)),
     ("c_a", "parameter", "Real", "1", "damping factor, b_g = 1.5 c_a k_g, eq. (5) (physically s/m)", (0.0, None)),
     ("n", "parameter", "Real", "1", "force exponent of eq. (4)", (0.0, None)),
@@ -90,6 +102,10 @@ class TerrainSlave(shell.Shell):
         self.dF_dy = 0.0
         self.dF_dvy = 0.0
         self.phase = -1
+        self.law = 0
+        self.law_y_ref = self.law_stiffness = self.law_b_g = self.law_stiffness_r = 0.0
+        self.law_n = _DEFAULTS.n
+        self.law_ratio = 1.0
         self.k_g = _DEFAULTS.k_g
         self.c_a = _DEFAULTS.c_a
         self.n = _DEFAULTS.n
@@ -165,13 +181,16 @@ class TerrainSlave(shell.Shell):
         """Sample the kernel at t (s) and write the outputs; False (outputs kept) if any result
         is not finite (inputs of ~1e300 overflow the force law)."""
         r = self.terrain.sample(t, self.foot_x, self.foot_y, self.foot_vy)
+        w = r.law
         if not all(map(math.isfinite, (r.F, r.depth, r.surface_y, r.E_damping, r.E_plastic, r.E_stored,
-                                       r.dF_dy, r.dF_dvy))):
+                                       r.dF_dy, r.dF_dvy, w.y_ref, w.stiffness, w.b_g, w.stiffness_r, w.ratio))):
             return False
         self.F_g, self.depth, self.surface_y = r.F, r.depth, r.surface_y
         self.impact_index, self.in_contact, self.phase = r.impact_index, r.in_contact, r.phase
         self.E_damping, self.E_plastic, self.E_stored = r.E_damping, r.E_plastic, r.E_stored
         self.dF_dy, self.dF_dvy = r.dF_dy, r.dF_dvy
+        self.law, self.law_y_ref, self.law_stiffness, self.law_b_g = w.form, w.y_ref, w.stiffness, w.b_g
+        self.law_n, self.law_stiffness_r, self.law_ratio = w.n, w.stiffness_r, w.ratio
         return True
 
     # --- FMU state: the shell's registered variables plus the contact memory ---------------

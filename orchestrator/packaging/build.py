@@ -79,7 +79,7 @@ UNITS = {
     "kg": {"kg": 1}, "N": {"kg": 1, "m": 1, "s": -2}, "J": {"kg": 1, "m": 2, "s": -2},
     "N/m": {"kg": 1, "s": -2}, "N.s/m": {"kg": 1, "s": -1}, "N.m": {"kg": 1, "m": 2, "s": -2},
     "rad": {"rad": 1}, "rad/s": {"rad": 1, "s": -1}, "N.m/rad": {"kg": 1, "m": 2, "s": -2, "rad": -1},
-    "N.m.s/rad": {"kg": 1, "m": 2, "s": -1, "rad": -1}, "N/m^1.5": None, "m2/s": {"m": 2, "s": -1},
+    "N.m.s/rad": {"kg": 1, "m": 2, "s": -1, "rad": -1}, "N/m^1.5": None, "N.s/m^2.5": None, "m2/s": {"m": 2, "s": -1},
     "1": {},
 }
 DEFAULT_EXPERIMENT = {"startTime": "0", "stopTime": "16", "stepSize": "0.0002"}

@@ -108,3 +108,41 @@ def test_controller_plans_its_first_flight_from_real_inputs_not_zeros():
     assert late.do_step(0.0, 1e-4)
     assert late.gamma_td == pytest.approx(direct.gamma_td, abs=1e-12)
     assert not late.ctl.start_pending
+
+
+@pytest.mark.parametrize("name, value, says", [("law", 3, "law = 3 at t = 0.0: must be 0, 1 or 2"),
+                                               ("law_ratio", 1.5, "law_ratio = 1.5 at t = 0.0: must be in [0, 1]"),
+                                               ("law_n", math.nan, "law_n = nan at t = 0.0: must be finite"),
+                                               ("law_stiffness", -1.0, "law_stiffness = -1.0 at t = 0.0: must be >= 0"),
+                                               ("law_y_ref", math.inf, "law_y_ref = inf at t = 0.0: must be finite")])
+def test_robot_slave_names_a_bad_force_law_input(name, value, says):
+    s = make(RobotSlave)
+    s.law, s.law_stiffness, s.law_b_g, s.law_stiffness_r = 1, 4e5, 1e5, 4e5
+    setattr(s, name, value)
+    assert s.do_step(0.0, 1e-3) is False and s.status == 3
+    assert "robot input " + says in s.log_queue[-1].msg
+
+
+def test_terrain_and_robot_slaves_hand_the_law_over():
+    """The terrain slave's law outputs, set on the robot slave's law inputs, make its force at
+    the end of a step the terrain's force law there (the foot force sensor reads it)."""
+    from terrain_fmu import law
+    t = make(TerrainSlave, k_g=4e5, a=1.0)
+    r = make(RobotSlave, y0=0.30, vx0=0.0, sensor_noise_F=0.0)
+    for k in range(200):
+        t.foot_x, t.foot_y, t.foot_vy = r.foot_x, r.foot_y, r.foot_vy
+        assert t.do_step(k * 1e-3, 1e-3)
+        if t.law:
+            break
+        r.F_g = t.F_g
+        assert r.do_step(k * 1e-3, 1e-3)
+    assert t.law == 1 and t.phase == 0 and t.law_ratio < 1.0 and t.law_stiffness_r > t.law_stiffness
+    for name in ("F_g", "dF_dy", "dF_dvy", "law", "law_y_ref", "law_stiffness", "law_b_g", "law_n",
+                 "law_stiffness_r", "law_ratio"):
+        setattr(r, name, getattr(t, name))
+    assert r.do_step((k + 1) * 1e-3, 1e-3)
+    depth, rate = -r.foot_y - -t.law_y_ref, -r.foot_vy
+    assert depth > 0.0
+    assert r.F_g_sensor == pytest.approx((t.law_stiffness + t.law_b_g * rate) * depth ** t.law_n, rel=1e-12)
+    assert law.force(-r.foot_y, rate, law.Spring(-t.law_y_ref, t.law_stiffness, t.law_b_g, t.law_n)) == \
+        pytest.approx(r.F_g_sensor, rel=1e-12)

@@ -41,8 +41,19 @@ def test_linearised_ground_force_is_clamped():
     assert ground_force(z, z0, g) == pytest.approx(120.0)
 
 
+def ground_input(res, coupling) -> GroundInput:
+    """The robot's ground input from a terrain sample: F_g held (False), with its partials
+    (True), or with the terrain's force law too ("law")."""
+    if coupling == "law":
+        w = res.law
+        return GroundInput(res.F, res.dF_dy, res.dF_dvy, w.form, w.y_ref, w.stiffness, w.b_g, w.n, w.stiffness_r,
+                           w.ratio)
+    return GroundInput(res.F, res.dF_dy, res.dF_dvy) if coupling else GroundInput(res.F)
+
+
 def cosimulate(p, tp, cp, z0, h, jacobian, hops):
-    """A minimal fixed-step loop: terrain sampled at communication points, robot stepped."""
+    """A minimal fixed-step loop: terrain sampled at communication points, robot stepped;
+    `jacobian`: the coupling of ground_input."""
     st, terrain, ctl = RobotState(z0.copy()), Terrain(tp), GaitController(cp)
     res = terrain.sample(0.0, st.z[4], st.z[5], st.z[7])
     apexes, n = [], 0
@@ -54,7 +65,7 @@ def cosimulate(p, tp, cp, z0, h, jacobian, hops):
         tau = ctl.sample(n * h, sensors)
         if ctl.n_apex > seen:
             apexes.append((ctl.apex_height, ctl.apex_vx))
-        g = GroundInput(res.F, res.dF_dy, res.dF_dvy) if jacobian else GroundInput(res.F)
+        g = ground_input(res, jacobian)
         st = advance(st, tau, g, h, p)
         n += 1
         res = terrain.sample(n * h, st.z[4], st.z[5], st.z[7])

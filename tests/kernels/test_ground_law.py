@@ -1,0 +1,202 @@
+"""Tier 1: the terrain's force law handed to the robot (coupling "law").
+
+The robot integrates the spring of the open impact instance itself, handing over to the
+restitution spring at the foot's lowest point. Checked against the terrain's own law (two
+implementations of eq. 6 and eq. 9), against an independent DOP853 solution with the hand-over
+located as an event, and against the written-out substeps' generic definition.
+"""
+import math
+import random
+
+import pytest
+from scipy.integrate import solve_ivp
+
+from robot_fmu import dynamics as rd
+from robot_fmu.params import RobotParams
+from robot_fmu.stepper import (
+    LAW_HUNT_CROSSLEY,
+    LAW_KELVIN_VOIGT,
+    GroundInput,
+    RobotState,
+    TorqueInput,
+    advance,
+    advance_generic,
+    handed_over,
+    law_force,
+    turn_height,
+)
+from terrain_fmu import law
+from terrain_fmu.contact import (
+    COMPRESSION,
+    LAW_NONE,
+    RESTITUTION,
+    instance_law,
+    reach_max_compression,
+    recompress,
+    start_instance,
+)
+from terrain_fmu.params import YE_RULE_EXACT, YE_RULE_PAPER, TerrainParams
+
+
+def ground_of(w, F=0.0) -> GroundInput:
+    """The robot's ground input carrying the terrain's Law w."""
+    return GroundInput(F, 0.0, 0.0, w.form, w.y_ref, w.stiffness, w.b_g, w.n, w.stiffness_r, w.ratio)
+
+
+@pytest.mark.parametrize("model", [0, 1, 2])
+def test_the_robots_law_force_is_the_terrains_force_law(model):
+    """law_force (the robot, foot frame) equals law.force (the terrain, depth frame) for the
+    spring the terrain hands over, at random depths and rates, zero where the law would pull."""
+    rng = random.Random(model)
+    n = 1.0 if model == 2 else 1.5
+    p = TerrainParams(k_g=rng.uniform(5e4, 1e6), c_a=0.2, n=n, a=0.0 if model else 1.5, model=model)
+    inst = start_instance(1, rng.uniform(0, 0.01), 1.0, p)
+    clamped = 0
+    for _ in range(400):
+        w = instance_law(inst, 0.0)
+        assert w.form == (LAW_KELVIN_VOIGT if model == 2 else LAW_HUNT_CROSSLEY)
+        y, y_dot = rng.uniform(-0.005, 0.03), rng.uniform(-3, 3)
+        expected = law.force(y, y_dot, inst.spring)
+        assert law_force(-y, -y_dot, w.y_ref, w.stiffness, ground_of(w)) == pytest.approx(expected, rel=1e-12, abs=1e-12)
+        clamped += expected == 0.0
+    assert clamped > 20
+
+
+@pytest.mark.parametrize("rule", [YE_RULE_EXACT, YE_RULE_PAPER])
+def test_the_hand_over_is_the_terrains_maximum_compression(rule):
+    """handed_over (the robot) gives the permanent level reach_max_compression (the terrain,
+    eq. 9) gives, for the instance compressing and, in restitution, for the one a
+    recompression starts; the restitution stiffness is lambda_r k_g."""
+    p = TerrainParams(k_g=2e5, a=2.0, beta=1.0, ye_rule=rule)
+    inst = start_instance(1, 0.0, 1.0, p)
+    for i in range(4):
+        w = instance_law(inst, 0.0)
+        y_max = inst.y_start + 0.004 / (i + 1)
+        after, _ = reach_max_compression(inst, y_max)
+        assert handed_over(-y_max, w.y_ref, ground_of(w)) == pytest.approx(-after.y_end, abs=1e-15)
+        assert w.stiffness_r == pytest.approx(after.lambda_r * p.k_g, rel=1e-15)
+        assert w.ratio < 1.0
+        w_r = instance_law(after, 0.0)                    # restitution: the next instance's hand-over
+        nxt = recompress(after)
+        assert (w_r.y_ref, w_r.stiffness) == (-after.y_end, after.lambda_r * p.k_g)
+        assert w_r.stiffness == nxt.lambda_c * p.k_g     # a recompression starts with the same spring
+        y2 = after.y_end + 0.001
+        after2, _ = reach_max_compression(nxt, y2)
+        assert handed_over(-y2, w_r.y_ref, ground_of(w_r)) == pytest.approx(-after2.y_end, abs=1e-15)
+        inst = nxt
+    assert instance_law(None, 0.003) .form == LAW_NONE
+
+
+def test_viscoelastic_ground_hands_nothing_over():
+    p = TerrainParams(k_g=2e5, a=0.0)
+    inst = start_instance(3, 0.0, 1.0, p)
+    for phase_inst in (inst, reach_max_compression(inst, 0.003)[0]):
+        w = instance_law(phase_inst, 0.0)
+        assert (w.ratio, w.stiffness_r) == (1.0, w.stiffness)
+        assert not ground_of(w).hands_over
+
+
+def test_turn_height_is_exact_for_a_linear_velocity():
+    """The lowest point of a foot whose velocity is linear over the substep (constant
+    acceleration) is found exactly: y(t) = y0 + v0 t + a t^2 / 2."""
+    y0, v0, a, dt = -0.002, -0.3, 400.0, 1e-3
+    y1, v1 = y0 + v0 * dt + 0.5 * a * dt * dt, v0 + a * dt
+    assert turn_height(y0, v0, y1, v1, dt) == pytest.approx(y0 - v0 * v0 / (2 * a), abs=1e-18)
+
+
+def vertical_drop(p, depth=0.0005, v=-1.2):
+    """The robot upright with its foot `depth` m into the ground, moving down at v m/s."""
+    z = rd.apex_state(0.0, p.L - depth, 0.0, 0.0, p)
+    z[3] = z[7] = v
+    return z
+
+
+@pytest.mark.parametrize("a", [0.0, 1.5])
+def test_a_whole_contact_in_one_step_follows_dop853(a):
+    """One 90 ms robot step through a whole contact (compression, the hand-over at the foot's
+    first lowest point, the foot bouncing on the restitution spring, liftoff) with the
+    terrain's law against scipy's DOP853 on the same equations with the hand-over as a located
+    event: within 2e-7 m and 5e-5 m/s at 4e-4 s substeps; and
+    finer substeps converge (RK4: the error falls at least eightfold for substeps a quarter as
+    long). The Jacobian-linearised force over the same step is far off (it is meant for short
+    steps)."""
+    p = RobotParams()
+    tp = TerrainParams(k_g=4e5, c_a=0.2, a=a)
+    inst = start_instance(1, 0.0, 1.0, tp)
+    z0 = vertical_drop(p)
+    res_F = law.force(-z0[5], -z0[7], inst.spring)
+    w = instance_law(inst, 0.0)
+    g = ground_of(w, res_F)
+    T = 0.09
+
+    def rhs(spring_level, stiffness):
+        def f(t, z):
+            F = law_force(z[5], z[7], spring_level, stiffness, g)
+            return rd.derivatives(z, 0.0, F, F >= p.F_stick, p)
+        return f
+
+    turn = lambda t, z: z[7]    # the foot turns from moving down to moving up
+    turn.terminal, turn.direction = True, 1
+    opts = dict(method="DOP853", rtol=1e-12, atol=1e-14)
+    first = solve_ivp(rhs(w.y_ref, w.stiffness), (0, T), z0, events=turn, **opts)
+    t_turn, z_turn = first.t_events[0][0], first.y_events[0][0]
+    level = handed_over(z_turn[5], w.y_ref, g)
+    second = solve_ivp(rhs(level, w.stiffness_r), (t_turn, T), z_turn, **opts)
+    ref = second.y[:, -1]
+    assert ref[5] > level + 1e-3          # the foot has left the ground: the whole contact is inside the step
+
+    def error(sub):
+        s = advance(RobotState(list(z0), held=True), TorqueInput(0.0), g, T, p, sub, sub)
+        return max(abs(s.z[i] - ref[i]) for i in (1, 5)), max(abs(s.z[i] - ref[i]) for i in (3, 7))
+
+    (dy, dv), (dy_fine, _) = error(4e-4), error(1e-4)
+    assert dy < 2e-7 and dv < 5e-5
+    assert dy_fine < dy / 8
+    linear = advance(RobotState(list(z0), held=True), TorqueInput(0.0),
+                     GroundInput(res_F, *(-d for d in law.partials(-z0[5], -z0[7], inst.spring))), T, p, 4e-4)
+    assert abs(linear.z[1] - ref[1]) > 100 * dy
+
+
+def test_the_written_out_law_substeps_give_the_numbers_of_the_generic_rk4():
+    """advance against advance_generic with the terrain's law, bit for bit: both forms, hand-
+    overs pending or not, steps that turn and that do not, holds starting and ending."""
+    p = RobotParams()
+    rng = random.Random(11)
+    turned = 0
+    for _ in range(600):
+        z = vertical_drop(p, rng.uniform(-0.002, 0.006), rng.uniform(-1.0, 0.4))
+        z[2], z[6] = rng.uniform(-1, 1), rng.uniform(-1, 1)
+        form = rng.choice([LAW_HUNT_CROSSLEY, LAW_KELVIN_VOIGT])
+        K = rng.uniform(5e4, 1e6) if form == LAW_HUNT_CROSSLEY else rng.uniform(1e4, 1e5)
+        g = GroundInput(rng.uniform(0, 200), 0.0, 0.0, form, rng.uniform(-0.002, 0.002), K,
+                        rng.uniform(0, 0.3) * K if form == LAW_HUNT_CROSSLEY else rng.uniform(0, 300),
+                        1.5 if form == LAW_HUNT_CROSSLEY else 1.0, K * rng.choice([1.0, 1.5]), rng.choice([1.0, 0.7]))
+        s = RobotState(z, rng.random() < 0.5)
+        tau = TorqueInput(rng.uniform(-5, 5))
+        h = rng.choice([2e-4, 2e-3, 1e-2, 3.7e-3])
+        a, b = advance(s, tau, g, h, p, 4e-4, 1e-3), advance_generic(s, tau, g, h, p, 4e-4, 1e-3)
+        assert list(a.z) == list(b.z)
+        assert (a.held, a.E_damp, a.E_act, a.E_impact, a.W_ground, a.L2, a.F_end) == \
+            (b.held, b.E_damp, b.E_act, b.E_impact, b.W_ground, b.L2, b.F_end)
+        turned += g.hands_over and z[7] <= 0.0 < a.z[7]
+    assert turned > 30
+
+
+def test_energy_closes_over_a_contact_integrated_with_the_law():
+    """The robot's meters balance its mechanical energy over a step with the law: the change
+    equals the ground's work plus the actuator's minus the leg damping, to RK4 accuracy (1e-4 s
+    substeps)."""
+    p = RobotParams()
+    inst = start_instance(1, 0.0, 1.0, TerrainParams(k_g=4e5, c_a=0.2, a=1.0))
+    z0 = vertical_drop(p)
+    w = instance_law(inst, 0.0)
+    s = advance(RobotState(list(z0), held=True), TorqueInput(0.0), ground_of(w), 0.06, p, 1e-4, 1e-4)
+    dE = rd.mechanical_energy(s.z, p) - rd.mechanical_energy(z0, p)
+    assert dE == pytest.approx(s.W_ground + s.E_act - s.E_damp, abs=1e-7)   # 1.5e-8 measured, 2.6e-6 at 4e-4 s
+    assert s.W_ground < -0.01     # the ground took energy (damping and the permanent depth)
+
+
+def test_phase_constants_agree():
+    assert (COMPRESSION, RESTITUTION) == (0, 1)
+    assert math.isfinite(law.handover_ratio(YE_RULE_EXACT, 1.0, 2.0, 1.5))
+    assert law.handover_ratio(YE_RULE_EXACT, 2.0, 1.0, 1.5) == 1.0     # lambda_c >= lambda_r: no permanent depth
