@@ -56,6 +56,30 @@ def apex_height(s: Sensors, g: float) -> float:
     return s.y + s.vy * s.vy / (2.0 * g)
 
 
+def lowest_between(y0: float, v0: float, y1: float, v1: float, h: float) -> float:
+    """The lowest point of the cubic Hermite curve through (y0, slope v0) and (y1, slope v1)
+    h seconds apart, m: the body's lowest height between two samples (where v0 <= 0 < v1 its
+    bottom lies inside; fourth-order accurate in h), never above the lower sample."""
+    best = min(y0, y1)
+    if not (h > 0.0 and v0 <= 0.0 < v1):
+        return best
+    m0, m1 = h * v0, h * v1
+    # d/ds of the Hermite curve is qa s^2 + qb s + qc on s in [0, 1]
+    qa, qb, qc = 6.0 * y0 + 3.0 * m0 - 6.0 * y1 + 3.0 * m1, -6.0 * y0 - 4.0 * m0 + 6.0 * y1 - 2.0 * m1, m0
+    if abs(qa) < 1e-300:
+        roots = [-qc / qb] if qb != 0.0 else []
+    else:
+        disc = qb * qb - 4.0 * qa * qc
+        r = math.sqrt(disc) if disc >= 0.0 else math.nan
+        roots = [(-qb + r) / (2.0 * qa), (-qb - r) / (2.0 * qa)] if disc >= 0.0 else []
+    for u in roots:
+        if 0.0 <= u <= 1.0:
+            u2, u3 = u * u, u * u * u
+            best = min(best, (2 * u3 - 3 * u2 + 1) * y0 + (u3 - 2 * u2 + u) * m0 + (-2 * u3 + 3 * u2) * y1
+                       + (u3 - u2) * m1)
+    return best
+
+
 def clamp(value: float, limit: float) -> float:
     return min(max(value, -limit), limit)
 
@@ -305,8 +329,10 @@ class HoppingController(GaitController):
                 self.L2 += 0.5 * dt * (s0.l_dot ** 2 + s.l_dot ** 2)
                 tau = self.torque(s0)   # the command held over [t0, t]
                 self.A += 0.5 * dt * tau * (s0.gamma_dot + s.gamma_dot)
-        if self.phase == STANCE:
-            self.y_min = min(self.y_min, s.y)
+        if self.phase == STANCE:   # the bottom between samples, not only at them (long stance steps)
+            low = s.y if self.prev_sample is None else lowest_between(
+                self.prev_sample[1].y, self.prev_sample[1].vy, s.y, s.vy, t - self.prev_sample[0])
+            self.y_min = min(self.y_min, low)
         self.prev_sample = (t, s)
 
     def set_integrals(self, W: float, L2: float, A: float) -> None:
