@@ -34,6 +34,35 @@ def clear_ticks(clearance: float, descent_speed: float, h: float, k_max: int, ac
     return max(1, min(k_max, int(math.floor(T / h * (1 - 1e-12)))))
 
 
+def time_to_level(history, level: float) -> float:
+    """How long (s) until a force sampled at `history` ([(t, F)], the last two or three
+    samples, oldest first, the newest above `level`) reaches `level` N, extrapolating the
+    line through the last two samples, or the parabola through three (which sees a force
+    that has peaked and falls ever faster); inf if neither reaches it."""
+    (t1, F1), (t2, F2) = history[-2:]
+    slope = (F2 - F1) / (t2 - t1)
+    curve = 0.0
+    if len(history) == 3:
+        t0, F0 = history[0]
+        curve = (slope - (F1 - F0) / (t1 - t0)) / (0.5 * (t2 - t0))   # F'' of the parabola
+        slope += 0.5 * curve * (t2 - t1)                              # its slope at t2
+    # F2 + slope T + curve T^2 / 2 = level: the smallest T > 0
+    a, b, c = 0.5 * curve, slope, F2 - level
+    if a == 0.0:
+        return c / -b if b < 0.0 else math.inf
+    disc = b * b - 4.0 * a * c
+    if disc < 0.0:
+        return math.inf
+    roots = [r for r in ((-b - math.sqrt(disc)) / (2.0 * a), (-b + math.sqrt(disc)) / (2.0 * a)) if r > 0.0]
+    return min(roots) if roots else math.inf
+
+
+def _hands_over(terrain: dict) -> bool:
+    """The terrain's force law changes at the next maximum compression (plastic ground: a
+    permanent depth, a stiffer spring): its law_ratio below 1 or law_stiffness_r changed."""
+    return terrain.get("law_ratio", 1.0) < 1.0 or terrain.get("law_stiffness_r") != terrain.get("law_stiffness")
+
+
 class ContactAdaptiveStep:
     """One tick at the edges of a contact, k_stance ticks inside it, up to k_max in flight.
 
@@ -59,14 +88,21 @@ class ContactAdaptiveStep:
     (it should stay 0)."""
 
     def __init__(self, k_max: int, k_stance: int = 1, F_edge: float = 10.0, margin: float = 1e-3,
-                 accel_bound: float = 200.0, g: float = 9.81):
-        for name, k in (("k_max", k_max), ("k_stance", k_stance)):
+                 accel_bound: float = 200.0, g: float = 9.81, anticipate_edge: bool = False,
+                 edge_safety: float = 2.0, k_handover: int | None = None):
+        for name, k in (("k_max", k_max), ("k_stance", k_stance), ("k_handover", 1 if k_handover is None else k_handover)):
             if not (isinstance(k, int) and k >= 1):
                 raise ValueError("%s = %r: must be an integer >= 1" % (name, k))
+        self.k_handover = k_handover
+        if not edge_safety >= 1.0:
+            raise ValueError("edge_safety = %r: must be >= 1" % (edge_safety,))
         self.k_max, self.k_stance, self.F_edge = k_max, k_stance, F_edge
         self.margin, self.accel_bound, self.g = margin, accel_bound, g
+        self.anticipate_edge, self.edge_safety = bool(anticipate_edge), float(edge_safety)
         self.late_contacts = 0
         self._long_flight_step = False
+        self._forces = []   # (t, F_g) at the start of the last three steps of this contact
+        self._contact_start = None   # the tick the contact began at
 
     def ticks(self, master) -> int:
         r, tr, c = master.values["robot"], master.values["terrain"], master.values["controller"]
@@ -74,7 +110,30 @@ class ContactAdaptiveStep:
         if touching:
             self.late_contacts += self._long_flight_step
             self._long_flight_step = False
-            return self.k_stance if tr["F_g"] > self.F_edge else 1
+            F = tr["F_g"]
+            if not self.anticipate_edge:
+                return self.k_stance if F > self.F_edge else 1
+            history = self._forces = (self._forces + [(master.t, F)])[-3:]
+            if self._contact_start is None:
+                self._contact_start = master.tick
+            falling = len(history) >= 2 and F < history[-2][1]
+            stance = c.get("phase", 0) == 1
+            if F > self.F_edge or (stance and not falling and F > 0.0):
+                # inside the contact, or the controller has seen the touchdown; no longer than the
+                # contact has lasted, so that a short contact is not stepped over before its
+                # force is seen turning
+                k = min(self.k_stance, max(1, master.tick - self._contact_start))
+                if self.k_handover is not None and _hands_over(tr):
+                    k = min(k, self.k_handover)
+                if len(history) >= 2 and F > self.F_edge:
+                    T = time_to_level(history, self.F_edge) / self.edge_safety
+                    if T < k * master.h:
+                        k = max(1, int(math.floor(T / master.h * (1 - 1e-12))))
+                return k
+            if not stance and falling and r["foot_vy"] > 0.0:   # the controller has seen the liftoff
+                return rising_ticks(r["foot_vy"], master.h, self.k_max, self.accel_bound)
+            return 1
+        self._forces, self._contact_start = [], None
         clearance = r["foot_y"] - max(tr.get("surface_y", 0.0), 0.0) - self.margin
         k = clear_ticks(clearance, -r["foot_vy"], master.h, self.k_max, self.accel_bound)
         if r["foot_vy"] > 0.0 and (r["foot_y"] >= tr.get("surface_y", 0.0) or self._no_contact(master)):
@@ -95,8 +154,12 @@ class ContactAdaptiveStep:
 
     def to_data(self) -> dict:
         """What the policy keeps between steps (for checkpoints), as plain data."""
-        return {"late_contacts": self.late_contacts, "long_flight_step": self._long_flight_step}
+        return {"late_contacts": self.late_contacts, "long_flight_step": self._long_flight_step,
+                "forces": [list(v) for v in self._forces], "contact_start": self._contact_start}
 
     def load_data(self, data: dict) -> None:
         """Take back to_data() (checked by orchestrator.checkpoint)."""
         self.late_contacts, self._long_flight_step = int(data["late_contacts"]), bool(data["long_flight_step"])
+        self._forces = [(float(t), float(F)) for t, F in data.get("forces", [])]
+        start = data.get("contact_start")
+        self._contact_start = None if start is None else int(start)

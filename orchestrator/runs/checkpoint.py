@@ -251,9 +251,19 @@ def _check_master(m, spec) -> None:
             pd.real(v, "master.external.%s.%s" % (name, var))
     state = pd.table(m["algorithm_state"], "master.algorithm_state")
     if "policy" in state:
-        pd.table(state["policy"], "master.algorithm_state.policy", keys=("late_contacts", "long_flight_step"))
-        pd.integer(state["policy"]["late_contacts"], "master.algorithm_state.policy.late_contacts", minimum=0)
-        pd.boolean(state["policy"]["long_flight_step"], "master.algorithm_state.policy.long_flight_step")
+        w = "master.algorithm_state.policy"
+        policy = pd.table(state["policy"], w)
+        # forces and contact_start: what the policy keeps inside a contact under coupling "law"
+        # (checkpoints written before it have neither)
+        pd.table({k: v for k, v in policy.items() if k not in ("forces", "contact_start")}, w,
+                 keys=("late_contacts", "long_flight_step"))
+        pd.integer(policy["late_contacts"], w + ".late_contacts", minimum=0)
+        pd.boolean(policy["long_flight_step"], w + ".long_flight_step")
+        for i, sample in enumerate(pd.array(policy.get("forces", []), w + ".forces")):
+            for j, v in enumerate(pd.array(sample, "%s.forces[%d]" % (w, i), length=2)):
+                pd.number(v, "%s.forces[%d][%d]" % (w, i, j), finite=True)
+        if policy.get("contact_start") is not None:
+            pd.integer(policy["contact_start"], w + ".contact_start", minimum=0)
     if "extrapolation" in state:
         w = "master.algorithm_state.extrapolation"
         ex = pd.table(state["extrapolation"], w, keys=("previous", "stamp", "step_start", "step_end"))

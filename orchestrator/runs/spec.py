@@ -14,10 +14,15 @@ Format (all values SI; every key is optional unless marked)::
                                           #  ground (a whole multiple of step; default: step)
     step_stance = 1e-3                    # optional: the step inside a contact, while the ground
                                           #  force exceeds 10 N (a multiple of step; default: step)
+    step_handover = 2e-3                  # optional, coupling "law": the longest stance step while
+                                          #  the terrain's law changes at the next maximum
+                                          #  compression (plastic ground; default: step)
     algorithm = "gauss-seidel"            # or "jacobi"
     coupling = "jacobian"                 # "jacobian": the robot integrates the contact with the
                                           #  terrain's dF_dy, dF_dvy and the torque law with the
-                                          #  controller's dtau_dgamma, dtau_dgamma_dot; "zoh": F_g
+                                          #  controller's dtau_dgamma, dtau_dgamma_dot; "law": as
+                                          #  "jacobian", and inside a contact the robot integrates
+                                          #  the terrain's force law itself (law_*); "zoh": F_g
                                           #  and tau held over the step; "extrapolation": held, at
                                           #  the value extrapolated linearly to mid-step
     t_end = 5.0                           # stop time, s
@@ -72,7 +77,8 @@ except ModuleNotFoundError:  # Python < 3.11
     import tomli as tomllib
 
 COMPONENTS = ("robot", "terrain", "controller")
-RUN_KEYS = {"engine": str, "step": float, "step_flight": float, "step_stance": float, "algorithm": str, "coupling": str,
+RUN_KEYS = {"engine": str, "step": float, "step_flight": float, "step_stance": float, "step_handover": float,
+            "algorithm": str, "coupling": str,
             "t_end": float, "max_hops": int, "record": list, "decimation": int}
 ROBOT_KEYS = ("M", "m", "L", "k", "b", "g", "tau_max", "F_stick", "y_fall", "gamma_fall", "x0", "y0", "vx0",
               "gamma0", "max_substep", "max_substep_flight", "sensor_seed", "sensor_period", "sensor_noise_F",
@@ -84,7 +90,9 @@ CONTROLLER_KEYS = ("mode", "gamma_td_fixed", "tau_s_fixed", "kp", "kd", "F_conta
                    "td_friction")
 INTEGER_PARAMS = {"ye_rule", "memory_capacity", "sensor_seed", "mode", "ident", "meters", "servo_loss", "apex_target",
                   "apex_correction", "td_friction", "model"}
-COUPLINGS = ("jacobian", "zoh", "extrapolation")
+COUPLINGS = ("jacobian", "law", "zoh", "extrapolation")
+JACOBIAN_COUPLINGS = ("jacobian", "law")
+"""Couplings in which the robot applies the controller's torque law (and its limit) itself."""
 MAX_FILE_BYTES = 1_000_000
 SAFE_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,99}$")
 """Scenario and run names become file names (DIR/<run>.csv): no separators, no '..'."""
@@ -118,6 +126,7 @@ class RunSpec:
     step: float = 1e-4
     step_flight: float | None = None
     step_stance: float | None = None
+    step_handover: float | None = None
     algorithm: str = "gauss-seidel"
     coupling: str = "jacobian"
     t_end: float = 5.0
@@ -316,6 +325,7 @@ def _run_options(table, where):
         "step": (lambda v: 1e-7 <= v <= 0.1, "must be in [1e-7, 0.1] s"),
         "step_flight": (lambda v: 1e-7 <= v <= 0.1, "must be in [1e-7, 0.1] s"),
         "step_stance": (lambda v: 1e-7 <= v <= 0.1, "must be in [1e-7, 0.1] s"),
+        "step_handover": (lambda v: 1e-7 <= v <= 0.1, "must be in [1e-7, 0.1] s"),
         "t_end": (lambda v: 0 < v <= 1e6, "must be in (0, 1e6] s"),
         "max_hops": (lambda v: v >= 0, "must be >= 0"),
         "decimation": (lambda v: v >= 1, "must be >= 1"),
@@ -333,22 +343,24 @@ def _run_options(table, where):
 
 
 def _check_torque_limits(opts, comps, where):
-    """With coupling "jacobian" the robot limits the controller's torque law itself (at its own
-    tau_max), so the controller's limit must not be the tighter one."""
+    """With coupling "jacobian" or "law" the robot limits the controller's torque law itself (at
+    its own tau_max), so the controller's limit must not be the tighter one."""
     from controller.params import ControllerParams
     from robot_fmu.params import RobotParams
     ctrl = comps["controller"].get("tau_max", ControllerParams.tau_max)
     robot = comps["robot"].get("tau_max", RobotParams.tau_max)
-    if opts.get("coupling", RunSpec.coupling) == "jacobian" and ctrl < robot:
-        raise ScenarioError("%s: controller tau_max = %r is below robot tau_max = %r: with coupling 'jacobian' the "
-                            "robot applies the limit; make them equal or use coupling 'zoh'" % (where, ctrl, robot))
+    coupling = opts.get("coupling", RunSpec.coupling)
+    if coupling in JACOBIAN_COUPLINGS and ctrl < robot:
+        raise ScenarioError("%s: controller tau_max = %r is below robot tau_max = %r: with coupling '%s' the "
+                            "robot applies the limit; make them equal or use coupling 'zoh'"
+                            % (where, ctrl, robot, coupling))
 
 
 def _check_steps(opts, where):
-    """step_flight and step_stance, where given, are whole multiples of step (the master
-    steps in ticks of step)."""
+    """step_flight, step_stance and step_handover, where given, are whole multiples of step
+    (the master steps in ticks of step)."""
     step = opts.get("step", RunSpec.step)
-    for key in ("step_flight", "step_stance"):
+    for key in ("step_flight", "step_stance", "step_handover"):
         if opts.get(key) is not None:
             ratio = opts[key] / step
             if ratio < 1 - 1e-9 or abs(ratio - round(ratio)) > 1e-6:

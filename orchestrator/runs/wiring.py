@@ -3,7 +3,8 @@
 The data flow of one step (Gauss-Seidel, order robot -> terrain -> controller): the robot steps
 with the torque and ground force of the previous step; the terrain gets the new foot state and
 returns the force (and, with coupling "jacobian", its partial derivatives, which the robot uses
-to integrate the contact implicitly over its next step); the controller gets the new sensor
+to integrate the contact implicitly over its next step; with "law", also the force law of the
+impact instance open, which the robot integrates exactly); the controller gets the new sensor
 signals and the robot's energy meters, and returns the torque for the next step (with
 "jacobian", also the torque law's partials, so that the robot applies the flight servo
 continuously over its step). With step_flight, steps are longer while the foot is clear of
@@ -28,11 +29,13 @@ from ..packaging import build
 from .hops import READS as HOPS_READS
 from .hops import HopsObserver
 from .results import RunResult
-from .spec import COMPONENTS, RunSpec, changes_due, setpoints_at
+from .spec import COMPONENTS, JACOBIAN_COUPLINGS, RunSpec, changes_due, setpoints_at
 
 ORDER = COMPONENTS
 """The components in Gauss-Seidel order (robot, terrain, controller)."""
 SENSORS = ("y", "vx", "vy", "gamma", "gamma_dot", "l", "l_dot", "foot_y", "foot_vx", "foot_vy")
+LAW = ("law", "law_y_ref", "law_stiffness", "law_b_g", "law_n", "law_stiffness_r", "law_ratio")
+"""The terrain's force law for the step (coupling "law"): the robot integrates it itself."""
 METERS = ("E_act", "W_ground", "L2")
 """The robot's energy meters the controller reads (its gait integrals, exact at any step)."""
 
@@ -68,19 +71,22 @@ def uses_sensor_model(spec: RunSpec) -> bool:
 
 
 def connections(coupling: str, meters: bool = True, sensors: bool = False) -> list[Connection]:
-    """The wiring of the three FMUs for a coupling scheme ("jacobian", "zoh", "extrapolation");
-    "jacobian" also passes the controller's torque law and its partials. With `sensors`, the
+    """The wiring of the three FMUs for a coupling scheme ("jacobian", "law", "zoh",
+    "extrapolation"); "jacobian" also passes the controller's torque law and its partials, "law"
+    besides the terrain's force law for the step. With `sensors`, the
     controller reads gamma, the velocities and the foot force from the robot's sensor outputs."""
     out = [Connection("robot", v, "terrain", v) for v in ("foot_x", "foot_y", "foot_vy")]
     out.append(Connection("terrain", "F_g", "robot", "F_g"))
-    if coupling == "jacobian":
+    if coupling in JACOBIAN_COUPLINGS:
         out += [Connection("terrain", v, "robot", v) for v in ("dF_dy", "dF_dvy")]
+    if coupling == "law":
+        out += [Connection("terrain", v, "robot", v) for v in LAW]
     out += [Connection("robot", v + "_sensor" if sensors and v in SENSED else v, "controller", v) for v in SENSORS]
     if meters:
         out += [Connection("robot", v, "controller", v) for v in METERS]
     out.append(Connection("robot", "F_g_sensor", "controller", "F_g") if sensors
                else Connection("terrain", "F_g", "controller", "F_g"))
-    if coupling == "jacobian":   # the law itself: the robot applies it over its step, then the limit
+    if coupling in JACOBIAN_COUPLINGS:   # the torque law itself: the robot applies it over its step, then the limit
         out.append(Connection("controller", "tau_law", "robot", "tau"))
         out += [Connection("controller", v, "robot", v) for v in ("dtau_dgamma", "dtau_dgamma_dot")]
     else:
@@ -94,7 +100,9 @@ def step_policy(spec: RunSpec):
     k_stance = int(round(spec.step_stance / spec.step)) if spec.step_stance else 1
     if k_flight == 1 and k_stance == 1:
         return None
-    return ContactAdaptiveStep(k_flight, k_stance, g=spec.robot_params.g)
+    law = spec.coupling == "law"
+    k_handover = int(round((spec.step_handover or spec.step) / spec.step)) if law else None
+    return ContactAdaptiveStep(k_flight, k_stance, g=spec.robot_params.g, anticipate_edge=law, k_handover=k_handover)
 
 
 def terrain_profile(spec: RunSpec):

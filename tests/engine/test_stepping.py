@@ -1,12 +1,14 @@
 """Tier 4 (without FMUs): variable communication steps, the contact-adaptive step policy, input
 extrapolation and on-demand reads of the master, against mock slaves and closed forms."""
 
+import math
+
 import pytest
 from test_master import MockSlave, clock_law
 
 from orchestrator.engine.master import Connection, Master
 from orchestrator.engine.observers import Recorder
-from orchestrator.engine.stepping import ContactAdaptiveStep, clear_ticks, rising_ticks
+from orchestrator.engine.stepping import ContactAdaptiveStep, clear_ticks, rising_ticks, time_to_level
 
 
 class EveryOther:
@@ -189,3 +191,126 @@ def test_a_foot_that_slid_out_of_its_crater_rises_in_long_steps_when_no_contact_
     assert above.reads == []                                                 # above the surface: no read
     falling = Probed({"foot_y": -0.004, "foot_vy": -0.9, "vy": -0.1}, g, {"phase": 0})
     assert p.ticks(falling) == 1 and falling.reads == []
+
+
+# --- coupling "law": the robot integrates the contact's force itself ------------------------
+
+def test_time_to_level_is_exact_for_lines_and_parabolas():
+    """Two samples of a line, three of a parabola: the time the force reaches the level is
+    that of the curve itself; a curve that never falls to it gives inf."""
+    line = lambda t: 120.0 - 4000.0 * t
+    assert time_to_level([(0.01, line(0.01)), (0.02, line(0.02))], 10.0) == pytest.approx((110.0 / 4000.0) - 0.02)
+    para = lambda t: 150.0 - 6e4 * (t - 0.04) ** 2           # peaks at 40 ms, 10 N at 40 ms + sqrt(140 / 6e4)
+    samples = [(t, para(t)) for t in (0.02, 0.035, 0.05)]
+    assert time_to_level(samples, 10.0) == pytest.approx(0.04 + (140.0 / 6e4) ** 0.5 - 0.05, rel=1e-9)
+    assert time_to_level([(0.0, 20.0), (0.01, 30.0)], 10.0) == float("inf")
+    assert time_to_level([(0.0, 20.0), (0.01, 30.0), (0.02, 45.0)], 10.0) == float("inf")
+
+
+class Contact(Values):
+    """A contact whose force follows F(t) = F_peak sin(pi t / D) from t = 0 (a foot on a
+    spring), stepped by the policy in ticks; the controller's phase is stance while F > 5 N
+    once it has seen 5 N, as the x-MP's."""
+
+    def __init__(self, F_peak, D, law_ratio=1.0, h=2e-4):
+        super().__init__({"foot_y": -0.001, "foot_vy": 0.0, "vy": -0.1},
+                         {"F_g": 0.0, "surface_y": 0.0, "law_ratio": law_ratio, "law_stiffness": 1.0,
+                          "law_stiffness_r": 1.0}, {"phase": 0}, h=h)
+        self.F_peak, self.D, self.tick = F_peak, D, 1
+        self._seen = False
+        self.update()
+
+    def force(self, t):
+        return self.F_peak * math.sin(math.pi * t / self.D) if 0 < t < self.D else 0.0
+
+    def update(self):
+        self.t = self.tick * self.h
+        F = self.force(self.t)
+        self.values["terrain"]["F_g"] = F
+        self.values["robot"]["foot_vy"] = -1.0 if self.t < self.D / 2 else 1.0
+        if F > 5.0:
+            self._seen = True
+        self.values["controller"]["phase"] = 1 if self._seen and F > 5.0 else 0
+
+
+@pytest.mark.parametrize("F_peak, D", [(180.0, 0.08), (200.0, 0.2), (60.0, 0.03), (1000.0, 0.015)])
+@pytest.mark.parametrize("k_stance", [100, 500])
+def test_stance_steps_never_step_over_the_contact_edge(F_peak, D, k_stance):
+    """With anticipate_edge, a stance step long enough to matter never carries the force from
+    above F_edge to below it: the first sample at or below 10 N on the way out comes within
+    one tick of the crossing (where the controller's liftoff threshold lies), on stiff and
+    soft contacts, with stance steps allowed up to 0.1 s; and the contact takes far fewer
+    steps than ticks."""
+    c = Contact(F_peak, D)
+    p = ContactAdaptiveStep(k_max=50, k_stance=k_stance, anticipate_edge=True)
+    t_cross = D - D / math.pi * math.asin(10.0 / F_peak)     # F falls through 10 N here
+    steps, crossed = 0, None
+    while c.t < D and steps < 10_000:
+        k = p.ticks(c)
+        t0, F0 = c.t, c.values["terrain"]["F_g"]
+        c.tick += k
+        c.update()
+        steps += 1
+        if crossed is None and t0 < t_cross <= c.t:
+            crossed = (k, F0)
+    k, F0 = crossed
+    assert k == 1 or F0 <= 10.0, crossed
+    assert steps < (D / 2e-4) / 2
+
+
+def test_long_stance_steps_grow_with_the_contact_and_stop_for_a_hand_over():
+    """A stance step is no longer than the contact has lasted (1, 1, 2, 4, ... ticks from the
+    touchdown), and no longer than k_handover while the terrain's law changes at the next
+    maximum compression (law_ratio < 1: plastic ground)."""
+    c = Contact(180.0, 0.08)
+    p = ContactAdaptiveStep(k_max=50, k_stance=100, anticipate_edge=True)
+    ticks, start = [], c.tick
+    for _ in range(8):
+        k = p.ticks(c)
+        assert k <= max(1, c.tick - start)
+        ticks.append(k)
+        c.tick += k
+        c.update()
+    assert ticks == [1, 1, 1, 3, 6, 12, 24, 48]     # 1-tick edge until the controller's 5 N, then doubling
+    plastic = Contact(180.0, 0.08, law_ratio=0.9)
+    q = ContactAdaptiveStep(k_max=50, k_stance=100, anticipate_edge=True, k_handover=10)
+    seen = []
+    while plastic.t < 0.08:
+        k = q.ticks(plastic)
+        if plastic.values["terrain"]["F_g"] > 10.0:
+            seen.append(k)
+        plastic.tick += k
+        plastic.update()
+    assert max(seen) == 10
+    with pytest.raises(ValueError, match="k_handover"):
+        ContactAdaptiveStep(k_max=50, k_handover=0)
+
+
+def test_edges_once_the_controller_has_seen_them():
+    """With anticipate_edge, one-tick steps at a contact's edges only until the controller
+    has switched: below F_edge with the controller already in stance and the force rising,
+    stance steps; with the controller back in flight, the force falling and the foot rising
+    out, steps as long as the foot keeps rising."""
+    p = ContactAdaptiveStep(k_max=50, k_stance=100, anticipate_edge=True)
+    foot = {"foot_y": -0.001, "foot_vy": -0.5, "vy": -0.3}
+    terrain = lambda F: {"F_g": F, "surface_y": 0.0}
+    v = Values(foot, terrain(3.0), {"phase": 0})
+    v.tick = 10
+    assert p.ticks(v) == 1                                   # touching, controller not yet in stance
+    v.values["terrain"], v.values["controller"], v.tick, v.t = terrain(7.0), {"phase": 1}, 11, 11 * 2e-4
+    assert p.ticks(v) == 1                                   # the contact is one tick old
+    v.values["terrain"], v.tick, v.t = terrain(9.0), 14, 14 * 2e-4
+    assert p.ticks(v) == 4                                   # rising, seen: as long as the contact is old
+    out = ContactAdaptiveStep(k_max=50, k_stance=100, anticipate_edge=True)
+    rising = {"foot_y": -0.0003, "foot_vy": 0.3, "vy": 0.5}
+    for F, phase in ((8.0, 1), (4.0, 1)):                    # falling, the controller still in stance
+        w = Values(rising, terrain(F), {"phase": phase})
+        w.tick = 100
+        assert out.ticks(w) == 1
+    w = Values(rising, terrain(2.0), {"phase": 0})
+    w.tick = 101
+    assert out.ticks(w) == int(0.3 / 200.0 / 2e-4)         # liftoff seen: rising_ticks
+    data = out.to_data()
+    again = ContactAdaptiveStep(k_max=50, k_stance=100, anticipate_edge=True)
+    again.load_data(data)
+    assert again.to_data() == data
