@@ -226,8 +226,8 @@ class Terrain:
     """The viscoplastic terrain sampled at discrete times: one `sample` call per sample.
 
     Between samples the foot path is taken as the cubic Hermite curve through the two samples'
-    depth and rate: it locates the maximum compression (y_max sets y_e, eq. 9-10) and the
-    damping loss is integrated by the trapezoidal rule. Continuous-time engines use the
+    depth and rate: it locates the maximum compression (y_max sets y_e, eq. 9-10), and the
+    damping loss is integrated along it (damping_between). Continuous-time engines use the
     instance transitions above directly instead.
     """
 
@@ -248,6 +248,7 @@ class Terrain:
         self.submerged = False
         self.prev: tuple[float, float, float] | None = None  # (t, y, y_dot)
         self.prev_dissipation = 0.0
+        self._ended: Instance | None = None   # the instance the last sample ended
         self.E_damping = 0.0
         self.E_plastic = 0.0
         self.n_instances = 0
@@ -257,6 +258,7 @@ class Terrain:
         vertically at foot_vy m/s; return the ground force and what goes with it."""
         y, y_dot = -foot_y, -foot_vy
         prev = self.prev
+        before, self._ended = self.instance, None
         if self.instance is None:
             self._maybe_touch_down(foot_x, y, y_dot, prev)
         else:
@@ -277,7 +279,10 @@ class Terrain:
             dissipation = law.dissipation_rate(y, y_dot, s)
             phase, surface, index = inst.phase, inst.y_ref, inst.i
         if prev is not None and t > prev[0]:
-            self.E_damping += 0.5 * (self.prev_dissipation + dissipation) * (t - prev[0])
+            first = before or inst or self._ended
+            if first is not None:
+                last = inst or self._ended or before
+                self.E_damping += damping_between(prev[0], prev[1], prev[2], t, y, y_dot, first.spring, last.spring)
         self.prev = (t, y, y_dot)
         self.prev_dissipation = dissipation
         return ContactResult(F, max(0.0, y), -surface, index, F > 0.0, phase, -dF, -dFv,
@@ -318,7 +323,7 @@ class Terrain:
         """Restitution reached y_e^i: the spot keeps its crater, the foot is free."""
         point = ContactPoint(self.contact_x, inst.y_end, inst.i, inst.lambda_r, inst.params)
         self.memory.store(point)
-        self.instance = None
+        self.instance, self._ended = None, inst
 
     # --- state as plain data (for FMU get/set/serialize) -------------------------------
     def get_state(self) -> dict:
@@ -342,6 +347,54 @@ class Terrain:
         self.E_damping = float(data["E_damping"])
         self.E_plastic = float(data["E_plastic"])
         self.n_instances = int(data["n_instances"])
+
+
+_GAUSS5 = tuple((0.5 + 0.5 * x, 0.5 * w) for x, w in (
+    (-0.9061798459386640, 0.2369268850561891), (-0.5384693101056831, 0.4786286704993665), (0.0, 0.5688888888888889),
+    (0.5384693101056831, 0.4786286704993665), (0.9061798459386640, 0.2369268850561891)))
+"""Five-point Gauss-Legendre nodes and weights on [0, 1]."""
+
+
+def _hermite(s, h, y0, v0, y1, v1):
+    """Depth and rate at fraction s of the cubic Hermite curve through (y0, v0), (y1, v1)."""
+    s2, s3 = s * s, s * s * s
+    y = (2 * s3 - 3 * s2 + 1) * y0 + (s3 - 2 * s2 + s) * h * v0 + (-2 * s3 + 3 * s2) * y1 + (s3 - s2) * h * v1
+    v = ((6 * s2 - 6 * s) * y0 + (3 * s2 - 4 * s + 1) * h * v0 + (-6 * s2 + 6 * s) * y1 + (3 * s2 - 2 * s) * h * v1) / h
+    return y, v
+
+
+def _turn_fraction(h, y0, v0, y1, v1) -> float | None:
+    """Where in (0, 1) the Hermite curve's rate changes sign (the first root), or None."""
+    if (v0 >= 0.0) == (v1 >= 0.0):
+        return None
+    qa = 6.0 * y0 + 3.0 * h * v0 - 6.0 * y1 + 3.0 * h * v1
+    qb = -6.0 * y0 - 4.0 * h * v0 + 6.0 * y1 - 2.0 * h * v1
+    qc = h * v0
+    if abs(qa) < 1e-300:
+        roots = [-qc / qb] if qb != 0.0 else []
+    else:
+        disc = qb * qb - 4.0 * qa * qc
+        roots = [] if disc < 0.0 else [(-qb - math.sqrt(disc)) / (2.0 * qa), (-qb + math.sqrt(disc)) / (2.0 * qa)]
+    inside = [r for r in roots if 0.0 < r < 1.0]
+    return min(inside) if inside else None
+
+
+def damping_between(t0, y0, v0, t1, y1, v1, first: law.Spring, last: law.Spring) -> float:
+    """The terrain's damping loss between two samples, J: the dissipation rate integrated along
+    the cubic Hermite curve through the samples' depths and rates (five-point Gauss-Legendre),
+    with the spring `first` until the rate changes sign and `last` after it (maximum
+    compression, or a recompression). Accurate to the order of the curve when the samples are
+    far apart (a robot that integrates the terrain's law takes long steps inside a contact),
+    where the trapezoidal rule on the two samples is not."""
+    h = t1 - t0
+    s_turn = None if first == last else _turn_fraction(h, y0, v0, y1, v1)
+    pieces = [(0.0, 1.0, first)] if s_turn is None else [(0.0, s_turn, first), (s_turn, 1.0, last)]
+    total = 0.0
+    for a, b, spring in pieces:
+        for node, weight in _GAUSS5:
+            y, v = _hermite(a + (b - a) * node, h, y0, v0, y1, v1)
+            total += weight * (b - a) * h * law.dissipation_rate(y, v, spring)
+    return total
 
 
 def hermite_max(t0, y0, v0, t1, y1, v1) -> float:

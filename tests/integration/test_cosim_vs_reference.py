@@ -100,3 +100,9 @@ def test_fig7_xmp_as_shipped_meets_the_accuracy_target(tmp_path):
     assert co.late_contacts == 0
     assert max(abs(a["apex_height"] - b["apex_height"]) for a, b in zip(co.hops, ref.hops)) < 5e-4
     assert max(abs(a["apex_vx"] - b["apex_vx"]) for a, b in zip(co.hops, ref.hops)) < 5e-3
+    # the energy bookkeeping closes hop by hop with stance steps of up to 2e-2 s: the terrain
+    # integrates its damping along the foot's path between samples (2.05e-3 J measured; the
+    # trapezoidal rule on the samples gave 2.2e-2 J at these steps, 1.4e-3 J at 2e-3 s steps)
+    from orchestrator.runs.hops import add_residuals
+    assert spec.coupling == "law" and spec.step_stance >= 1e-2
+    assert max(abs(r["E_residual"]) for r in add_residuals(co.hops)) < 5e-3

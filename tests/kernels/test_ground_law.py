@@ -200,3 +200,31 @@ def test_phase_constants_agree():
     assert (COMPRESSION, RESTITUTION) == (0, 1)
     assert math.isfinite(law.handover_ratio(YE_RULE_EXACT, 1.0, 2.0, 1.5))
     assert law.handover_ratio(YE_RULE_EXACT, 2.0, 1.0, 1.5) == 1.0     # lambda_c >= lambda_r: no permanent depth
+
+
+def test_the_terrains_damping_between_samples_follows_the_foot_path():
+    """damping_between integrates the dissipation rate along the cubic through two samples:
+    for a foot path that is a cubic (so that the curve is the path) it equals scipy's quad of
+    the rate along the path to 1e-6 relative, with the spring switched at the maximum
+    compression inside the interval; the trapezoidal rule on the two samples is far off."""
+    from scipy.integrate import quad
+
+    from terrain_fmu.contact import damping_between
+    p = TerrainParams(k_g=4e5, c_a=0.2, a=1.0)
+    inst = start_instance(1, 0.0, 1.0, p)
+    y = lambda t: 0.002 + 0.4 * t - 30.0 * t * t + 100.0 * t ** 3      # depth, m; turns at 6.9 ms
+    v = lambda t: 0.4 - 60.0 * t + 300.0 * t * t
+    t0, t1 = 0.0, 0.014     # still in the ground at t1 (a step inside a contact)
+    t_turn = min(r for r in (((60 - (3600 - 480) ** 0.5) / 600), ((60 + (3600 - 480) ** 0.5) / 600)) if r > 0)
+    y_max = y(t_turn)
+    after, _ = reach_max_compression(inst, y_max)
+    rate = lambda t, s: law.dissipation_rate(y(t), v(t), s)
+    exact = quad(rate, t0, t_turn, args=(inst.spring,), epsabs=1e-14)[0] + \
+        quad(rate, t_turn, t1, args=(after.spring,), epsabs=1e-14)[0]
+    assert y(t1) > after.y_end
+    got = damping_between(t0, y(t0), v(t0), t1, y(t1), v(t1), inst.spring, after.spring)
+    assert got == pytest.approx(exact, rel=1e-6)
+    trapezoid = 0.5 * (rate(t0, inst.spring) + rate(t1, after.spring)) * (t1 - t0)
+    assert abs(trapezoid - exact) > 0.2 * exact
+    same = damping_between(t0, y(t0), v(t0), 0.008, y(0.008), v(0.008), inst.spring, inst.spring)
+    assert same == pytest.approx(quad(rate, t0, 0.008, args=(inst.spring,), epsabs=1e-14)[0], rel=1e-6)
