@@ -208,10 +208,11 @@ class RobotSlave(shell.Shell):
         if self.law == 0:
             ground = stepper.GroundInput(max(self.F_g, 0.0), self.dF_dy, self.dF_dvy)
         else:
-            problem = self._law_problem(current_time)
-            if problem:
-                return self._fail(problem)
-            ground = stepper.GroundInput(max(self.F_g, 0.0), self.dF_dy, self.dF_dvy, self.law, *_READ_LAW(self))
+            law = _READ_LAW(self)
+            if not (self.law in (1, 2) and _all_finite(law) and law[1] >= 0.0 and law[2] >= 0.0 and law[3] > 0.0
+                    and law[4] >= 0.0 and 0.0 <= law[5] <= 1.0):
+                return self._fail(self._law_problem(current_time))
+            ground = stepper.GroundInput(max(self.F_g, 0.0), self.dF_dy, self.dF_dvy, self.law, *law)
         torque = stepper.TorqueInput(self.tau, self.dtau_dgamma, self.dtau_dgamma_dot)
         try:
             self.state = stepper.advance(self.state, torque, ground, step_size, self.params, self.max_substep,
