@@ -1,7 +1,9 @@
 """Time to accuracy (performance target 2): each engine at the largest fixed communication step
 at which the Fig. 7 x-MP run stays within 0.5 mm and 0.005 m/s of the reference engine at
-every apex, against our default scheme (contact-adaptive steps, Gauss-Seidel with the
-interface Jacobians) at the same accuracy; wall times side by side, medians of repeats.
+every apex, against our default scheme (contact-adaptive steps, Gauss-Seidel, the scenario's
+coupling: the terrain's force law and the torque law) at the same accuracy; wall times side by
+side, medians of repeats. The peers run the SSP exported from the scenario, with its coupling's
+connections (the law's too).
 
     python benchmarks/bench_time_to_accuracy.py [--engines ours-jacobi ...] [--steps 5e-4 2e-4 1e-4]
                                                 [--repeat 3] [--hops N]
@@ -14,7 +16,9 @@ which run the SSP exported from the scenario once orchestrator.interop is import
 - ours-jacobi-jacobian: our master, Jacobi, the Jacobian inputs connected: how the exported SSP
   wires the FMUs, so ecos and libcosim compute this run (bit for bit at the same step:
   tests/integration/test_ssp.py);
-- ours-gauss-seidel: our master, Gauss-Seidel with the interface Jacobians, fixed steps.
+- ours-gauss-seidel: our master, Gauss-Seidel with the interface Jacobians, fixed steps;
+- ecos-jacobian, libcosim-jacobian: the peer on the SSP exported with coupling "jacobian" (no
+  force-law connections: ecos is faster on it, 7 connections fewer a step).
 For each engine the steps are tried from the largest down; the first that meets the target
 is timed (`--repeat` runs, median wall, FMU instantiation included, as a user runs it).
 Each run is compared apex by apex with the monolithic reference engine (DOP853, rtol 1e-10),
@@ -52,6 +56,8 @@ ENGINES = {
     "ours-gauss-seidel": ("our master, Gauss-Seidel, Jacobians", "cosim",
                           {"algorithm": "gauss-seidel", "coupling": "jacobian"}),
     "ecos": ("ecos on the exported SSP", "ecos", {}),
+    "ecos-jacobian": ("ecos on the SSP exported with coupling jacobian", "ecos", {"coupling": "jacobian"}),
+    "libcosim-jacobian": ("libcosim on the SSP exported with coupling jacobian", "libcosim", {"coupling": "jacobian"}),
     "libcosim": ("libcosim on the exported SSP", "libcosim", {}),
     "fmpy-ssp": ("fmpy simulate_ssp on the exported SSP", "fmpy-ssp", {}),
 }
@@ -126,7 +132,9 @@ def main(argv=None):
             res, w = timed("cosim", spec, work)
             walls.append(w)
         ok, dh, dv = meets(res, ref.hops)
-        default = ("ours, default scheme", "2e-4/2e-3/1e-2", dh, dv, ok, statistics.median(walls), res.outcome.steps)
+        default = ("ours, default scheme (%s)" % spec.coupling,
+                   "%g/%g/%g" % (spec.step, spec.step_stance, spec.step_flight), dh, dv, ok, statistics.median(walls),
+                   res.outcome.steps)
         for name in args.engines:
             label, engine, overrides = ENGINES[name]
             found = None
