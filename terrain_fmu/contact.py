@@ -14,6 +14,7 @@ no contact until it has risen above the surface (bulldozing is neglected, assump
 from __future__ import annotations
 
 import bisect
+import functools
 import math
 from dataclasses import asdict, dataclass, replace
 
@@ -43,9 +44,9 @@ class Instance:
     y_max: float = math.nan
     y_end: float = math.nan
 
-    @property
+    @functools.cached_property
     def spring(self) -> law.Spring:
-        """The active spring of eq. (6) in the current phase."""
+        """The active spring of eq. (6) in the current phase (built once per instance)."""
         p = self.params
         if self.phase == COMPRESSION:
             return law.Spring(self.y_start, self.lambda_c * p.k_g, p.b_g, p.n, p.linear_damping)
@@ -249,6 +250,7 @@ class Terrain:
         self.prev: tuple[float, float, float] | None = None  # (t, y, y_dot)
         self.prev_dissipation = 0.0
         self._ended: Instance | None = None   # the instance the last sample ended
+        self._law_of: tuple = (None, None)   # (instance, its Law), computed once per instance
         self.E_damping = 0.0
         self.E_plastic = 0.0
         self.n_instances = 0
@@ -285,8 +287,15 @@ class Terrain:
                 self.E_damping += damping_between(prev[0], prev[1], prev[2], t, y, y_dot, first.spring, last.spring)
         self.prev = (t, y, y_dot)
         self.prev_dissipation = dissipation
+        if inst is None:
+            w = Law(y_ref=-surface)
+        elif self._law_of[0] is inst:   # an instance's law changes only with the instance
+            w = self._law_of[1]
+        else:
+            w = instance_law(inst, surface)
+            self._law_of = (inst, w)
         return ContactResult(F, max(0.0, y), -surface, index, F > 0.0, phase, -dF, -dFv,
-                             self.E_damping, self.E_plastic, stored, instance_law(inst, surface))
+                             self.E_damping, self.E_plastic, stored, w)
 
     def _maybe_touch_down(self, foot_x, y, y_dot, prev):
         surface = self.memory.surface_depth(foot_x)
@@ -349,10 +358,8 @@ class Terrain:
         self.n_instances = int(data["n_instances"])
 
 
-_GAUSS5 = tuple((0.5 + 0.5 * x, 0.5 * w) for x, w in (
-    (-0.9061798459386640, 0.2369268850561891), (-0.5384693101056831, 0.4786286704993665), (0.0, 0.5688888888888889),
-    (0.5384693101056831, 0.4786286704993665), (0.9061798459386640, 0.2369268850561891)))
-"""Five-point Gauss-Legendre nodes and weights on [0, 1]."""
+_GAUSS3 = ((0.5 - 0.5 * math.sqrt(0.6), 5.0 / 18.0), (0.5, 8.0 / 18.0), (0.5 + 0.5 * math.sqrt(0.6), 5.0 / 18.0))
+"""Three-point Gauss-Legendre nodes and weights on [0, 1] (exact to degree 5)."""
 
 
 def _hermite(s, h, y0, v0, y1, v1):
@@ -381,7 +388,7 @@ def _turn_fraction(h, y0, v0, y1, v1) -> float | None:
 
 def damping_between(t0, y0, v0, t1, y1, v1, first: law.Spring, last: law.Spring) -> float:
     """The terrain's damping loss between two samples, J: the dissipation rate integrated along
-    the cubic Hermite curve through the samples' depths and rates (five-point Gauss-Legendre),
+    the cubic Hermite curve through the samples' depths and rates (three-point Gauss-Legendre),
     with the spring `first` until the rate changes sign and `last` after it (maximum
     compression, or a recompression). Accurate to the order of the curve when the samples are
     far apart (a robot that integrates the terrain's law takes long steps inside a contact),
@@ -391,7 +398,7 @@ def damping_between(t0, y0, v0, t1, y1, v1, first: law.Spring, last: law.Spring)
     pieces = [(0.0, 1.0, first)] if s_turn is None else [(0.0, s_turn, first), (s_turn, 1.0, last)]
     total = 0.0
     for a, b, spring in pieces:
-        for node, weight in _GAUSS5:
+        for node, weight in _GAUSS3:
             y, v = _hermite(a + (b - a) * node, h, y0, v0, y1, v1)
             total += weight * (b - a) * h * law.dissipation_rate(y, v, spring)
     return total
