@@ -13,9 +13,11 @@ starting stops the foot horizontally and books its kinetic energy as E_impact.
 Or the terrain hands over its force law for the step (GroundInput.law > 0): the spring of the
 impact instance open at the start of the step, F = (K + B d_dot) d^n (Hunt-Crossley form) or
 F = K d^n + B d_dot (Kelvin-Voigt), d = y_ref - y_ft the penetration below the spring's unloaded
-level, clamped at zero; and, while compressing, the spring it hands over to at maximum
-compression: stiffness K_r, unloaded level y_ref' = y_turn + (y_ref - y_turn) ratio, where y_turn
-is the lowest foot height (force continuity, eq. 9; ratio = 1 and K_r = K: no hand-over). The robot
+level, clamped at zero; and the spring it hands over to at the next maximum compression (the
+foot turning from moving down to moving up; in restitution, that of the instance a
+recompression starts): stiffness K_r, unloaded level y_ref' = y_turn + (y_ref - y_turn) ratio,
+where y_turn is the lowest foot height (force continuity, eq. 9; ratio = 1 and K_r = K: no
+hand-over). The robot
 then integrates the nonlinear force itself, locating the first turn of the foot from moving down
 to moving up between substeps (one hand-over per step: the master keeps steps on plastic ground
 short enough for that); the terrain samples the foot at the end of the step as always.
@@ -45,8 +47,8 @@ class GroundInput:
 
     With law > 0, the terrain's force law for the step instead (module docstring): law_y_ref (m,
     the foot height at which the spring is unloaded), law_stiffness (N/m^n), law_b_g
-    (N s/m^(n+1), N s/m in Kelvin-Voigt form), law_n, and the hand-over at maximum compression,
-    law_stiffness_r (N/m^n) and law_ratio (in [0, 1])."""
+    (N s/m^(n+1), N s/m in Kelvin-Voigt form), law_n, and the hand-over at the next maximum
+    compression, law_stiffness_r (N/m^n) and law_ratio (in [0, 1])."""
 
     F_g: float
     dF_dy: float = 0.0
@@ -61,8 +63,8 @@ class GroundInput:
 
     @property
     def hands_over(self) -> bool:
-        """The law changes at maximum compression (the terrain is compressing an instance
-        that leaves a permanent depth or stiffens)."""
+        """The law changes at the next maximum compression (plastic ground: it leaves a
+        permanent depth or a stiffer spring)."""
         return self.law != LAW_NONE and (self.law_ratio != 1.0 or self.law_stiffness_r != self.law_stiffness)
 
 

@@ -85,7 +85,17 @@ class ContactAdaptiveStep:
     long as the foot keeps rising (rising_ticks): a foot moving up cannot start a contact,
     which needs it to cross a surface moving down. `late_contacts`
     counts flight steps longer than a tick at whose end the foot was in contact all the same
-    (it should stay 0)."""
+    (it should stay 0).
+
+    With `anticipate_edge` (coupling "law": the robot integrates the terrain's force law, so the
+    force needs no short steps, only the controller's switches do), in contact: one tick while
+    F_g <= F_edge only until the controller has switched (in stance with the force not falling:
+    stance steps; in flight with the force falling and the foot rising: rising_ticks); a stance
+    step is at most as many ticks as the contact is old, and ends before the force can fall to
+    F_edge (time_to_level through the last samples, divided by `edge_safety`); and at most
+    `k_handover` ticks while the terrain's law changes at the next maximum compression (the
+    robot applies one hand-over a step, and on plastic ground the foot turns inside a stance
+    every few milliseconds)."""
 
     def __init__(self, k_max: int, k_stance: int = 1, F_edge: float = 10.0, margin: float = 1e-3,
                  accel_bound: float = 200.0, g: float = 9.81, anticipate_edge: bool = False,
