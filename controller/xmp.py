@@ -19,6 +19,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from fmu_common import hermite
+
 from .params import MODE_FIXED, MODE_XMP, ControllerParams
 from .roots import brent_minimize, brentq
 from .stance_model import BodyState, NominalModel, Prediction, predict_apex
@@ -64,19 +66,9 @@ def lowest_between(y0: float, v0: float, y1: float, v1: float, h: float) -> floa
     if not (h > 0.0 and v0 <= 0.0 < v1):
         return best
     m0, m1 = h * v0, h * v1
-    # d/ds of the Hermite curve is qa s^2 + qb s + qc on s in [0, 1]
-    qa, qb, qc = 6.0 * y0 + 3.0 * m0 - 6.0 * y1 + 3.0 * m1, -6.0 * y0 - 4.0 * m0 + 6.0 * y1 - 2.0 * m1, m0
-    if abs(qa) < 1e-300:
-        roots = [-qc / qb] if qb != 0.0 else []
-    else:
-        disc = qb * qb - 4.0 * qa * qc
-        r = math.sqrt(disc) if disc >= 0.0 else math.nan
-        roots = [(-qb + r) / (2.0 * qa), (-qb - r) / (2.0 * qa)] if disc >= 0.0 else []
-    for u in roots:
+    for u in hermite.stationary_points(y0, m0, y1, m1):
         if 0.0 <= u <= 1.0:
-            u2, u3 = u * u, u * u * u
-            best = min(best, (2 * u3 - 3 * u2 + 1) * y0 + (u3 - 2 * u2 + u) * m0 + (-2 * u3 + 3 * u2) * y1
-                       + (u3 - u2) * m1)
+            best = min(best, hermite.value(u, y0, m0, y1, m1))
     return best
 
 

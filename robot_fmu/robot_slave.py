@@ -40,8 +40,8 @@ VARIABLES = (
     ("law_stiffness", "input", "Real", "N/m^1.5", "stiffness of the terrain's spring (N/m^n)", None),
     ("law_b_g", "input", "Real", "N.s/m^2.5", "damping of the terrain's spring", None),
     ("law_n", "input", "Real", "1", "force exponent of the terrain's spring", None),
-    ("law_stiffness_r", "input", "Real", "N/m^1.5", "the stiffness the spring hands over to at maximum compression", None),
-    ("law_ratio", "input", "Real", "1", "the hand-over of the unloaded level at maximum compression, in [0, 1]", None),
+    ("law_stiffness_r", "input", "Real", "N/m^1.5", "the stiffness the spring hands over to at the next maximum compression", None),
+    ("law_ratio", "input", "Real", "1", "the hand-over of the unloaded level at the next maximum compression, in [0, 1]", None),
     ("dtau_dgamma", "input", "Real", "N.m/rad", "controller Jacobian dtau/dgamma: the torque law is applied linearised over "
                                                "the step (0 = hold tau)", None),
     ("dtau_dgamma_dot", "input", "Real", "N.m.s/rad", "controller Jacobian dtau/dgamma_dot (0 = hold tau)", None),

@@ -18,6 +18,8 @@ import functools
 import math
 from dataclasses import asdict, dataclass, replace
 
+from fmu_common import hermite
+
 from . import law
 from .params import TerrainParams
 from .profile import Profile, uniform
@@ -287,9 +289,7 @@ class Terrain:
                 self.E_damping += damping_between(prev[0], prev[1], prev[2], t, y, y_dot, first.spring, last.spring)
         self.prev = (t, y, y_dot)
         self.prev_dissipation = dissipation
-        if inst is None:
-            w = Law(y_ref=-surface)
-        elif self._law_of[0] is inst:   # an instance's law changes only with the instance
+        if inst is not None and self._law_of[0] is inst:   # an instance's law changes only with it
             w = self._law_of[1]
         else:
             w = instance_law(inst, surface)
@@ -362,30 +362,6 @@ _GAUSS3 = ((0.5 - 0.5 * math.sqrt(0.6), 5.0 / 18.0), (0.5, 8.0 / 18.0), (0.5 + 0
 """Three-point Gauss-Legendre nodes and weights on [0, 1] (exact to degree 5)."""
 
 
-def _hermite(s, h, y0, v0, y1, v1):
-    """Depth and rate at fraction s of the cubic Hermite curve through (y0, v0), (y1, v1)."""
-    s2, s3 = s * s, s * s * s
-    y = (2 * s3 - 3 * s2 + 1) * y0 + (s3 - 2 * s2 + s) * h * v0 + (-2 * s3 + 3 * s2) * y1 + (s3 - s2) * h * v1
-    v = ((6 * s2 - 6 * s) * y0 + (3 * s2 - 4 * s + 1) * h * v0 + (-6 * s2 + 6 * s) * y1 + (3 * s2 - 2 * s) * h * v1) / h
-    return y, v
-
-
-def _turn_fraction(h, y0, v0, y1, v1) -> float | None:
-    """Where in (0, 1) the Hermite curve's rate changes sign (the first root), or None."""
-    if (v0 >= 0.0) == (v1 >= 0.0):
-        return None
-    qa = 6.0 * y0 + 3.0 * h * v0 - 6.0 * y1 + 3.0 * h * v1
-    qb = -6.0 * y0 - 4.0 * h * v0 + 6.0 * y1 - 2.0 * h * v1
-    qc = h * v0
-    if abs(qa) < 1e-300:
-        roots = [-qc / qb] if qb != 0.0 else []
-    else:
-        disc = qb * qb - 4.0 * qa * qc
-        roots = [] if disc < 0.0 else [(-qb - math.sqrt(disc)) / (2.0 * qa), (-qb + math.sqrt(disc)) / (2.0 * qa)]
-    inside = [r for r in roots if 0.0 < r < 1.0]
-    return min(inside) if inside else None
-
-
 def damping_between(t0, y0, v0, t1, y1, v1, first: law.Spring, last: law.Spring) -> float:
     """The terrain's damping loss between two samples, J: the dissipation rate integrated along
     the cubic Hermite curve through the samples' depths and rates (three-point Gauss-Legendre),
@@ -394,12 +370,17 @@ def damping_between(t0, y0, v0, t1, y1, v1, first: law.Spring, last: law.Spring)
     far apart (a robot that integrates the terrain's law takes long steps inside a contact),
     where the trapezoidal rule on the two samples is not."""
     h = t1 - t0
-    s_turn = None if first == last else _turn_fraction(h, y0, v0, y1, v1)
+    m0, m1 = h * v0, h * v1
+    s_turn = None
+    if first != last and (v0 >= 0.0) != (v1 >= 0.0):   # the rate changes sign: split at the first root
+        inside = [r for r in hermite.stationary_points(y0, m0, y1, m1) if 0.0 < r < 1.0]
+        s_turn = min(inside) if inside else None
     pieces = [(0.0, 1.0, first)] if s_turn is None else [(0.0, s_turn, first), (s_turn, 1.0, last)]
     total = 0.0
     for a, b, spring in pieces:
         for node, weight in _GAUSS3:
-            y, v = _hermite(a + (b - a) * node, h, y0, v0, y1, v1)
+            u = a + (b - a) * node
+            y, v = hermite.value(u, y0, m0, y1, m1), hermite.slope(u, y0, m0, y1, m1) / h
             total += weight * (b - a) * h * law.dissipation_rate(y, v, spring)
     return total
 
@@ -411,25 +392,10 @@ def hermite_max(t0, y0, v0, t1, y1, v1) -> float:
     if not h > 0.0:
         return max(y0, y1)
     m0, m1 = h * v0, h * v1
-    qa = 6.0 * y0 + 3.0 * m0 - 6.0 * y1 + 3.0 * m1
-    qb = -6.0 * y0 - 4.0 * m0 + 6.0 * y1 - 2.0 * m1
-    qc = m0
-    roots = []
-    if abs(qa) < 1e-300:
-        if qb != 0.0:
-            roots.append(-qc / qb)
-    else:
-        disc = qb * qb - 4.0 * qa * qc
-        if disc >= 0.0:
-            r = math.sqrt(disc)
-            roots += [(-qb + r) / (2.0 * qa), (-qb - r) / (2.0 * qa)]
     best = max(y0, y1)
-    for s in roots:
+    for s in hermite.stationary_points(y0, m0, y1, m1):
         if 0.0 <= s <= 1.0:
-            s2, s3 = s * s, s * s * s
-            p = ((2 * s3 - 3 * s2 + 1) * y0 + (s3 - 2 * s2 + s) * m0
-                 + (-2 * s3 + 3 * s2) * y1 + (s3 - s2) * m1)
-            best = max(best, p)
+            best = max(best, hermite.value(s, y0, m0, y1, m1))
     return best
 
 
