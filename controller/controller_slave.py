@@ -25,7 +25,7 @@ STATUS_OK, STATUS_DISCARD, STATUS_ERROR = shell.STATUS_OK, shell.STATUS_DISCARD,
 _P = params_mod.ControllerParams()
 SENSORS = ("y", "vx", "vy", "gamma", "gamma_dot", "l", "l_dot", "foot_y", "foot_vx", "foot_vy", "F_g")
 _SENSOR_UNITS = ("m", "m/s", "m/s", "rad", "rad/s", "m", "m/s", "m", "m/s", "m/s", "N")
-_METERS = ("E_act", "W_ground", "L2")
+_METERS = ("E_act", "W_ground", "L2", "E_impact")
 _CHECKED = SENSORS + ("h_des", "vx_des")
 _READ_SENSORS = operator.attrgetter(*SENSORS)
 _CHECKED_METERED = _CHECKED + _METERS
@@ -42,6 +42,9 @@ VARIABLES = (
     ("E_act", "input", "Real", "J", "energy meter (with meters = 1): cumulative work of the hip torque", None),
     ("W_ground", "input", "Real", "J", "energy meter (with meters = 1): cumulative work of the ground force on the foot", None),
     ("L2", "input", "Real", "m2/s", "energy meter (with meters = 1): cumulative integral of l_dot^2", None),
+    ("E_impact", "input", "Real", "J", "energy meter (with meters = 1): cumulative kinetic energy the foot lost when "
+                                       "static friction stopped it (the touchdown loss; 0 if not connected: the loss is "
+                                       "then taken from the foot's sampled speed)", None),
     ("h_des", "input", "Real", "m", "set point: apex height", None),
     ("vx_des", "input", "Real", "m/s", "set point: forward speed", None),
     ("tau", "output", "Real", "N.m", "hip torque command", None),
@@ -78,7 +81,7 @@ VARIABLES = (
     ("ident", "parameter", "Integer", "", "x-MP identification: 0 = consistent with the stance model, 1 = the paper's "
                                           "closed forms (eqs. 16, 18-20)", (0, 1)),
     ("meters", "parameter", "Integer", "", "gait integrals: 0 = trapezoidal sums of the sensor samples, 1 = the "
-                                           "energy-meter inputs E_act, W_ground, L2 (exact at any step; default, as "
+                                           "energy-meter inputs E_act, W_ground, L2, E_impact (exact at any step; default, as "
                                            "every scenario runs: connect them from the robot)", (0, 1)),
     ("servo_loss", "parameter", "Integer", "", "x-MP, eq. 25: 1 = minus the flight servo's work over the last flight "
                                                "counts as a loss of the gait (default), 0 = as published (E_gdis + E_damp)",
@@ -105,7 +108,7 @@ class ControllerSlave(shell.Shell):
         self.modelName = "controller"
         for name in SENSORS:
             setattr(self, name, 0.0)
-        self.E_act = self.W_ground = self.L2 = 0.0
+        self.E_act = self.W_ground = self.L2 = self.E_impact = 0.0
         self.tau_law = self.dtau_dgamma = self.dtau_dgamma_dot = 0.0
         self.h_des, self.vx_des = 0.32, 0.8
         self.tau = self.gamma_td = self.tau_s = self.E_gdis = self.E_dampgait = 0.0
@@ -173,7 +176,7 @@ class ControllerSlave(shell.Shell):
         c = self.ctl
         c.h_des, c.vx_des = self.h_des, self.vx_des
         if self.meters == 1 and hasattr(c, "set_integrals"):
-            c.set_integrals(self.W_ground, self.L2, self.E_act)
+            c.set_integrals(self.W_ground, self.L2, self.E_act, self.E_impact)
         sensors = self._sensors()
         self.tau = c.sample(t, sensors)
         self.tau_law = c.torque_law(sensors)

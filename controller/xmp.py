@@ -58,6 +58,19 @@ def apex_height(s: Sensors, g: float) -> float:
     return s.y + s.vy * s.vy / (2.0 * g)
 
 
+def apex_between(s0: Sensors, s1: Sensors, h: float, g: float) -> tuple[float, float]:
+    """(apex height m, vx there m/s) between a rising flight sample s0 and the sample s1 h
+    seconds later that is not rising: the peak of the cubic Hermite curve through their heights
+    and vertical velocities, vx interpolated linearly to it; the ballistic refinement of s1 if
+    the curve has no peak between them."""
+    m0, m1 = h * s0.vy, h * s1.vy
+    inside = [u for u in hermite.stationary_points(s0.y, m0, s1.y, m1) if 0.0 <= u <= 1.0]
+    if not inside:
+        return apex_height(s1, g), s1.vx
+    u = min(inside)
+    return hermite.value(u, s0.y, m0, s1.y, m1), s0.vx + u * (s1.vx - s0.vx)
+
+
 def lowest_between(y0: float, v0: float, y1: float, v1: float, h: float) -> float:
     """The lowest point of the cubic Hermite curve through (y0, slope v0) and (y1, slope v1)
     h seconds apart, m: the body's lowest height between two samples (where v0 <= 0 < v1 its
@@ -129,6 +142,7 @@ class GaitController:
         self.n_apex = 0
         self.prev_vy = math.nan
         self.prev_sensors = None
+        self.prev_t = math.nan
         self.gamma_td = clamp(self.p.gamma_td_fixed, self.p.gamma_max)
         self.tau_s = clamp(self.p.tau_s_fixed, self.p.tau_max)
 
@@ -178,11 +192,15 @@ class GaitController:
         self.hop += 1
         self.plan_flight(t, s)
 
-    def on_apex(self, t: float, s: Sensors) -> None:
+    def on_apex(self, t: float, s: Sensors, before: tuple | None = None) -> None:
         """At the apex, or at the first sample past it: the height is refined ballistically,
-        y + vy^2 / (2 g) (exact at the apex itself, where vy = 0)."""
-        self.apex_height = apex_height(s, self.p.g)
-        self.apex_vx = s.vx
+        y + vy^2 / (2 g) (exact at the apex itself, where vy = 0); with the sample `before` it
+        (t, Sensors; rising), on the cubic Hermite curve between the two (apex_between: a long
+        step in flight may end well past the apex)."""
+        if before is None:
+            self.apex_height, self.apex_vx = apex_height(s, self.p.g), s.vx
+        else:
+            self.apex_height, self.apex_vx = apex_between(before[1], s, t - before[0], self.p.g)
         self.n_apex += 1
 
     # --- policy hooks (open loop: fixed values) -----------------------------------------
@@ -217,9 +235,9 @@ class GaitController:
         elif self.phase == STANCE and not contact and self.liftoff_confirmed(s):
             self.on_liftoff(t, s)
         elif self.phase == FLIGHT and self.prev_vy > 0.0 >= s.vy:
-            self.on_apex(t, s)
+            self.on_apex(t, s, before=(self.prev_t, prev) if prev is not None and t > self.prev_t else None)
         self.prev_vy = s.vy
-        self.prev_sensors = s
+        self.prev_sensors, self.prev_t = s, t
         return self.torque(s)
 
     def integrate(self, t: float, s: Sensors) -> None:
@@ -290,6 +308,9 @@ class HoppingController(GaitController):
         self.W_td = self.L2_lo = self.A_lo = 0.0
         self.E_servo = 0.0            # work of the flight servo over the last flight, J
         self.foot_vx_td = 0.0
+        self.E_impact = 0.0           # the host's touchdown-loss meter (set_integrals), J
+        self.E_impact_lo = 0.0        # its value at the last liftoff, J
+        self.td_loss = 0.0            # the touchdown friction loss of this gait, J
         self.gamma_td_meas = math.nan
         self.y_min = math.inf
         self.E_gdis = self.E_dampgait = 0.0
@@ -327,16 +348,21 @@ class HoppingController(GaitController):
             self.y_min = min(self.y_min, low)
         self.prev_sample = (t, s)
 
-    def set_integrals(self, W: float, L2: float, A: float) -> None:
+    def set_integrals(self, W: float, L2: float, A: float, E_impact: float = 0.0) -> None:
         """Exact cumulative integrals (the reference engine, or a robot's energy meters): the
         work of the foot on the ground W (J, either sign), the integral of l_dot^2 L2 (m^2/s)
-        and the hip torque's work A (J). From the first call on, samples are not summed."""
-        self.W, self.L2, self.A = W, L2, A
+        and the hip torque's work A (J); optionally the kinetic energy static friction took from
+        the foot E_impact (J: the touchdown loss of eq. 21 with td_friction, exact however long
+        the step before the touchdown was seen). From the first call on, samples are not summed."""
+        self.W, self.L2, self.A, self.E_impact = W, L2, A, E_impact
         self.metered = True
 
     # --- transitions -----------------------------------------------------------------------------
     def on_touchdown(self, t, s, foot_vx_before=None):
         self.foot_vx_td = s.foot_vx if foot_vx_before is None else foot_vx_before
+        metered = self.E_impact - self.E_impact_lo
+        # the meter, where the foot has been stopped since the liftoff; else the speed it had
+        self.td_loss = metered if metered > 0.0 else 0.5 * self.p.m * self.foot_vx_td ** 2
         self.W_td = self.W
         self.E_servo = self.A - self.A_lo
         self.gamma_td_meas = s.gamma
@@ -346,8 +372,8 @@ class HoppingController(GaitController):
     def plan_stance(self, t, s):
         self.tau_s = self.planned_tau_s
 
-    def on_apex(self, t, s):
-        super().on_apex(t, s)
+    def on_apex(self, t, s, before=None):
+        super().on_apex(t, s, before)
         due = self.due_prediction
         if self.p.mode == MODE_XMP and due is not None and due.ok:
             self.apex_bias = self.apex_height - due.apex_height
@@ -356,7 +382,7 @@ class HoppingController(GaitController):
             # the apex energy in the terms of eq. (23): leg at L and angle gamma, the foot moving
             # with the body; residual leg oscillation raises neither height nor speed
             y = self.apex_height
-            useful = 0.5 * (p.M + p.m) * s.vx ** 2 + p.M * p.g * y + p.m * p.g * (y - p.L * math.cos(s.gamma))
+            useful = 0.5 * (p.M + p.m) * self.apex_vx ** 2 + p.M * p.g * y + p.m * p.g * (y - p.L * math.cos(s.gamma))
             self.flight_loss = self.E_lo_last - useful
 
     def on_liftoff(self, t, s):
@@ -364,7 +390,8 @@ class HoppingController(GaitController):
         dt_s = t - self.t_td
         # eq. (21), plus (td_friction) the foot's horizontal kinetic energy that static friction
         # took at touchdown: a ground-interaction loss the integral of F_g y_ft_dot does not see
-        self.E_gdis = abs(self.W - self.W_td) + (0.5 * p.m * self.foot_vx_td ** 2 if p.td_friction else 0.0)
+        self.E_gdis = abs(self.W - self.W_td) + (self.td_loss if p.td_friction else 0.0)
+        self.E_impact_lo = self.E_impact
         self.E_dampgait = p.b * (self.L2 - self.L2_lo)
         self.L2_lo, self.A_lo = self.L2, self.A
         if p.mode == MODE_XMP and self.prediction is not None and self.prediction.ok and dt_s > 0:

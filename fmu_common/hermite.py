@@ -25,14 +25,17 @@ def slope(s: float, y0: float, m0: float, y1: float, m1: float) -> float:
 
 def stationary_points(y0: float, m0: float, y1: float, m1: float) -> list:
     """The roots of dy/ds = qa s^2 + qb s + qc, anywhere on the line (the caller keeps those
-    in its interval): none, one (a degenerate quadratic) or two."""
+    in its interval): none, one (a degenerate quadratic) or two. In the form without
+    cancellation, q = -(qb + sign(qb) sqrt(disc)) / 2, roots q / qa and qc / q: a curve that is
+    nearly a parabola (qa a rounding error: a body in free flight) keeps its one root to the
+    last digits."""
     qa = 6.0 * y0 + 3.0 * m0 - 6.0 * y1 + 3.0 * m1
     qb = -6.0 * y0 - 4.0 * m0 + 6.0 * y1 - 2.0 * m1
     qc = m0
-    if abs(qa) < 1e-300:
+    if qa == 0.0:
         return [-qc / qb] if qb != 0.0 else []
     disc = qb * qb - 4.0 * qa * qc
     if disc < 0.0:
         return []
-    r = math.sqrt(disc)
-    return [(-qb + r) / (2.0 * qa), (-qb - r) / (2.0 * qa)]
+    q = -0.5 * (qb + math.copysign(math.sqrt(disc), qb))
+    return [q / qa, qc / q] if q != 0.0 else [0.0, 0.0]

@@ -19,12 +19,16 @@ recompression starts): stiffness K_r, unloaded level y_ref' = y_turn + (y_ref - 
 where y_turn is the lowest foot height (force continuity, eq. 9; ratio = 1 and K_r = K: no
 hand-over). The robot
 then integrates the nonlinear force itself, locating the first turn of the foot from moving down
-to moving up between substeps (one hand-over per step: the master keeps steps on plastic ground
-short enough for that); the terrain samples the foot at the end of the step as always.
+to moving up below the spring's unloaded level between substeps (one hand-over per step: the
+master keeps steps on plastic ground short enough for that); the terrain samples the foot at the
+end of the step as always. With the foot clear of the ground the terrain hands the law of the
+instance a touchdown would open (`armed`): the robot then integrates a touchdown inside its step.
 
 Substeps are at most max_substep long, or max_substep_flight when the ground force is zero over
 the whole step (F_g and both partials zero, no law: the foot is in the air, where the stiffest
-motion is the foot on the leg spring, omega = sqrt(k / m)).
+motion is the foot on the leg spring, omega = sqrt(k / m)). With an armed law the step starts in
+max_substep_flight substeps and, from the first that would end with the foot below the law's
+unloaded level (it is undone), goes on in max_substep ones.
 """
 from __future__ import annotations
 
@@ -189,6 +193,21 @@ def airborne(ground: GroundInput) -> bool:
     return ground.F_g <= 0.0 and ground.dF_dy == 0.0 and ground.dF_dvy == 0.0 and ground.law == LAW_NONE
 
 
+def armed(z, ground: GroundInput) -> bool:
+    """The terrain's law is that of a touchdown still to come: no force now, the foot at or
+    above the law's unloaded level (the terrain hands the law of the instance a touchdown here
+    would open while the foot is clear of the ground)."""
+    return ground.law != LAW_NONE and ground.F_g <= 0.0 and z[I.YF] >= ground.law_y_ref
+
+
+def _flight_first(z, ground, h, max_substep, max_substep_flight):
+    """With an armed law: the number of airborne substeps to try before the foot may reach the
+    ground (0: none, the whole step in contact-sized substeps)."""
+    if max_substep_flight is None or not max_substep_flight > max_substep or not armed(z, ground):
+        return 0
+    return max(1, int(math.ceil(h / max_substep_flight - 1e-9)))
+
+
 def _step_setup(s, torque, ground, h, p, max_substep, max_substep_flight):
     """What both steppers start from: the state as plain floats (numpy scalars would slow every
     operation), the torque held (saturated) or the law linearised about the leg state now, and
@@ -211,7 +230,9 @@ def advance(state: RobotState, torque, ground: GroundInput, h: float,
     torque: a command in N m held over the step, or a TorqueInput (the law linearised about the
     leg state at the start of the step); either is saturated to +-tau_max. The step is divided
     into ceil(h / max_substep) equal RK4 substeps (max_substep_flight, if given and larger,
-    while airborne). A fall is judged at the end of the step and sets `fallen`.
+    while airborne; with an armed law, airborne ones until the foot would reach the ground,
+    then the rest of the step in max_substep ones). A fall is judged at the end of the step and
+    sets `fallen`.
 
     The substeps run in `_substeps`, the RK4 of `_rates` written out on local floats (the same
     operations in the same order, so the same numbers: tested against `advance_generic`).
@@ -221,8 +242,16 @@ def advance(state: RobotState, torque, ground: GroundInput, h: float,
         return s
     z, law, leg0, n_sub = _step_setup(s, torque, ground, h, p, max_substep, max_substep_flight)
     yf0, vyf0 = z[5], z[7]
-    z, held, (s.E_impact, s.E_damp, s.E_act, s.W_ground, s.L2), spring = _substeps(
-        z, s.held, (s.E_impact, s.E_damp, s.E_act, s.W_ground, s.L2), law, leg0, ground, h / n_sub, n_sub, p)
+    held, meters, rest = s.held, (s.E_impact, s.E_damp, s.E_act, s.W_ground, s.L2), h
+    n_flight = _flight_first(z, ground, h, max_substep, max_substep_flight)
+    if n_flight:   # airborne substeps until the foot would reach the ground, the rest in contact-sized ones
+        z, held, meters, spring, done = _substeps(z, held, meters, law, leg0, ground, h / n_flight, n_flight, p,
+                                                  stop_below=ground.law_y_ref)
+        rest = h - done * (h / n_flight)
+        n_sub = max(1, int(math.ceil(rest / max_substep - 1e-9))) if done < n_flight else 0
+    if n_sub:
+        z, held, meters, spring, _ = _substeps(z, held, meters, law, leg0, ground, rest / n_sub, n_sub, p)
+    s.E_impact, s.E_damp, s.E_act, s.W_ground, s.L2 = meters
     s.fallen = rd.fall_reason(z, p)
     s.z, s.held = z, held     # a list of floats: no numpy in the per-step path
     s.F_end = linear_force(z[5], z[7], yf0, vyf0, ground) if spring is None else \
@@ -230,10 +259,12 @@ def advance(state: RobotState, torque, ground: GroundInput, h: float,
     return s
 
 
-def _substeps(z, held, meters, law, leg0, ground, dt, n_sub, p):
-    """n_sub RK4 substeps of dt from z: (state, held, meters, spring), the meters (E_impact,
-    E_damp, E_act, W_ground, L2) cumulative, each substep added to them as in advance_generic;
-    spring is None, or with the terrain's law the (y_ref, stiffness) active at the end."""
+def _substeps(z, held, meters, law, leg0, ground, dt, n_sub, p, stop_below=None):
+    """n_sub RK4 substeps of dt from z: (state, held, meters, spring, done), the meters
+    (E_impact, E_damp, E_act, W_ground, L2) cumulative, each substep added to them as in
+    advance_generic; spring is None, or with the terrain's law the (y_ref, stiffness) active at
+    the end. With `stop_below` (m), the substeps stop before the first one that ends with the
+    foot below that height (it is undone): `done` substeps were taken (n_sub if none did)."""
     M, m, L, k, b, g, tau_max, F_stick = p.M, p.m, p.L, p.k, p.b, p.g, p.tau_max, p.F_stick
     F0, dF_dy, dF_dvy = ground.F_g, ground.dF_dy, ground.dF_dvy
     yf0, vyf0 = z[5], z[7]
@@ -291,7 +322,11 @@ def _substeps(z, held, meters, law, leg0, ground, dt, n_sub, p):
     x, y, vx, vy, xf, yf, vxf, vyf = z
     h2 = 0.5 * dt
     w = dt / 6.0
-    for _ in range(n_sub):
+    stop = stop_below is not None
+    done = n_sub
+    for i in range(n_sub):
+        if stop:
+            before = (x, y, vx, vy, xf, yf, vxf, vyf, held, E_impact, E_damp, E_act, W_ground, L2)
         if kind == 0:
             F = F0 + dF_dy * (yf - yf0) + dF_dvy * (vyf - vyf0)     # rd.update_hold with linear_force
         else:
@@ -327,11 +362,15 @@ def _substeps(z, held, meters, law, leg0, ground, dt, n_sub, p):
         E_act += w * (a9 + 2.0 * (b9 + c9) + d9)
         W_ground += w * (a10 + 2.0 * (b10 + c10) + d10)
         L2 += w * (a11 + 2.0 * (b11 + c11) + d11)
-        if turn_pending and vyf > 0.0 >= vyf_s:    # maximum compression in this substep: the hand-over
+        if stop and yf < stop_below:   # the foot reaches the ground in this substep: undo it
+            x, y, vx, vy, xf, yf, vxf, vyf, held, E_impact, E_damp, E_act, W_ground, L2 = before
+            done = i
+            break
+        if turn_pending and vyf > 0.0 >= vyf_s and yf_s < y_ref:   # maximum compression in this substep: the hand-over
             y_ref = handed_over(turn_height(yf_s, vyf_s, yf, vyf, dt), y_ref, ground)
             K, turn_pending = ground.law_stiffness_r, False
     spring = None if kind == 0 else (y_ref, K)
-    return [x, y, vx, vy, xf, yf, vxf, vyf], held, (E_impact, E_damp, E_act, W_ground, L2), spring
+    return [x, y, vx, vy, xf, yf, vxf, vyf], held, (E_impact, E_damp, E_act, W_ground, L2), spring, done
 
 
 def advance_generic(state: RobotState, torque, ground: GroundInput, h: float,
@@ -341,13 +380,14 @@ def advance_generic(state: RobotState, torque, ground: GroundInput, h: float,
     torque: a command in N m held over the step, or a TorqueInput (the law linearised about the
     leg state at the start of the step); either is saturated to +-tau_max. The step is divided
     into ceil(h / max_substep) equal RK4 substeps (max_substep_flight, if given and larger,
-    while airborne). A fall is judged at the end of the step and sets `fallen`.
+    while airborne; with an armed law, airborne ones until the foot would reach the ground,
+    then the rest of the step in max_substep ones). A fall is judged at the end of the step and
+    sets `fallen`.
     """
     s = state.copy()
     if s.fallen:
         return s
     z, law, leg0, n_sub = _step_setup(s, torque, ground, h, p, max_substep, max_substep_flight)
-    dt = h / n_sub
     yf0, vyf0 = z[I.YF], z[I.VYF]
     held = s.held
     spring = None if ground.law == LAW_NONE else (ground.law_y_ref, ground.law_stiffness)
@@ -358,22 +398,40 @@ def advance_generic(state: RobotState, torque, ground: GroundInput, h: float,
             return linear_force(z[I.YF], z[I.VYF], yf0, vyf0, ground)
         return law_force(z[I.YF], z[I.VYF], spring[0], spring[1], ground)
 
-    for _ in range(n_sub):
-        z, held, lost = rd.update_hold(z, held, force(z), p)
-        s.E_impact += lost
-        k1, d1, a1, w1, q1 = _rates(z, law, leg0, yf0, vyf0, ground, held, p, spring)
-        k2, d2, a2, w2, q2 = _rates(_axpy(z, 0.5 * dt, k1), law, leg0, yf0, vyf0, ground, held, p, spring)
-        k3, d3, a3, w3, q3 = _rates(_axpy(z, 0.5 * dt, k2), law, leg0, yf0, vyf0, ground, held, p, spring)
-        k4, d4, a4, w4, q4 = _rates(_axpy(z, dt, k3), law, leg0, yf0, vyf0, ground, held, p, spring)
-        w = dt / 6.0
-        z_start, z = z, [zi + w * (a + 2.0 * (b + c) + d) for zi, a, b, c, d in zip(z, k1, k2, k3, k4)]
-        s.E_damp += w * (d1 + 2.0 * (d2 + d3) + d4)
-        s.E_act += w * (a1 + 2.0 * (a2 + a3) + a4)
-        s.W_ground += w * (w1 + 2.0 * (w2 + w3) + w4)
-        s.L2 += w * (q1 + 2.0 * (q2 + q3) + q4)
-        if turn_pending and z[I.VYF] > 0.0 >= z_start[I.VYF]:   # maximum compression in this substep: the hand-over
-            y_turn = turn_height(z_start[I.YF], z_start[I.VYF], z[I.YF], z[I.VYF], dt)
-            spring, turn_pending = (handed_over(y_turn, spring[0], ground), ground.law_stiffness_r), False
+    def run(z, held, dt, n, stop_below=None):
+        """n RK4 substeps of dt; with stop_below, undo the first that ends with the foot below it."""
+        nonlocal spring, turn_pending
+        for i in range(n):
+            meters = (s.E_impact, s.E_damp, s.E_act, s.W_ground, s.L2)
+            z_before, held_before = z, held
+            z, held, lost = rd.update_hold(z, held, force(z), p)
+            s.E_impact += lost
+            k1, d1, a1, w1, q1 = _rates(z, law, leg0, yf0, vyf0, ground, held, p, spring)
+            k2, d2, a2, w2, q2 = _rates(_axpy(z, 0.5 * dt, k1), law, leg0, yf0, vyf0, ground, held, p, spring)
+            k3, d3, a3, w3, q3 = _rates(_axpy(z, 0.5 * dt, k2), law, leg0, yf0, vyf0, ground, held, p, spring)
+            k4, d4, a4, w4, q4 = _rates(_axpy(z, dt, k3), law, leg0, yf0, vyf0, ground, held, p, spring)
+            w = dt / 6.0
+            z_start, z = z, [zi + w * (a + 2.0 * (b + c) + d) for zi, a, b, c, d in zip(z, k1, k2, k3, k4)]
+            s.E_damp += w * (d1 + 2.0 * (d2 + d3) + d4)
+            s.E_act += w * (a1 + 2.0 * (a2 + a3) + a4)
+            s.W_ground += w * (w1 + 2.0 * (w2 + w3) + w4)
+            s.L2 += w * (q1 + 2.0 * (q2 + q3) + q4)
+            if stop_below is not None and z[I.YF] < stop_below:   # the foot reaches the ground: undo
+                s.E_impact, s.E_damp, s.E_act, s.W_ground, s.L2 = meters
+                return z_before, held_before, i
+            if turn_pending and z[I.VYF] > 0.0 >= z_start[I.VYF] and z_start[I.YF] < spring[0]:
+                # maximum compression in this substep: the hand-over
+                y_turn = turn_height(z_start[I.YF], z_start[I.VYF], z[I.YF], z[I.VYF], dt)
+                spring, turn_pending = (handed_over(y_turn, spring[0], ground), ground.law_stiffness_r), False
+        return z, held, n
+
+    rest, n_flight = h, _flight_first(z, ground, h, max_substep, max_substep_flight)
+    if n_flight:   # airborne substeps until the foot would reach the ground, the rest in contact-sized ones
+        z, held, done = run(z, held, h / n_flight, n_flight, stop_below=ground.law_y_ref)
+        rest = h - done * (h / n_flight)
+        n_sub = max(1, int(math.ceil(rest / max_substep - 1e-9))) if done < n_flight else 0
+    if n_sub:
+        z, held, _ = run(z, held, rest / n_sub, n_sub)
     s.fallen = rd.fall_reason(z, p)
     s.z, s.held = z, held     # a list of floats: no numpy in the per-step path
     s.F_end = force(z)

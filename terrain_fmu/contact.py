@@ -173,7 +173,8 @@ class ContactResult:
     phase:      -1 free, COMPRESSION or RESTITUTION.
     dF_dy, dF_dvy: N/m, N s/m, partials of F with respect to foot_y and foot_vy.
     E_damping, E_plastic: J, cumulative terrain losses; E_stored: J, elastic energy held now.
-    law:        the force law for the next step (Law), for a foot that integrates it itself.
+    law:        the force law for the next step (Law), for a foot that integrates it itself (clear
+                of the ground: that of the instance a touchdown here would open).
     """
 
     F: float
@@ -203,7 +204,8 @@ class Law:
     (eq. 9): in compression that of this instance; in restitution that of the instance a
     recompression would start (which starts with this same spring, lambda_c^{i+1} = lambda_r^i
     from y_e^i). ratio = 1 and stiffness_r = stiffness: no hand-over (viscoelastic ground).
-    Form LAW_NONE: no instance open, no force."""
+    Form LAW_NONE: no instance open, no force (Terrain.sample hands the law of the instance a
+    touchdown would open while the foot is at or above the surface, and LAW_NONE below it)."""
 
     form: int = LAW_NONE
     y_ref: float = 0.0
@@ -253,6 +255,7 @@ class Terrain:
         self.prev_dissipation = 0.0
         self._ended: Instance | None = None   # the instance the last sample ended
         self._law_of: tuple = (None, None)   # (instance, its Law), computed once per instance
+        self._armed = None   # (point, params, instance): the instance a touchdown would open
         self.E_damping = 0.0
         self.E_plastic = 0.0
         self.n_instances = 0
@@ -289,6 +292,8 @@ class Terrain:
                 self.E_damping += damping_between(prev[0], prev[1], prev[2], t, y, y_dot, first.spring, last.spring)
         self.prev = (t, y, y_dot)
         self.prev_dissipation = dissipation
+        if inst is None and y <= surface:   # clear of the ground: the law a touchdown here would start
+            inst = self._touchdown_instance(foot_x, point)
         if inst is not None and self._law_of[0] is inst:   # an instance's law changes only with it
             w = self._law_of[1]
         else:
@@ -296,6 +301,19 @@ class Terrain:
             self._law_of = (inst, w)
         return ContactResult(F, max(0.0, y), -surface, index, F > 0.0, phase, -dF, -dFv,
                              self.E_damping, self.E_plastic, stored, w)
+
+    def _touchdown_instance(self, foot_x: float, point: ContactPoint | None) -> Instance:
+        """The instance a touchdown at foot_x would open (what _maybe_touch_down starts), kept
+        while it stays the same: the ground at the foot is the same point (or fresh ground of
+        the same segment)."""
+        params = self.profile.params_at(foot_x) if point is None else point.params
+        key = (point, params)
+        armed = self._armed
+        if armed is None or armed[0] is not key[0] or armed[1] is not key[1]:
+            inst = start_instance(1, 0.0, 1.0, params) if point is None else \
+                start_instance(point.i + 1, point.y_e, point.lambda_r, params)
+            armed = self._armed = (point, params, inst)
+        return armed[2]
 
     def _maybe_touch_down(self, foot_x, y, y_dot, prev):
         surface = self.memory.surface_depth(foot_x)

@@ -48,8 +48,10 @@ VARIABLES = (
     ("dF_dy", "output", "Real", "N/m", "partial derivative of F_g with respect to foot_y, now", None),
     ("dF_dvy", "output", "Real", "N.s/m", "partial derivative of F_g with respect to foot_vy, now", None),
     ("phase", "output", "Integer", "", "-1 no contact, 0 compression, 1 restitution", None),
-    ("law", "output", "Integer", "", "the force law for the next step, for a robot that integrates it itself: 0 none (no "
-     "impact instance open, no force), 1 F_g = (law_stiffness - law_b_g foot_vy) (law_y_ref - foot_y)^law_n, 2 F_g = "
+    ("law", "output", "Integer", "", "the force law for the next step, for a robot that integrates it itself (with no "
+     "impact instance open and the foot at or above the surface, that of the instance a touchdown here would open: the "
+     "robot integrates a touchdown inside its step): 0 none (the foot below the surface with no instance open: no "
+     "force), 1 F_g = (law_stiffness - law_b_g foot_vy) (law_y_ref - foot_y)^law_n, 2 F_g = "
      "law_stiffness (law_y_ref - foot_y)^law_n - law_b_g foot_vy; where foot_y < law_y_ref, clamped at zero", None),
     ("law_y_ref", "output", "Real", "m", "foot height at which the active spring is unloaded (-y_e of eq. 6)", None),
     ("law_stiffness", "output", "Real", "N/m^1.5", "stiffness of the active spring, lambda k_g (N/m^n)", None),

@@ -5,7 +5,9 @@ controller's touchdown and liftoff detection are sampled at communication points
 nothing stiff crosses the interface: the ground force is zero, and with the controller's torque
 Jacobian the robot applies the flight servo continuously inside its step. So the master may
 take long steps while the foot is clear of the ground, as long as the foot cannot reach the
-surface within one (a touchdown inside a long step would reach the terrain late and deep).
+surface within one (a touchdown inside a long step would reach the terrain late and deep),
+unless the robot integrates the touchdown itself with the law the terrain hands it for one
+(coupling "law"): then only the controller's switches need the short steps.
 """
 from __future__ import annotations
 
@@ -73,10 +75,7 @@ class ContactAdaptiveStep:
     higher), the foot's vertical velocity is taken as it is now, and `accel_bound` (m/s^2)
     covers gravity and the leg spring's pull on the foot while it oscillates (it is not a strict
     bound: a saturated flight servo pulls the foot harder; the 1 mm margin covers that, 0.1 mm
-    did not: a late contact and a fall in the noisy-sensor Fig. 7 run). A rising body's
-    step also ends at the first tick past its ballistic apex (t = vy / g), so that the apex is
-    sampled as closely as with the base step: the body's vx changes in flight as the leg swings,
-    and the apex state is what the controller and the hops table measure. A foot that rises
+    did not: a late contact and a fall in the noisy-sensor Fig. 7 run). A foot that rises
     out of a contact is below that margin for a while (in its own crater, below y = 0, on soft
     ground for tens of ticks); while it rises and is at or above the surface under it (so the
     terrain has no impact instance open: restitution ends when the foot reaches y_e), or below
@@ -85,40 +84,78 @@ class ContactAdaptiveStep:
     long as the foot keeps rising (rising_ticks): a foot moving up cannot start a contact,
     which needs it to cross a surface moving down. `late_contacts`
     counts flight steps longer than a tick at whose end the foot was in contact all the same
-    (it should stay 0).
+    (it should stay 0). Flight steps do not stop at the body's apex: the hops table and the
+    controller locate it between the samples around it (hops.apex_between).
 
     With `anticipate_edge` (coupling "law": the robot integrates the terrain's force law, so the
-    force needs no short steps, only the controller's switches do), in contact: one tick while
-    F_g <= F_edge only until the controller has switched (in stance with the force not falling:
-    stance steps; in flight with the force falling and the foot rising: rising_ticks); a stance
-    step is at most as many ticks as the contact is old, and ends before the force can fall to
-    F_edge (time_to_level through the last samples, divided by `edge_safety`); and at most
-    `k_handover` ticks while the terrain's law changes at the next maximum compression (the
-    robot applies one hand-over a step, and on plastic ground the foot turns inside a stance
-    every few milliseconds)."""
+    force needs no short steps, only the controller's switches do; F_switch is the controller's
+    contact threshold, 5 N):
+    - in flight, the terrain hands the law of the instance a touchdown would open, and the robot
+      integrates a touchdown inside its step: a step need only end before the force can reach
+      F_switch, the foot above switch_height (clear_ticks without a margin). The last such step
+      is a tick, so the controller sees the touchdown within a tick of its threshold;
+      `late_contacts` then counts the contacts seen more than a tick of the foot's travel past
+      switch_height;
+    - in contact, one tick while F_g <= F_edge only until the controller has switched (in
+      stance with the force not falling: stance steps; in flight with the force falling and the
+      foot rising: rising_ticks; touching down, the controller still in flight: clear_ticks to
+      switch_height); a stance step is at most as many ticks as the contact is old, and ends
+      before the force can fall to F_switch (time_to_level through the last samples, divided by
+      `edge_safety`), or, once that is at most `k_land` ticks away with the controller in
+      stance, at the first tick past it (where the controller sees the liftoff); and it is at
+      most `k_handover` ticks while the terrain's law changes at the next maximum compression
+      (the robot applies one hand-over a step, and on plastic ground the foot turns inside a
+      stance every few milliseconds)."""
 
     def __init__(self, k_max: int, k_stance: int = 1, F_edge: float = 10.0, margin: float = 1e-3,
                  accel_bound: float = 200.0, g: float = 9.81, anticipate_edge: bool = False,
-                 edge_safety: float = 2.0, k_handover: int | None = None):
-        for name, k in (("k_max", k_max), ("k_stance", k_stance), ("k_handover", 1 if k_handover is None else k_handover)):
+                 edge_safety: float = 2.0, k_handover: int | None = None, F_switch: float = 5.0,
+                 k_land: int = 3):
+        for name, k in (("k_max", k_max), ("k_stance", k_stance), ("k_handover", 1 if k_handover is None else k_handover),
+                        ("k_land", k_land)):
             if not (isinstance(k, int) and k >= 1):
                 raise ValueError("%s = %r: must be an integer >= 1" % (name, k))
         self.k_handover = k_handover
         if not edge_safety >= 1.0:
             raise ValueError("edge_safety = %r: must be >= 1" % (edge_safety,))
+        if not 0.0 < F_switch <= F_edge:
+            raise ValueError("F_switch = %r: must be in (0, F_edge = %r] N" % (F_switch, F_edge))
         self.k_max, self.k_stance, self.F_edge = k_max, k_stance, F_edge
         self.margin, self.accel_bound, self.g = margin, accel_bound, g
         self.anticipate_edge, self.edge_safety = bool(anticipate_edge), float(edge_safety)
+        self.F_switch, self.k_land = float(F_switch), k_land
         self.late_contacts = 0
         self._long_flight_step = False
         self._forces = []   # (t, F_g) at the start of the last three steps of this contact
         self._contact_start = None   # the tick the contact began at
+        self._y_switch = None   # foot height at which the armed law reaches F_switch (the last flight step)
+
+    def switch_height(self, tr: dict, foot_vy: float) -> float | None:
+        """The foot height (m) at which the terrain's law for the step (an instance open, or the
+        one a touchdown would open: law > 0) reaches F_switch at the foot's vertical velocity
+        now; None without a law."""
+        form = tr.get("law", 0)
+        if not form:
+            return None
+        K, B, n, down = tr["law_stiffness"], tr["law_b_g"], tr["law_n"], max(-foot_vy, 0.0)
+        if form == 2:   # Kelvin-Voigt: K d^n + B v
+            spring = self.F_switch - B * down
+            d = (spring / K) ** (1.0 / n) if spring > 0.0 and K > 0.0 else 0.0
+        else:           # Hunt-Crossley: (K + B v) d^n
+            d = (self.F_switch / (K + B * down)) ** (1.0 / n) if K + B * down > 0.0 else math.inf
+        return tr["law_y_ref"] - d
 
     def ticks(self, master) -> int:
         r, tr, c = master.values["robot"], master.values["terrain"], master.values["controller"]
         touching = tr["F_g"] > 0.0 or c.get("phase", 0) == 1
+        h = master.h
         if touching:
-            self.late_contacts += self._long_flight_step
+            if self._long_flight_step:
+                y_sw = self._y_switch
+                # with an armed law a long step may reach the ground: late only if the force passed
+                # the controller's threshold more than a tick before the step ended
+                late = y_sw is None or r["foot_y"] < y_sw - h * max(-r["foot_vy"], 0.0)
+                self.late_contacts += late
             self._long_flight_step = False
             F = tr["F_g"]
             if not self.anticipate_edge:
@@ -128,28 +165,41 @@ class ContactAdaptiveStep:
                 self._contact_start = master.tick
             falling = len(history) >= 2 and F < history[-2][1]
             stance = c.get("phase", 0) == 1
-            if F > self.F_edge or (stance and not falling and F > 0.0):
+            if F > self.F_edge or (stance and F > 0.0 and (not falling or F > self.F_switch)):
                 # inside the contact, or the controller has seen the touchdown; no longer than the
                 # contact has lasted, so that a short contact is not stepped over before its
                 # force is seen turning
                 k = min(self.k_stance, max(1, master.tick - self._contact_start))
                 if self.k_handover is not None and _hands_over(tr):
                     k = min(k, self.k_handover)
-                if len(history) >= 2 and F > self.F_edge:
-                    T = time_to_level(history, self.F_edge) / self.edge_safety
-                    if T < k * master.h:
-                        k = max(1, int(math.floor(T / master.h * (1 - 1e-12))))
+                if len(history) >= 2 and F > self.F_switch:
+                    T = time_to_level(history, self.F_switch)
+                    if stance and falling and T <= self.k_land * h:
+                        # the liftoff is near: end the step just past it, where the controller sees it
+                        k = min(k, max(1, int(math.ceil(T / h * (1 - 1e-12)))))
+                    elif T / self.edge_safety < k * h:
+                        k = max(1, int(math.floor(T / self.edge_safety / h * (1 - 1e-12))))
                 return k
             if not stance and falling and r["foot_vy"] > 0.0:   # the controller has seen the liftoff
-                return rising_ticks(r["foot_vy"], master.h, self.k_max, self.accel_bound)
+                return rising_ticks(r["foot_vy"], h, self.k_max, self.accel_bound)
+            if not stance and F <= self.F_switch and r["foot_vy"] < 0.0:
+                # touching down, the controller not yet in stance: until the force can reach its threshold
+                y_sw = self.switch_height(tr, r["foot_vy"])
+                if y_sw is not None:
+                    return clear_ticks(r["foot_y"] - y_sw, -r["foot_vy"], h, self.k_max, self.accel_bound)
             return 1
         self._forces, self._contact_start = [], None
-        clearance = r["foot_y"] - max(tr.get("surface_y", 0.0), 0.0) - self.margin
-        k = clear_ticks(clearance, -r["foot_vy"], master.h, self.k_max, self.accel_bound)
+        y_sw = self.switch_height(tr, r["foot_vy"]) if self.anticipate_edge else None
+        if y_sw is not None:
+            # the robot integrates a touchdown inside its step with the law the terrain armed: the
+            # step need only end before the force can reach the controller's threshold
+            clearance = r["foot_y"] - y_sw
+        else:
+            clearance = r["foot_y"] - max(tr.get("surface_y", 0.0), 0.0) - self.margin
+        self._y_switch = y_sw
+        k = clear_ticks(clearance, -r["foot_vy"], h, self.k_max, self.accel_bound)
         if r["foot_vy"] > 0.0 and (r["foot_y"] >= tr.get("surface_y", 0.0) or self._no_contact(master)):
-            k = max(k, rising_ticks(r["foot_vy"], master.h, self.k_max, self.accel_bound))
-        if r["vy"] > 0.0:
-            k = min(k, max(1, int(r["vy"] / self.g / master.h)))
+            k = max(k, rising_ticks(r["foot_vy"], h, self.k_max, self.accel_bound))
         self._long_flight_step = k > 1
         return k
 
@@ -165,7 +215,8 @@ class ContactAdaptiveStep:
     def to_data(self) -> dict:
         """What the policy keeps between steps (for checkpoints), as plain data."""
         return {"late_contacts": self.late_contacts, "long_flight_step": self._long_flight_step,
-                "forces": [list(v) for v in self._forces], "contact_start": self._contact_start}
+                "forces": [list(v) for v in self._forces], "contact_start": self._contact_start,
+                "y_switch": self._y_switch}
 
     def load_data(self, data: dict) -> None:
         """Take back to_data() (checked by orchestrator.checkpoint)."""
@@ -173,3 +224,5 @@ class ContactAdaptiveStep:
         self._forces = [(float(t), float(F)) for t, F in data.get("forces", [])]
         start = data.get("contact_start")
         self._contact_start = None if start is None else int(start)
+        y_switch = data.get("y_switch")
+        self._y_switch = None if y_switch is None else float(y_switch)

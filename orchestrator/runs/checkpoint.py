@@ -253,9 +253,10 @@ def _check_master(m, spec) -> None:
     if "policy" in state:
         w = "master.algorithm_state.policy"
         policy = pd.table(state["policy"], w)
-        # forces and contact_start: what the policy keeps inside a contact under coupling "law"
-        # (checkpoints written before it have neither)
-        pd.table({k: v for k, v in policy.items() if k not in ("forces", "contact_start")}, w,
+        # forces and contact_start: what the policy keeps inside a contact under coupling "law";
+        # y_switch: the touchdown height its last flight step aimed above (checkpoints written
+        # before them have none of the three)
+        pd.table({k: v for k, v in policy.items() if k not in ("forces", "contact_start", "y_switch")}, w,
                  keys=("late_contacts", "long_flight_step"))
         pd.integer(policy["late_contacts"], w + ".late_contacts", minimum=0)
         pd.boolean(policy["long_flight_step"], w + ".long_flight_step")
@@ -264,6 +265,8 @@ def _check_master(m, spec) -> None:
                 pd.number(v, "%s.forces[%d][%d]" % (w, i, j), finite=True)
         if policy.get("contact_start") is not None:
             pd.integer(policy["contact_start"], w + ".contact_start", minimum=0)
+        if policy.get("y_switch") is not None:
+            pd.number(policy["y_switch"], w + ".y_switch", finite=True)
     if "extrapolation" in state:
         w = "master.algorithm_state.extrapolation"
         ex = pd.table(state["extrapolation"], w, keys=("previous", "stamp", "step_start", "step_end"))

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import math
 
+from fmu_common import hermite
+
 from ..engine import interrupt
 from ..engine import plaindata as pd
 
@@ -54,12 +56,33 @@ def add_residuals(rows: list) -> list:
     return rows
 
 
+def apex_between(before, after, g: float = 9.81):
+    """The apex (t, x, y, vx) between two samples (t, x, y, vx, vy) of the body, the first
+    rising and the second not: where the cubic Hermite curve through their heights and vertical
+    velocities peaks, with x and vx from the Hermite curve through their x and vx there. A
+    communication step in flight may be long (the leg's pull makes the body's fall differ from
+    g's, so that a step aimed at the ballistic apex can end milliseconds past it); the curves
+    see both ends of the step. Without a peak inside (not a sampled flight), the ballistic
+    apex from the rising sample, y + vy^2 / (2 g) after vy / g."""
+    t0, x0, y0, vx0, vy0 = before
+    t1, x1, y1, vx1, vy1 = after
+    h = t1 - t0
+    if h > 0.0:
+        inside = [u for u in hermite.stationary_points(y0, h * vy0, y1, h * vy1) if 0.0 <= u <= 1.0]
+        if inside:
+            u = min(inside)
+            return (t0 + u * h, hermite.value(u, x0, h * vx0, x1, h * vx1), hermite.value(u, y0, h * vy0, y1, h * vy1),
+                    hermite.slope(u, x0, h * vx0, x1, h * vx1) / h)
+    tau = vy0 / g
+    return t0 + tau, x0 + vx0 * tau, y0 + vy0 * vy0 / (2 * g), vx0
+
+
 class HopsObserver:
     """One row per apex of the body in flight (and hop 0 at the start).
 
     The apex is located between two samples where the body's vy turns from positive to not
-    positive during the controller's flight phase, refined ballistically from the last rising
-    sample: y_apex = y + vy^2 / (2 g). k_g and a are the terrain's values under the foot at the
+    positive during the controller's flight phase, on the cubic Hermite curve between them
+    (apex_between). k_g and a are the terrain's values under the foot at the
     last touchdown (from `profile`); h_des and vx_des are the set points in force at the last
     liftoff, where the controller planned this apex.
     """
@@ -105,8 +128,8 @@ class HopsObserver:
             self.planned_for = dict(master.external.get("controller", {}))
         t0, x0, y0, vx0, vy0 = self.prev
         if phase == 0 and vy0 > 0.0 >= r["vy"] and int(c.get("hop", 0)) >= 1:
-            tau = vy0 / self.g
-            self.rows.append(self._row(master, int(c["hop"]), t0 + tau, x0 + vx0 * tau, y0 + vy0 * vy0 / (2 * self.g), vx0))
+            t, x, y, vx = apex_between((t0, x0, y0, vx0, vy0), (master.t, r["x"], r["y"], r["vx"], r["vy"]), self.g)
+            self.rows.append(self._row(master, int(c["hop"]), t, x, y, vx))
         self.prev = (master.t, r["x"], r["y"], r["vx"], r["vy"])
         self.prev_phase = phase
 

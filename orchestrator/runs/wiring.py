@@ -36,7 +36,7 @@ ORDER = COMPONENTS
 SENSORS = ("y", "vx", "vy", "gamma", "gamma_dot", "l", "l_dot", "foot_y", "foot_vx", "foot_vy")
 LAW = ("law", "law_y_ref", "law_stiffness", "law_b_g", "law_n", "law_stiffness_r", "law_ratio")
 """The terrain's force law for the step (coupling "law"): the robot integrates it itself."""
-METERS = ("E_act", "W_ground", "L2")
+METERS = ("E_act", "W_ground", "L2", "E_impact")
 """The robot's energy meters the controller reads (its gait integrals, exact at any step)."""
 
 WATCH = {"robot": {"x": "Real", "y": "Real", "vx": "Real", "vy": "Real", "foot_x": "Real", "foot_y": "Real",
@@ -102,7 +102,8 @@ def step_policy(spec: RunSpec):
         return None
     law = spec.coupling == "law"
     k_handover = int(round((spec.step_handover or spec.step) / spec.step)) if law else None
-    return ContactAdaptiveStep(k_flight, k_stance, g=spec.robot_params.g, anticipate_edge=law, k_handover=k_handover)
+    return ContactAdaptiveStep(k_flight, k_stance, g=spec.robot_params.g, anticipate_edge=law, k_handover=k_handover,
+                               F_switch=min(spec.controller_params.F_contact, 10.0))
 
 
 def terrain_profile(spec: RunSpec):

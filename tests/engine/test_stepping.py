@@ -127,10 +127,9 @@ def test_contact_adaptive_policy_by_phase():
     assert p.ticks(Values(air, {"F_g": 80.0, "surface_y": 0.0}, {"phase": 1})) == 10  # inside it
     low = {"foot_y": 0.0005, "foot_vy": -1.0, "vy": -0.5}
     assert p.ticks(Values(low, {"F_g": 0.0, "surface_y": 0.0}, {"phase": 0})) == 1    # about to land
-    # a rising body: the step ends before its ballistic apex, t = vy / g
+    # a rising body: the step does not stop at its apex (the apex is located between samples)
     rising = {"foot_y": 0.05, "foot_vy": 0.5, "vy": 0.05}
-    k = p.ticks(Values(rising, {"F_g": 0.0, "surface_y": 0.0}, {"phase": 0}))
-    assert k * 2e-4 <= 0.05 / 9.81 < (k + 1) * 2e-4
+    assert p.ticks(Values(rising, {"F_g": 0.0, "surface_y": 0.0}, {"phase": 0})) == 50
     with pytest.raises(ValueError, match="k_max"):
         ContactAdaptiveStep(k_max=0)
 
@@ -156,8 +155,6 @@ def test_a_foot_rising_out_of_its_crater_takes_long_steps_only_above_the_surface
     falling = {"foot_y": -0.004, "foot_vy": -0.5, "vy": -0.1}
     assert p.ticks(Values(falling, g, {"phase": 0})) == 1
     assert p.ticks(Values(rising, g, {"phase": 1})) == 1      # the controller still in stance
-    apex = {"foot_y": -0.004, "foot_vy": 0.5, "vy": 0.001}    # and the ballistic apex still ends it
-    assert p.ticks(Values(apex, g, {"phase": 0})) == 1
 
 
 class Probed(Values):
@@ -236,26 +233,22 @@ class Contact(Values):
 @pytest.mark.parametrize("F_peak, D", [(180.0, 0.08), (200.0, 0.2), (60.0, 0.03), (1000.0, 0.015)])
 @pytest.mark.parametrize("k_stance", [100, 500])
 def test_stance_steps_never_step_over_the_contact_edge(F_peak, D, k_stance):
-    """With anticipate_edge, a stance step long enough to matter never carries the force from
-    above F_edge to below it: the first sample at or below 10 N on the way out comes within
-    one tick of the crossing (where the controller's liftoff threshold lies), on stiff and
-    soft contacts, with stance steps allowed up to 0.1 s; and the contact takes far fewer
-    steps than ticks."""
+    """With anticipate_edge, the controller sees the liftoff within a tick of the force falling
+    through its 5 N threshold: the first sample at or below 5 N on the way out comes less than
+    a tick after the crossing, on stiff and soft contacts, with stance steps allowed up to
+    0.1 s; and the contact takes far fewer steps than ticks."""
     c = Contact(F_peak, D)
     p = ContactAdaptiveStep(k_max=50, k_stance=k_stance, anticipate_edge=True)
-    t_cross = D - D / math.pi * math.asin(10.0 / F_peak)     # F falls through 10 N here
-    steps, crossed = 0, None
+    t_cross = D - D / math.pi * math.asin(5.0 / F_peak)     # F falls through 5 N here
+    steps, seen = 0, None
     while c.t < D and steps < 10_000:
-        k = p.ticks(c)
-        t0, F0 = c.t, c.values["terrain"]["F_g"]
-        c.tick += k
+        c.tick += p.ticks(c)
         c.update()
         steps += 1
-        if crossed is None and t0 < t_cross <= c.t:
-            crossed = (k, F0)
-    k, F0 = crossed
-    assert k == 1 or F0 <= 10.0, crossed
-    assert steps < (D / 2e-4) / 2
+        if seen is None and c.t > D / 2 and c.values["terrain"]["F_g"] <= 5.0:
+            seen = c.t
+    assert t_cross <= seen < t_cross + 2e-4, (seen - t_cross) / 2e-4
+    assert steps < (D / 2e-4) / 5
 
 
 def test_long_stance_steps_grow_with_the_contact_and_stop_for_a_hand_over():
@@ -314,3 +307,78 @@ def test_edges_once_the_controller_has_seen_them():
     again = ContactAdaptiveStep(k_max=50, k_stance=100, anticipate_edge=True)
     again.load_data(data)
     assert again.to_data() == data
+
+
+class Landing(Values):
+    """A foot falling onto Hunt-Crossley ground, y(t) = y0 + v0 t - a t^2 / 2, the terrain's law
+    (for a touchdown to come, then for the open instance) handed as with coupling "law"; the
+    controller in stance from the first sample whose force exceeds 5 N."""
+
+    K, B, n = 4e5, 0.2 * 4e5, 1.5
+
+    def __init__(self, y0, v0, a, h=2e-4, law=True):
+        super().__init__({}, {}, {"phase": 0}, h=h)
+        self.y0, self.v0, self.a, self.tick, self.law = y0, v0, a, 0, law
+        self.update()
+
+    def foot(self, t):
+        return self.y0 + self.v0 * t - 0.5 * self.a * t * t, self.v0 - self.a * t
+
+    def force(self, t):
+        y, v = self.foot(t)
+        return (self.K - self.B * v) * (-y) ** self.n if y < 0.0 else 0.0
+
+    def update(self):
+        self.t = self.tick * self.h
+        y, v = self.foot(self.t)
+        self.values["robot"] = {"foot_y": y, "foot_vy": v, "vy": v}
+        self.values["terrain"] = {"F_g": self.force(self.t), "surface_y": 0.0, "law": 1, "law_y_ref": 0.0,
+                                  "law_stiffness": self.K, "law_b_g": self.B, "law_n": self.n,
+                                  "law_ratio": 1.0, "law_stiffness_r": self.K}
+        if not self.law:
+            self.values["terrain"] = {"F_g": self.force(self.t), "surface_y": 0.0}
+        if self.force(self.t) > 5.0:
+            self.values["controller"]["phase"] = 1
+
+
+@pytest.mark.parametrize("y0, v0, a", [(0.02, -0.6, 9.81), (0.05, 0.0, 150.0), (0.01, -1.5, -40.0), (0.004, -0.3, 9.81)])
+def test_an_armed_touchdown_is_seen_within_a_tick_of_the_threshold(y0, v0, a):
+    """With the terrain's law for a touchdown to come (coupling "law"), flight steps run up to
+    the foot height at which the force reaches the controller's 5 N (switch_height), with no
+    margin: the controller's touchdown sample comes less than a tick after the force crossed
+    5 N, for falls faster and slower than g's (within accel_bound); the approach takes a few
+    steps instead of a tick per 0.1 mm; and none counts as a late contact."""
+    c = Landing(y0, v0, a)
+    p = ContactAdaptiveStep(k_max=50, k_stance=100, anticipate_edge=True)
+    t_cross = next(i * 1e-7 for i in range(10 ** 6) if c.force(i * 1e-7) > 5.0)
+    steps = 0
+    while c.values["controller"]["phase"] == 0:
+        c.tick += p.ticks(c)
+        c.update()
+        steps += 1
+    assert t_cross <= c.t < t_cross + 2e-4 + 1e-7, (c.t - t_cross) / 2e-4
+    assert steps <= 16 and p.late_contacts == 0
+    # the same fall without the law: one tick within the 1 mm margin, and until 5 N
+    q, d = ContactAdaptiveStep(k_max=50, k_stance=100, anticipate_edge=True), Landing(y0, v0, a, law=False)
+    old = 0
+    while d.values["controller"]["phase"] == 0:
+        d.tick += q.ticks(d)
+        d.update()
+        old += 1
+    assert old > steps
+
+
+def test_switch_height_is_where_the_law_reaches_the_threshold():
+    """switch_height inverts the terrain's law at the foot's speed: the force there is F_switch,
+    for the Hunt-Crossley and Kelvin-Voigt forms; no law, no height."""
+    p = ContactAdaptiveStep(k_max=50, anticipate_edge=True, F_switch=5.0)
+    for form, v in ((1, -0.6), (1, 0.0), (2, -0.6), (2, -0.01)):
+        tr = {"law": form, "law_y_ref": -0.002, "law_stiffness": 2e5, "law_b_g": 5.0 if form == 2 else 4e4,
+              "law_n": 1.5}
+        y = p.switch_height(tr, v)
+        d = tr["law_y_ref"] - y
+        F = (2e5 * d ** 1.5 - 5.0 * v) if form == 2 else (2e5 - 4e4 * v) * d ** 1.5
+        assert F == pytest.approx(5.0, rel=1e-9)
+    assert p.switch_height({"law": 0}, -0.6) is None
+    with pytest.raises(ValueError, match="F_switch"):
+        ContactAdaptiveStep(k_max=50, F_switch=20.0)

@@ -132,8 +132,10 @@ def test_terrain_and_robot_slaves_hand_the_law_over():
     for k in range(200):
         t.foot_x, t.foot_y, t.foot_vy = r.foot_x, r.foot_y, r.foot_vy
         assert t.do_step(k * 1e-3, 1e-3)
-        if t.law:
+        if t.phase == 0:
             break
+        # in the air: the law a touchdown would open (fresh ground, instance 1: lambda_c = 1)
+        assert t.law == 1 and t.law_y_ref == 0.0 and t.law_stiffness == pytest.approx(4e5) and t.F_g == 0.0
         r.F_g = t.F_g
         assert r.do_step(k * 1e-3, 1e-3)
     assert t.law == 1 and t.phase == 0 and t.law_ratio < 1.0 and t.law_stiffness_r > t.law_stiffness

@@ -229,3 +229,130 @@ def test_the_terrains_damping_between_samples_follows_the_foot_path():
     assert abs(trapezoid - exact) > 0.2 * exact
     same = damping_between(t0, y(t0), v(t0), 0.008, y(0.008), v(0.008), inst.spring, inst.spring)
     assert same == pytest.approx(quad(rate, t0, 0.008, args=(inst.spring,), epsabs=1e-14)[0], rel=1e-3)   # 5.0e-4 measured
+
+
+def flight_state(p, clearance=0.005, v=-0.8):
+    """The robot upright with its foot `clearance` m above the ground, falling at v m/s."""
+    z = rd.apex_state(0.0, p.L + clearance, 0.0, 0.0, p)
+    z[3] = z[7] = v
+    return z
+
+
+def reference_landing(p, z0, w, g, T):
+    """DOP853 on the same equations from z0 (foot in the air): the touchdown at the law's
+    unloaded level and the hand-over at the foot's first lowest point as located events."""
+    def rhs(level, stiffness):
+        def f(t, z):
+            F = law_force(z[5], z[7], level, stiffness, g)
+            return rd.derivatives(z, 0.0, F, F >= p.F_stick, p)
+        return f
+
+    touch = lambda t, z: z[5] - w.y_ref
+    touch.terminal, touch.direction = True, -1
+    turn = lambda t, z: z[7]
+    turn.terminal, turn.direction = True, 1
+    opts = dict(method="DOP853", rtol=1e-12, atol=1e-14)
+    air = solve_ivp(rhs(w.y_ref, w.stiffness), (0, T), z0, events=touch, **opts)
+    t_td, z_td = air.t_events[0][0], air.y_events[0][0]
+    down = solve_ivp(rhs(w.y_ref, w.stiffness), (t_td, T), z_td, events=turn, **opts)
+    t_turn, z_turn = down.t_events[0][0], down.y_events[0][0]
+    level = handed_over(z_turn[5], w.y_ref, g)
+    up = solve_ivp(rhs(level, w.stiffness_r), (t_turn, T), z_turn, **opts)
+    return t_td, up.y[:, -1]
+
+
+@pytest.mark.parametrize("a", [0.0, 1.5])
+def test_a_touchdown_inside_a_step_follows_dop853(a):
+    """With the law the terrain arms for a touchdown to come (the foot 5 mm above fresh ground),
+    one 80 ms robot step through the touchdown, the compression and the hand-over agrees with
+    DOP853 (touchdown and hand-over as located events) within 5e-7 m and 2e-5 m/s: airborne
+    substeps of 1 ms up to the one that would end below the surface (undone), then 0.4 ms ones.
+    Without the law (the terrain's F_g = 0 held) the foot would fall 15 mm into the ground."""
+    p = RobotParams()
+    inst = start_instance(1, 0.0, 1.0, TerrainParams(k_g=4e5, c_a=0.2, a=a))
+    w = instance_law(inst, 0.0)
+    g = ground_of(w, 0.0)
+    z0, T = flight_state(p), 0.08
+    t_td, ref = reference_landing(p, z0, w, g, T)
+    assert 0.004 < t_td < 0.007 and ref[7] > 0.0      # touched down inside the step, and turned
+    s = advance(RobotState(list(z0)), TorqueInput(0.0), g, T, p, 4e-4, 1e-3)
+    dy = max(abs(s.z[i] - ref[i]) for i in (1, 5))
+    dv = max(abs(s.z[i] - ref[i]) for i in (3, 7))
+    assert dy < 5e-7 and dv < 2e-5, (dy, dv)   # measured 2.3e-7 m and 4.3e-6 m/s on plastic ground
+    blind = advance(RobotState(list(z0)), TorqueInput(0.0), GroundInput(0.0), T, p, 4e-4, 1e-3)
+    assert blind.z[5] < -0.015
+
+
+def test_a_foot_turning_in_the_air_hands_nothing_over():
+    """An armed law with a hand-over pending: a foot that turns from moving down to moving up
+    above the surface (oscillating on the leg spring in flight) is not at a maximum compression;
+    the law is unchanged and the step is that of a foot in the air."""
+    p = RobotParams()
+    inst = start_instance(1, 0.0, 1.0, TerrainParams(k_g=4e5, c_a=0.2, a=1.5))
+    g = ground_of(instance_law(inst, 0.0), 0.0)
+    z0 = rd.apex_state(0.0, p.L + 0.03, 0.0, 0.0, p)
+    z0[7] = -0.3      # the foot moving down relative to the body: the leg spring turns it
+    s = advance(RobotState(list(z0)), TorqueInput(0.0), g, 0.01, p, 4e-4, 1e-3)
+    air = advance(RobotState(list(z0)), TorqueInput(0.0), GroundInput(0.0), 0.01, p, 4e-4, 1e-3)
+    assert z0[7] < 0.0 < s.z[7] and min(s.z[5], air.z[5]) > 0.0
+    assert list(s.z) == list(air.z) and s.F_end == 0.0
+
+
+def test_the_written_out_armed_substeps_give_the_numbers_of_the_generic_rk4():
+    """advance against advance_generic, bit for bit, with laws armed for a touchdown to come:
+    steps that stay in the air, that touch down in their first substep or later, both forms,
+    hand-overs pending or not."""
+    p = RobotParams()
+    rng = random.Random(5)
+    touched = 0
+    for _ in range(400):
+        z = flight_state(p, rng.uniform(0.0, 0.01), rng.uniform(-1.5, 0.3))
+        z[2], z[6] = rng.uniform(-1, 1), rng.uniform(-1, 1)
+        form = rng.choice([LAW_HUNT_CROSSLEY, LAW_KELVIN_VOIGT])
+        K = rng.uniform(5e4, 1e6) if form == LAW_HUNT_CROSSLEY else rng.uniform(1e4, 1e5)
+        g = GroundInput(0.0, 0.0, 0.0, form, rng.uniform(-0.002, 0.0), K,
+                        rng.uniform(0, 0.3) * K if form == LAW_HUNT_CROSSLEY else rng.uniform(0, 300),
+                        1.5 if form == LAW_HUNT_CROSSLEY else 1.0, K * rng.choice([1.0, 1.5]), rng.choice([1.0, 0.7]))
+        s = RobotState(z, False)
+        tau = TorqueInput(rng.uniform(-5, 5), -30.0, -1.0)
+        h = rng.choice([2e-4, 2e-3, 1e-2, 2e-2, 3.7e-3])
+        a, b = advance(s, tau, g, h, p, 4e-4, 1e-3), advance_generic(s, tau, g, h, p, 4e-4, 1e-3)
+        assert list(a.z) == list(b.z)
+        assert (a.held, a.E_damp, a.E_act, a.E_impact, a.W_ground, a.L2, a.F_end) == \
+            (b.held, b.E_damp, b.E_act, b.E_impact, b.W_ground, b.L2, b.F_end)
+        touched += a.z[5] < g.law_y_ref
+    assert touched > 50
+
+
+@pytest.mark.parametrize("a", [0.0, 1.5])
+def test_the_law_armed_in_the_air_is_the_law_the_touchdown_opens(a):
+    """Terrain.sample with the foot clear of the ground hands the law of the instance a
+    touchdown there would open: on fresh ground, in the crater of an earlier hop (its floor, its
+    next instance's lambdas) and on the other side of a segment border; the instance the terrain
+    opens when the foot arrives has that law. Below the surface with no instance open (a foot
+    that slid out of its crater), no law."""
+    from terrain_fmu.contact import Terrain
+    from terrain_fmu.profile import Profile, Segment
+
+    soft = TerrainParams(k_g=8e4, c_a=0.2, a=a)
+    terrain = Terrain(Profile((Segment("stiff", 1.0, TerrainParams(k_g=4e5, c_a=0.2, a=a)), Segment("soft", math.inf, soft))))
+    t = 0.0
+    for x in (0.5, 0.5, 1.5):        # a hop, a second onto its crater, one on the other segment
+        for y, vy in ((0.01, -0.5), (0.001, -0.5)):
+            t += 1e-3
+            armed = terrain.sample(t, x, y, vy).law
+            assert armed.form == LAW_HUNT_CROSSLEY
+        y = armed.y_ref - 0.001
+        t += 1e-3
+        opened = terrain.sample(t, x, y, -0.5)
+        assert opened.phase == COMPRESSION and opened.law == armed
+        assert opened.F == pytest.approx(law_force(y, -0.5, armed.y_ref, armed.stiffness, ground_of(armed)), rel=1e-12)
+        for y, vy in ((armed.y_ref - 0.004, -0.1), (armed.y_ref - 0.004, 0.3), (0.02, 0.5)):   # down, turn, out
+            t += 1e-3
+            terrain.sample(t, x, y, vy)
+        assert terrain.instance is None
+    assert armed.stiffness == pytest.approx(8e4)
+    if a:
+        assert terrain.memory.nearest(0.5).y_e > 0.0     # the second hop landed in a crater
+    slid = terrain.sample(t + 1e-3, 0.52 + terrain.memory.footprint, -0.003, 0.2)
+    assert slid.law.form == LAW_NONE and slid.F == 0.0
