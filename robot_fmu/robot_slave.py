@@ -25,6 +25,7 @@ _all_finite = importlib.import_module(COMMON + ".checks").all_finite
 
 STATUS_OK, STATUS_DISCARD, STATUS_ERROR = shell.STATUS_OK, shell.STATUS_DISCARD, shell.STATUS_ERROR
 _P = params_mod.RobotParams()
+HANDOVERS = stepper.HANDOVERS
 
 # name, causality, type, unit, description, (min, max); "status" first: value reference 0
 VARIABLES = (
@@ -42,6 +43,14 @@ VARIABLES = (
     ("law_n", "input", "Real", "1", "force exponent of the terrain's spring", None),
     ("law_stiffness_r", "input", "Real", "N/m^1.5", "the stiffness the spring hands over to at the next maximum compression", None),
     ("law_ratio", "input", "Real", "1", "the hand-over of the unloaded level at the next maximum compression, in [0, 1]", None),
+    ("law_handovers", "input", "Integer", "", "how many maximum compressions of the step the law's hand-overs cover (the "
+     "terrain's output of that name): the first in law_stiffness_r, law_ratio, the j-th in law_stiffness_rj, law_ratioj; "
+     "at most %d; default 1 (one hand-over a step)" % HANDOVERS, (0, HANDOVERS)),
+) + tuple(v for j in range(2, HANDOVERS + 1) for v in (
+    ("law_stiffness_r%d" % j, "input", "Real", "N/m^1.5", "the stiffness the spring hands over to at maximum compression "
+     "%d of the step" % j, None),
+    ("law_ratio%d" % j, "input", "Real", "1", "the hand-over of the unloaded level at maximum compression %d of the step, "
+     "in [0, 1]" % j, None))) + (
     ("dtau_dgamma", "input", "Real", "N.m/rad", "controller Jacobian dtau/dgamma: the torque law is applied linearised over "
                                                "the step (0 = hold tau)", None),
     ("dtau_dgamma_dot", "input", "Real", "N.m.s/rad", "controller Jacobian dtau/dgamma_dot (0 = hold tau)", None),
@@ -68,6 +77,11 @@ VARIABLES = (
                                               "step unless the controller Jacobian is connected)", None),
     ("L2", "output", "Real", "m2/s", "leg encoder meter: cumulative integral of l_dot^2 (E_damp = b L2)", None),
     ("fallen", "output", "Boolean", "", "the robot has fallen; doStep then returns a discard with the reason logged", None),
+    ("turns", "output", "Integer", "", "with the terrain's law: the maximum compressions of the last step (turns of the foot "
+     "from moving down to moving up below the unloaded level), for the terrain's input of that name; their heights in "
+     "turn_y1, turn_y2, ... (the first %d)" % HANDOVERS, None),
+) + tuple(("turn_y%d" % j, "output", "Real", "m", "foot height at maximum compression %d of the last step (0 if fewer)" % j,
+           None) for j in range(1, HANDOVERS + 1)) + (
     ("F_g_sensor", "output", "Real", "N", "foot force sensor reading: the ground force at the end of the step (the "
                                          "force input through the terrain Jacobian), with sensor noise and resolution", None),
     ("gamma_sensor", "output", "Real", "rad", "hip encoder reading of gamma, with sensor noise and resolution", None),
@@ -117,6 +131,8 @@ _LAW_RULES = {"law_stiffness": (lambda v: v >= 0.0, "must be >= 0"), "law_b_g": 
               "law_ratio": (lambda v: 0.0 <= v <= 1.0, "must be in [0, 1]")}
 _READ_INPUTS, _READ_OUTPUTS = operator.attrgetter(*_INPUTS), operator.attrgetter(*_REAL_OUTPUTS)
 _READ_LAW = operator.attrgetter(*_LAW)
+_READ_STIFFNESS_R = operator.attrgetter(*("law_stiffness_r%d" % j for j in range(2, HANDOVERS + 1)))
+_READ_RATIOS = operator.attrgetter(*("law_ratio%d" % j for j in range(2, HANDOVERS + 1)))
 
 MAX_SUBSTEPS = 10 ** 6
 """Most RK4 substeps one doStep may take (20 s of simulated time at the default max_substep):
@@ -136,6 +152,13 @@ class RobotSlave(shell.Shell):
         self.law = 0
         self.law_y_ref = self.law_stiffness = self.law_b_g = self.law_stiffness_r = 0.0
         self.law_n, self.law_ratio = 1.5, 1.0
+        self.law_handovers = 1
+        for j in range(2, HANDOVERS + 1):
+            setattr(self, "law_stiffness_r%d" % j, 0.0)
+            setattr(self, "law_ratio%d" % j, 1.0)
+        self.turns = 0
+        for j in range(1, HANDOVERS + 1):
+            setattr(self, "turn_y%d" % j, 0.0)
         for name in ("x", "y", "vx", "vy", "foot_x", "foot_y", "foot_vx", "foot_vy", "gamma", "gamma_dot",
                      "l", "l_dot", "F_friction", "E_damp", "E_mech", "E_act", "E_impact", "W_ground", "tau_applied", "L2"):
             setattr(self, name, 0.0)
@@ -212,7 +235,18 @@ class RobotSlave(shell.Shell):
             if not (self.law in (1, 2) and _all_finite(law) and law[1] >= 0.0 and law[2] >= 0.0 and law[3] > 0.0
                     and law[4] >= 0.0 and 0.0 <= law[5] <= 1.0):
                 return self._fail(self._law_problem(current_time))
-            ground = stepper.GroundInput(max(self.F_g, 0.0), self.dF_dy, self.dF_dvy, self.law, *law)
+            n = self.law_handovers
+            later = ()
+            if n != 1:
+                if not (isinstance(n, int) and not isinstance(n, bool) and 0 <= n <= HANDOVERS):
+                    return self._fail("robot input law_handovers = %r at t = %r: must be an integer in [0, %d]"
+                                      % (n, current_time, HANDOVERS))
+                later = tuple(zip(_READ_STIFFNESS_R(self), _READ_RATIOS(self)))[:max(n - 1, 0)]
+                for j, (stiffness, ratio) in enumerate(later, 2):
+                    if not (_all_finite((stiffness, ratio)) and stiffness >= 0.0 and 0.0 <= ratio <= 1.0):
+                        return self._fail("robot input law_stiffness_r%d = %r, law_ratio%d = %r at t = %r: must be "
+                                          "finite, >= 0, and in [0, 1]" % (j, stiffness, j, ratio, current_time))
+            ground = stepper.GroundInput(max(self.F_g, 0.0), self.dF_dy, self.dF_dvy, self.law, *law, later)
         torque = stepper.TorqueInput(self.tau, self.dtau_dgamma, self.dtau_dgamma_dot)
         try:
             self.state = stepper.advance(self.state, torque, ground, step_size, self.params, self.max_substep,
@@ -257,6 +291,11 @@ class RobotSlave(shell.Shell):
         self.E_damp, self.E_act, self.E_impact, self.W_ground = s.E_damp, s.E_act, s.E_impact, s.W_ground
         self.L2 = s.L2
         self.fallen = bool(s.fallen)
+        turns = s.turns or ()
+        if turns or self.turns:
+            self.turns = len(turns)
+            for j in range(1, HANDOVERS + 1):
+                setattr(self, "turn_y%d" % j, turns[j - 1] if j <= len(turns) else 0.0)
         if self.sensor_params is not None and _all_finite(s.z):
             (self.F_g_sensor, self.gamma_sensor, self.vx_sensor, self.vy_sensor, self.foot_vx_sensor,
              self.foot_vy_sensor) = sensors.measure(getattr(self, "_F_end", 0.0), self.gamma, self.vx, self.vy,

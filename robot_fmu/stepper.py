@@ -40,6 +40,9 @@ from .dynamics import I
 from .params import RobotParams
 
 LAW_NONE, LAW_HUNT_CROSSLEY, LAW_KELVIN_VOIGT = 0, 1, 2
+HANDOVERS = 6
+"""Most maximum compressions a step applies the terrain's hand-overs at (GroundInput.law_later
+holds the second and later ones; robot inputs law_stiffness_r2, law_ratio2, ...)."""
 """GroundInput.law: F_g and its partials only; the terrain's spring in Hunt-Crossley form; in
 Kelvin-Voigt form."""
 
@@ -64,6 +67,13 @@ class GroundInput:
     law_n: float = 1.5
     law_stiffness_r: float = 0.0
     law_ratio: float = 1.0
+    law_later: tuple = ()
+    """(stiffness_r, ratio) of the 2nd, 3rd, ... maximum compressions of the step (each after a
+    recompression); with none, the robot applies one hand-over a step."""
+
+    def handovers(self) -> tuple:
+        """The hand-overs of the step's maximum compressions, in order: (stiffness_r, ratio)."""
+        return ((self.law_stiffness_r, self.law_ratio),) + tuple(self.law_later)
 
     @property
     def hands_over(self) -> bool:
@@ -101,6 +111,10 @@ class RobotState:
     F_end: float = 0.0
     """N, the ground force model at the end of the last step (what the foot force sensor
     reads); not part of the FMU state: the next step recomputes it."""
+    turns: list = None
+    """m, the foot heights at the maximum compressions of the last step with the terrain's law
+    (turns from moving down to moving up below the unloaded level), in order; not part of the
+    FMU state either."""
 
     def copy(self) -> RobotState:
         return RobotState(list(self.z), self.held, self.E_damp, self.E_act, self.E_impact,
@@ -249,8 +263,10 @@ def advance(state: RobotState, torque, ground: GroundInput, h: float,
                                                   stop_below=ground.law_y_ref)
         rest = h - done * (h / n_flight)
         n_sub = max(1, int(math.ceil(rest / max_substep - 1e-9))) if done < n_flight else 0
+    s.turns = []
     if n_sub:
-        z, held, meters, spring, _ = _substeps(z, held, meters, law, leg0, ground, rest / n_sub, n_sub, p)
+        z, held, meters, spring, _ = _substeps(z, held, meters, law, leg0, ground, rest / n_sub, n_sub, p,
+                                               turns=s.turns)
     s.E_impact, s.E_damp, s.E_act, s.W_ground, s.L2 = meters
     s.fallen = rd.fall_reason(z, p)
     s.z, s.held = z, held     # a list of floats: no numpy in the per-step path
@@ -259,18 +275,22 @@ def advance(state: RobotState, torque, ground: GroundInput, h: float,
     return s
 
 
-def _substeps(z, held, meters, law, leg0, ground, dt, n_sub, p, stop_below=None):
+def _substeps(z, held, meters, law, leg0, ground, dt, n_sub, p, stop_below=None, turns=None):
     """n_sub RK4 substeps of dt from z: (state, held, meters, spring, done), the meters
     (E_impact, E_damp, E_act, W_ground, L2) cumulative, each substep added to them as in
     advance_generic; spring is None, or with the terrain's law the (y_ref, stiffness) active at
     the end. With `stop_below` (m), the substeps stop before the first one that ends with the
-    foot below that height (it is undone): `done` substeps were taken (n_sub if none did)."""
+    foot below that height (it is undone): `done` substeps were taken (n_sub if none did).
+    With the law, each maximum compression (the foot turning from moving down to moving up
+    below the unloaded level) takes the next of ground.handovers() and its height is appended
+    to `turns` (a list, if given; the hand-overs run out after the last: the spring is kept)."""
     M, m, L, k, b, g, tau_max, F_stick = p.M, p.m, p.L, p.k, p.b, p.g, p.tau_max, p.F_stick
     F0, dF_dy, dF_dvy = ground.F_g, ground.dF_dy, ground.dF_dvy
     yf0, vyf0 = z[5], z[7]
     kind = ground.law
     y_ref, K, B, n_law = ground.law_y_ref, ground.law_stiffness, ground.law_b_g, ground.law_n
-    turn_pending = ground.hands_over
+    table = ground.handovers() if kind != 0 else ()
+    n_turns = 0 if turns is None else len(turns)
     linear = leg0 is not None
     if linear:
         tau0, dtau_dgamma, dtau_dgamma_dot = law.tau, law.dtau_dgamma, law.dtau_dgamma_dot
@@ -366,9 +386,15 @@ def _substeps(z, held, meters, law, leg0, ground, dt, n_sub, p, stop_below=None)
             x, y, vx, vy, xf, yf, vxf, vyf, held, E_impact, E_damp, E_act, W_ground, L2 = before
             done = i
             break
-        if turn_pending and vyf > 0.0 >= vyf_s and yf_s < y_ref:   # maximum compression in this substep: the hand-over
-            y_ref = handed_over(turn_height(yf_s, vyf_s, yf, vyf, dt), y_ref, ground)
-            K, turn_pending = ground.law_stiffness_r, False
+        if table and vyf > 0.0 >= vyf_s and yf_s < y_ref:   # maximum compression in this substep: the hand-over
+            y_turn = turn_height(yf_s, vyf_s, yf, vyf, dt)
+            if n_turns < len(table):
+                K_r, ratio = table[n_turns]
+                if ratio != 1.0 or K_r != K:
+                    y_ref, K = y_turn + (y_ref - y_turn) * ratio, K_r     # handed_over
+            n_turns += 1
+            if turns is not None:
+                turns.append(y_turn)
     spring = None if kind == 0 else (y_ref, K)
     return [x, y, vx, vy, xf, yf, vxf, vyf], held, (E_impact, E_damp, E_act, W_ground, L2), spring, done
 
@@ -391,7 +417,8 @@ def advance_generic(state: RobotState, torque, ground: GroundInput, h: float,
     yf0, vyf0 = z[I.YF], z[I.VYF]
     held = s.held
     spring = None if ground.law == LAW_NONE else (ground.law_y_ref, ground.law_stiffness)
-    turn_pending = ground.hands_over
+    table = ground.handovers() if spring is not None else ()
+    s.turns = []
 
     def force(z):
         if spring is None:
@@ -400,7 +427,7 @@ def advance_generic(state: RobotState, torque, ground: GroundInput, h: float,
 
     def run(z, held, dt, n, stop_below=None):
         """n RK4 substeps of dt; with stop_below, undo the first that ends with the foot below it."""
-        nonlocal spring, turn_pending
+        nonlocal spring
         for i in range(n):
             meters = (s.E_impact, s.E_damp, s.E_act, s.W_ground, s.L2)
             z_before, held_before = z, held
@@ -419,10 +446,14 @@ def advance_generic(state: RobotState, torque, ground: GroundInput, h: float,
             if stop_below is not None and z[I.YF] < stop_below:   # the foot reaches the ground: undo
                 s.E_impact, s.E_damp, s.E_act, s.W_ground, s.L2 = meters
                 return z_before, held_before, i
-            if turn_pending and z[I.VYF] > 0.0 >= z_start[I.VYF] and z_start[I.YF] < spring[0]:
-                # maximum compression in this substep: the hand-over
+            if table and z[I.VYF] > 0.0 >= z_start[I.VYF] and z_start[I.YF] < spring[0]:
+                # maximum compression in this substep: the next hand-over, while there is one
                 y_turn = turn_height(z_start[I.YF], z_start[I.VYF], z[I.YF], z[I.VYF], dt)
-                spring, turn_pending = (handed_over(y_turn, spring[0], ground), ground.law_stiffness_r), False
+                if len(s.turns) < len(table):
+                    stiffness_r, ratio = table[len(s.turns)]
+                    if ratio != 1.0 or stiffness_r != spring[1]:
+                        spring = (y_turn + (spring[0] - y_turn) * ratio, stiffness_r)
+                s.turns.append(y_turn)
         return z, held, n
 
     rest, n_flight = h, _flight_first(z, ground, h, max_substep, max_substep_flight)

@@ -214,6 +214,14 @@ class Law:
     n: float = 1.5
     stiffness_r: float = 0.0
     ratio: float = 1.0
+    later: tuple = ()
+    """(stiffness_r, ratio) of the 2nd, 3rd, ... maximum compressions from now (HANDOVERS - 1 of
+    them), each after a recompression: the instances that follow, lambda_c^{i+1} = lambda_r^i."""
+
+
+HANDOVERS = 6
+"""Maximum compressions whose hand-over a Law describes: a robot that integrates the law applies
+up to this many in one step (a foot oscillating on stiff plastic ground turns every 2 to 3 ms)."""
 
 
 def instance_law(inst: Instance | None, surface: float) -> Law:
@@ -223,8 +231,11 @@ def instance_law(inst: Instance | None, surface: float) -> Law:
     s, p = inst.spring, inst.params
     form = LAW_KELVIN_VOIGT if s.linear_damping else LAW_HUNT_CROSSLEY
     nxt = inst if inst.phase == COMPRESSION else recompress(inst)
-    return Law(form, -s.y_ref, s.stiffness, s.b_g, s.n, nxt.lambda_r * p.k_g,
-               law.handover_ratio(p.ye_rule, nxt.lambda_c, nxt.lambda_r, p.n))
+    table = []
+    for _ in range(HANDOVERS):   # the instance each maximum compression ends, then the one its recompression starts
+        table.append((nxt.lambda_r * p.k_g, law.handover_ratio(p.ye_rule, nxt.lambda_c, nxt.lambda_r, p.n)))
+        nxt = start_instance(nxt.i + 1, nxt.y_start, nxt.lambda_r, nxt.params)
+    return Law(form, -s.y_ref, s.stiffness, s.b_g, s.n, table[0][0], table[0][1], tuple(table[1:]))
 
 
 class Terrain:
@@ -260,12 +271,22 @@ class Terrain:
         self.E_plastic = 0.0
         self.n_instances = 0
 
-    def sample(self, t: float, foot_x: float, foot_y: float, foot_vy: float) -> ContactResult:
+    def sample(self, t: float, foot_x: float, foot_y: float, foot_vy: float, turns=None) -> ContactResult:
         """Advance the contact state to time t (s) with the foot at (foot_x, foot_y) m moving
-        vertically at foot_vy m/s; return the ground force and what goes with it."""
+        vertically at foot_vy m/s; return the ground force and what goes with it.
+
+        `turns`: None, or the foot heights (m, in order) at which a robot that integrated this
+        terrain's law over the step found the foot's maximum compressions (its turns from moving
+        down to moving up below the unloaded level): the terrain takes each as a maximum
+        compression (after a recompression, or the touchdown the law was handed for, where the
+        instance open is in restitution or none is), so that its instances are those the robot
+        integrated, however many the foot went through in the step. Without them a maximum
+        compression is located on the Hermite curve between samples (one per sample interval)."""
         y, y_dot = -foot_y, -foot_vy
         prev = self.prev
         before, self._ended = self.instance, None
+        for y_turn in turns or ():
+            self._take_turn(foot_x, -y_turn)
         if self.instance is None:
             self._maybe_touch_down(foot_x, y, y_dot, prev)
         else:
@@ -315,6 +336,29 @@ class Terrain:
             armed = self._armed = (point, params, inst)
         return armed[2]
 
+    def _take_turn(self, foot_x: float, y_max: float) -> None:
+        """A maximum compression at depth y_max reported by the robot (sample's `turns`)."""
+        inst = self.instance
+        if inst is None:       # the touchdown the armed law was for
+            inst = self._open(foot_x)
+        elif inst.phase == RESTITUTION:   # the foot turned back into the ground: a recompression
+            inst = recompress(inst)
+            self.n_instances += 1
+        inst, loss = reach_max_compression(inst, y_max)
+        self.E_plastic += loss
+        self.instance = inst
+
+    def _open(self, foot_x: float) -> Instance:
+        """Open the impact instance of a touchdown at foot_x (on its contact point, stored)."""
+        point = self.memory.nearest(foot_x)
+        if point is None:
+            point = ContactPoint(foot_x, 0.0, 0, 1.0, self.profile.params_at(foot_x))
+            self.memory.store(point)
+        self.contact_x = point.x
+        self.submerged = False
+        self.n_instances += 1
+        return start_instance(point.i + 1, point.y_e, point.lambda_r, point.params)
+
     def _maybe_touch_down(self, foot_x, y, y_dot, prev):
         surface = self.memory.surface_depth(foot_x)
         if y <= surface:
@@ -324,13 +368,7 @@ class Terrain:
         if self.submerged or not crossed_here or y_dot <= 0.0:
             self.submerged = True   # below the local surface without crossing it: no bulldozing
             return
-        point = self.memory.nearest(foot_x)
-        if point is None:
-            point = ContactPoint(foot_x, 0.0, 0, 1.0, self.profile.params_at(foot_x))
-            self.memory.store(point)
-        self.contact_x = point.x
-        self.instance = start_instance(point.i + 1, point.y_e, point.lambda_r, point.params)
-        self.n_instances += 1
+        self.instance = self._open(foot_x)
 
     def _advance_instance(self, y, y_dot, t, prev):
         inst = self.instance

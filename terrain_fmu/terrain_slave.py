@@ -8,6 +8,7 @@ doStep(t, h) belong to t + h.
 import importlib
 import json
 import math
+import operator
 import os
 from dataclasses import asdict
 
@@ -32,11 +33,19 @@ STATUS_OK, STATUS_DISCARD, STATUS_ERROR = shell.STATUS_OK, shell.STATUS_DISCARD,
 
 # name, causality, type, unit, description, (min, max): the build writes units and ranges.
 # "status" comes first: value reference 0 is what the status shim reads.
+_TURN_HEIGHTS = operator.attrgetter(*("turn_y%d" % j for j in range(1, contact_mod.HANDOVERS + 1)))
+
 VARIABLES = (
     ("status", "local", "Integer", "", "0 ok, 2 discard, 3 error: the last call's outcome (read by the status shim)", None),
     ("foot_x", "input", "Real", "m", "horizontal foot position", None),
     ("foot_y", "input", "Real", "m", "foot height above the undeformed surface (negative = below)", None),
     ("foot_vy", "input", "Real", "m/s", "foot vertical velocity", None),
+    ("turns", "input", "Integer", "", "from a robot that integrated the law over the step: how many maximum compressions "
+     "(turns of the foot from moving down to moving up below the unloaded level) it went through, their heights in "
+     "turn_y1, turn_y2, ... (at most %d taken); -1 (default, not connected): the terrain locates them itself between "
+     "samples, one a step" % contact_mod.HANDOVERS, None),
+) + tuple(("turn_y%d" % j, "input", "Real", "m", "foot height at the robot's maximum compression %d of the step" % j, None)
+          for j in range(1, contact_mod.HANDOVERS + 1)) + (
     ("F_g", "output", "Real", "N", "vertical ground force on the foot, >= 0", None),
     ("depth", "output", "Real", "m", "penetration below the undeformed surface, max(0, -foot_y)", None),
     ("surface_y", "output", "Real", "m", "surface height at the foot now (-y_e of the contact point)", None),
@@ -62,6 +71,13 @@ VARIABLES = (
     ("law_ratio", "output", "Real", "1", "at the next maximum compression (lowest foot height y_turn) the unloaded level "
      "becomes y_turn + (law_y_ref - y_turn) law_ratio, eq. 9 (1 with law_stiffness_r = law_stiffness: no hand-over)",
      None),
+    ("law_handovers", "output", "Integer", "", "how many maximum compressions the law describes: the next in "
+     "law_stiffness_r, law_ratio, the j-th after it (each after a recompression) in law_stiffness_rj, law_ratioj", None),
+) + tuple(v for j in range(2, contact_mod.HANDOVERS + 1) for v in (
+    ("law_stiffness_r%d" % j, "output", "Real", "N/m^1.5", "the stiffness the spring hands over to at maximum "
+     "compression %d from now" % j, None),
+    ("law_ratio%d" % j, "output", "Real", "1", "the hand-over of the unloaded level at maximum compression %d from now "
+     "(as law_ratio)" % j, None))) + (
     ("k_g", "parameter", "Real", "N/m^1.5", "terrain stiffness k_g of eq. (4), N/m^n", (0.0, None)),
     ("c_a", "parameter", "Real", "1", "damping factor, b_g = 1.5 c_a k_g, eq. (5) (physically s/m)", (0.0, None)),
     ("n", "parameter", "Real", "1", "force exponent of eq. (4)", (0.0, None)),
@@ -108,6 +124,14 @@ class TerrainSlave(shell.Shell):
         self.law_y_ref = self.law_stiffness = self.law_b_g = self.law_stiffness_r = 0.0
         self.law_n = _DEFAULTS.n
         self.law_ratio = 1.0
+        self.law_handovers = 0
+        for j in range(2, contact_mod.HANDOVERS + 1):
+            setattr(self, "law_stiffness_r%d" % j, 0.0)
+            setattr(self, "law_ratio%d" % j, 1.0)
+        self._later = None
+        self.turns = -1
+        for j in range(1, contact_mod.HANDOVERS + 1):
+            setattr(self, "turn_y%d" % j, 0.0)
         self.k_g = _DEFAULTS.k_g
         self.c_a = _DEFAULTS.c_a
         self.n = _DEFAULTS.n
@@ -165,6 +189,10 @@ class TerrainSlave(shell.Shell):
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and math.isfinite(value)):
                 return self._fail("terrain input %s = %r at t = %r: must be finite" % (name, value, current_time))
+        if self.turns != -1:
+            problem = self._turns_problem(current_time)
+            if problem:
+                return self._fail(problem)
         if not (math.isfinite(step_size) and step_size > 0):
             return self._fail("terrain doStep step_size = %r: must be positive and finite" % (step_size,))
         if self._check_step("terrain", current_time, step_size) is not None:
@@ -179,10 +207,23 @@ class TerrainSlave(shell.Shell):
                               % (current_time + step_size, self.foot_x, self.foot_y, self.foot_vy))
         return True
 
+    def _turns_problem(self, t):
+        """Why the robot's turns cannot be taken (naming the input), or None."""
+        n = self.turns
+        if not isinstance(n, int) or isinstance(n, bool) or n < -1:
+            return "terrain input turns = %r at t = %r: must be an integer >= -1" % (n, t)
+        for j in range(1, min(n, contact_mod.HANDOVERS) + 1):
+            value = getattr(self, "turn_y%d" % j)
+            if not (isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)):
+                return "terrain input turn_y%d = %r at t = %r: must be finite" % (j, value, t)
+        return None
+
     def _sample(self, t):
         """Sample the kernel at t (s) and write the outputs; False (outputs kept) if any result
         is not finite (inputs of ~1e300 overflow the force law)."""
-        r = self.terrain.sample(t, self.foot_x, self.foot_y, self.foot_vy)
+        n = self.turns
+        turns = None if n < 0 else _TURN_HEIGHTS(self)[:n] if n < contact_mod.HANDOVERS else _TURN_HEIGHTS(self)
+        r = self.terrain.sample(t, self.foot_x, self.foot_y, self.foot_vy, turns)
         w = r.law
         if not all(map(math.isfinite, (r.F, r.depth, r.surface_y, r.E_damping, r.E_plastic, r.E_stored,
                                        r.dF_dy, r.dF_dvy, w.y_ref, w.stiffness, w.b_g, w.stiffness_r, w.ratio))):
@@ -193,6 +234,17 @@ class TerrainSlave(shell.Shell):
         self.dF_dy, self.dF_dvy = r.dF_dy, r.dF_dvy
         self.law, self.law_y_ref, self.law_stiffness, self.law_b_g = w.form, w.y_ref, w.stiffness, w.b_g
         self.law_n, self.law_stiffness_r, self.law_ratio = w.n, w.stiffness_r, w.ratio
+        if w.later is self._later:
+            pass    # the same table (an instance's law changes only with it)
+        elif w.later:
+            self._later = w.later
+            self.law_handovers = 1 + len(w.later)
+            for j, (stiffness, ratio) in enumerate(w.later, 2):
+                setattr(self, "law_stiffness_r%d" % j, stiffness)
+                setattr(self, "law_ratio%d" % j, ratio)
+        else:
+            self._later = w.later
+            self.law_handovers = 0 if w.form == 0 else 1
         return True
 
     # --- FMU state: the shell's registered variables plus the contact memory ---------------

@@ -103,9 +103,11 @@ class ContactAdaptiveStep:
       before the force can fall to F_switch (time_to_level through the last samples, divided by
       `edge_safety`), or, once that is at most `k_land` ticks away with the controller in
       stance, at the first tick past it (where the controller sees the liftoff); and it is at
-      most `k_handover` ticks while the terrain's law changes at the next maximum compression
-      (the robot applies one hand-over a step, and on plastic ground the foot turns inside a
-      stance every few milliseconds)."""
+      most `k_handover` ticks for each maximum compression the law's hand-overs cover
+      (law_handovers) while the terrain's law changes at the next one (on plastic ground the
+      foot turns inside a stance every few milliseconds, each turn a new impact instance);
+      `missed_handovers` counts steps with more maximum compressions than that (it should
+      stay 0)."""
 
     def __init__(self, k_max: int, k_stance: int = 1, F_edge: float = 10.0, margin: float = 1e-3,
                  accel_bound: float = 200.0, g: float = 9.81, anticipate_edge: bool = False,
@@ -125,6 +127,8 @@ class ContactAdaptiveStep:
         self.anticipate_edge, self.edge_safety = bool(anticipate_edge), float(edge_safety)
         self.F_switch, self.k_land = float(F_switch), k_land
         self.late_contacts = 0
+        self.missed_handovers = 0
+        self._given = None   # hand-overs the last step had (plastic ground), None: no limit to watch
         self._long_flight_step = False
         self._forces = []   # (t, F_g) at the start of the last three steps of this contact
         self._contact_start = None   # the tick the contact began at
@@ -149,6 +153,9 @@ class ContactAdaptiveStep:
         r, tr, c = master.values["robot"], master.values["terrain"], master.values["controller"]
         touching = tr["F_g"] > 0.0 or c.get("phase", 0) == 1
         h = master.h
+        if self._given is not None and r.get("turns", 0) > self._given:
+            self.missed_handovers += 1    # more maximum compressions in the last step than hand-overs for them
+        self._given = tr.get("law_handovers", 1) if self.anticipate_edge and _hands_over(tr) else None
         if touching:
             if self._long_flight_step:
                 y_sw = self._y_switch
@@ -171,7 +178,8 @@ class ContactAdaptiveStep:
                 # force is seen turning
                 k = min(self.k_stance, max(1, master.tick - self._contact_start))
                 if self.k_handover is not None and _hands_over(tr):
-                    k = min(k, self.k_handover)
+                    # k_handover ticks for each maximum compression the robot can hand over at in one step
+                    k = min(k, self.k_handover * max(1, tr.get("law_handovers", 1)))
                 if len(history) >= 2 and F > self.F_switch:
                     T = time_to_level(history, self.F_switch)
                     if stance and falling and T <= self.k_land * h:
@@ -216,7 +224,7 @@ class ContactAdaptiveStep:
         """What the policy keeps between steps (for checkpoints), as plain data."""
         return {"late_contacts": self.late_contacts, "long_flight_step": self._long_flight_step,
                 "forces": [list(v) for v in self._forces], "contact_start": self._contact_start,
-                "y_switch": self._y_switch}
+                "y_switch": self._y_switch, "missed_handovers": self.missed_handovers, "given": self._given}
 
     def load_data(self, data: dict) -> None:
         """Take back to_data() (checked by orchestrator.checkpoint)."""
@@ -226,3 +234,6 @@ class ContactAdaptiveStep:
         self._contact_start = None if start is None else int(start)
         y_switch = data.get("y_switch")
         self._y_switch = None if y_switch is None else float(y_switch)
+        self.missed_handovers = int(data.get("missed_handovers", 0))
+        given = data.get("given")
+        self._given = None if given is None else int(given)

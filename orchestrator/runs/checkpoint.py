@@ -256,7 +256,8 @@ def _check_master(m, spec) -> None:
         # forces and contact_start: what the policy keeps inside a contact under coupling "law";
         # y_switch: the touchdown height its last flight step aimed above (checkpoints written
         # before them have none of the three)
-        pd.table({k: v for k, v in policy.items() if k not in ("forces", "contact_start", "y_switch")}, w,
+        pd.table({k: v for k, v in policy.items()
+                  if k not in ("forces", "contact_start", "y_switch", "missed_handovers", "given")}, w,
                  keys=("late_contacts", "long_flight_step"))
         pd.integer(policy["late_contacts"], w + ".late_contacts", minimum=0)
         pd.boolean(policy["long_flight_step"], w + ".long_flight_step")
@@ -267,6 +268,9 @@ def _check_master(m, spec) -> None:
             pd.integer(policy["contact_start"], w + ".contact_start", minimum=0)
         if policy.get("y_switch") is not None:
             pd.number(policy["y_switch"], w + ".y_switch", finite=True)
+        for key in ("missed_handovers", "given"):
+            if policy.get(key) is not None:
+                pd.integer(policy[key], w + "." + key, minimum=0)
     if "extrapolation" in state:
         w = "master.algorithm_state.extrapolation"
         ex = pd.table(state["extrapolation"], w, keys=("previous", "stamp", "step_start", "step_end"))

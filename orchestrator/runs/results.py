@@ -22,6 +22,7 @@ class RunResult:
     samples: np.ndarray
     hops: list
     late_contacts: int = 0      # long steps that ended in contact (orchestrator.stepping)
+    missed_handovers: int = 0   # steps with more maximum compressions than hand-overs (orchestrator.stepping)
 
 
 def failed(name: str, reason: str, message: str) -> RunResult:

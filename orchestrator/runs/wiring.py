@@ -34,8 +34,13 @@ from .spec import COMPONENTS, JACOBIAN_COUPLINGS, RunSpec, changes_due, setpoint
 ORDER = COMPONENTS
 """The components in Gauss-Seidel order (robot, terrain, controller)."""
 SENSORS = ("y", "vx", "vy", "gamma", "gamma_dot", "l", "l_dot", "foot_y", "foot_vx", "foot_vy")
-LAW = ("law", "law_y_ref", "law_stiffness", "law_b_g", "law_n", "law_stiffness_r", "law_ratio")
+HANDOVERS = 6
+"""Maximum compressions a law step carries (the terrain's and the robot's HANDOVERS; tested)."""
+LAW = ("law", "law_y_ref", "law_stiffness", "law_b_g", "law_n", "law_stiffness_r", "law_ratio", "law_handovers") + \
+    tuple("law_%s%d" % (v, j) for j in range(2, HANDOVERS + 1) for v in ("stiffness_r", "ratio"))
 """The terrain's force law for the step (coupling "law"): the robot integrates it itself."""
+TURNS = ("turns",) + tuple("turn_y%d" % j for j in range(1, HANDOVERS + 1))
+"""The robot's maximum compressions of the step (coupling "law"): the terrain takes them."""
 METERS = ("E_act", "W_ground", "L2", "E_impact")
 """The robot's energy meters the controller reads (its gait integrals, exact at any step)."""
 
@@ -81,6 +86,7 @@ def connections(coupling: str, meters: bool = True, sensors: bool = False) -> li
         out += [Connection("terrain", v, "robot", v) for v in ("dF_dy", "dF_dvy")]
     if coupling == "law":
         out += [Connection("terrain", v, "robot", v) for v in LAW]
+        out += [Connection("robot", v, "terrain", v) for v in TURNS]
     out += [Connection("robot", v + "_sensor" if sensors and v in SENSED else v, "controller", v) for v in SENSORS]
     if meters:
         out += [Connection("robot", v, "controller", v) for v in METERS]
@@ -211,6 +217,6 @@ def run_cosim(spec: RunSpec, work_dir: str, fmu_dir=None, progress=True, fmus=No
     outcome = master.run(params, 0.0, spec.step, n_max, observers, SetpointEvents(spec), stop, policy,
                          start=start)
     return RunResult(spec.name, outcome, recorder.header, recorder.array(), hops.rows,
-                     getattr(policy, "late_contacts", 0))
+                     getattr(policy, "late_contacts", 0), getattr(policy, "missed_handovers", 0))
 
 

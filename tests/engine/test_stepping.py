@@ -382,3 +382,30 @@ def test_switch_height_is_where_the_law_reaches_the_threshold():
     assert p.switch_height({"law": 0}, -0.6) is None
     with pytest.raises(ValueError, match="F_switch"):
         ContactAdaptiveStep(k_max=50, F_switch=20.0)
+
+
+def test_a_stance_step_on_plastic_ground_covers_the_hand_overs_the_law_carries():
+    """On plastic ground a stance step is at most k_handover ticks for each maximum compression
+    the terrain's law carries a hand-over for (law_handovers); a step in which the robot went
+    through more maximum compressions than that counts as a missed hand-over."""
+    for handovers, longest in ((1, 10), (6, 60)):
+        c = Contact(180.0, 0.08, law_ratio=0.9)
+        c.values["terrain"]["law_handovers"] = handovers
+        p = ContactAdaptiveStep(k_max=50, k_stance=100, anticipate_edge=True, k_handover=10)
+        seen = []
+        while c.t < 0.08:
+            k = p.ticks(c)
+            if c.values["terrain"]["F_g"] > 10.0:
+                seen.append(k)
+            c.tick += k
+            c.update()
+        assert max(seen) == longest and p.missed_handovers == 0
+    c = Contact(180.0, 0.08, law_ratio=0.9)
+    c.values["terrain"]["law_handovers"] = 2
+    p = ContactAdaptiveStep(k_max=50, k_stance=100, anticipate_edge=True, k_handover=10)
+    for turns in (0, 2, 3, 1):
+        c.tick += 1
+        c.update()
+        c.values["robot"]["turns"] = turns
+        p.ticks(c)
+    assert p.missed_handovers == 1

@@ -148,3 +148,34 @@ def test_terrain_and_robot_slaves_hand_the_law_over():
     assert r.F_g_sensor == pytest.approx((t.law_stiffness + t.law_b_g * rate) * depth ** t.law_n, rel=1e-12)
     assert law.force(-r.foot_y, rate, law.Spring(-t.law_y_ref, t.law_stiffness, t.law_b_g, t.law_n)) == \
         pytest.approx(r.F_g_sensor, rel=1e-12)
+
+
+def test_slaves_wired_as_the_master_wires_them_agree_through_long_steps_on_plastic_ground():
+    """Terrain and robot slaves exchanging what coupling "law" connects (the law with its
+    hand-over table one way, the robot's maximum compressions the other) through 20 ms steps on
+    stiff plastic ground, the foot bouncing several times a step: after every step the terrain's
+    force is the force the robot ended the step with (the terrain's instances are the robot's),
+    and the hand-overs never ran out."""
+    from orchestrator.runs.wiring import HANDOVERS, LAW, TURNS
+    from robot_fmu.stepper import HANDOVERS as ROBOT_HANDOVERS
+    from terrain_fmu.contact import HANDOVERS as TERRAIN_HANDOVERS
+    assert HANDOVERS == ROBOT_HANDOVERS == TERRAIN_HANDOVERS
+    t = make(TerrainSlave, k_g=1e6, a=3.0)
+    r = make(RobotSlave, y0=0.305, vx0=0.0, sensor_noise_F=0.0)
+    r.tau = 0.0
+    time, h, most = 0.0, 1e-3, 0
+    for _ in range(60):
+        for name in LAW + ("F_g",):
+            setattr(r, name, getattr(t, name))
+        assert r.do_step(time, h)
+        for name in ("foot_x", "foot_y", "foot_vy") + TURNS:
+            setattr(t, name, getattr(r, name))
+        assert t.do_step(time, h)
+        time += h
+        most = max(most, r.turns)
+        assert r.turns <= t.law_handovers or t.law_handovers == 0
+        if r.foot_y < 0.0:
+            assert t.F_g == pytest.approx(r.F_g_sensor, rel=1e-9, abs=1e-9)
+        if t.phase >= 0:
+            h = 2e-2
+    assert most >= 2 and t.impact_index > 2

@@ -356,3 +356,139 @@ def test_the_law_armed_in_the_air_is_the_law_the_touchdown_opens(a):
         assert terrain.memory.nearest(0.5).y_e > 0.0     # the second hop landed in a crater
     slid = terrain.sample(t + 1e-3, 0.52 + terrain.memory.footprint, -0.003, 0.2)
     assert slid.law.form == LAW_NONE and slid.F == 0.0
+
+
+# --- several maximum compressions in one step (a foot oscillating on stiff plastic ground) -----
+
+def oscillating_drop(p):
+    """The robot upright, its foot 1 mm into stiff plastic ground moving down at 1.2 m/s: the
+    0.1 kg foot bounces between the ground's spring and the leg's, turning every few ms."""
+    return vertical_drop(p, 0.001, -1.2)
+
+
+def test_the_law_describes_the_maximum_compressions_that_follow():
+    """Law.later lists the hand-overs of the 2nd, 3rd, ... maximum compressions: those the
+    terrain's own instances go through, max compression then recompression (eqs. 7-10), in
+    compression and in restitution."""
+    from terrain_fmu.contact import HANDOVERS
+    p = TerrainParams(k_g=1e6, c_a=0.2, a=3.0)
+    inst = start_instance(1, 0.0, 1.0, p)
+    for phase in (COMPRESSION, RESTITUTION):
+        if phase == RESTITUTION:
+            inst, _ = reach_max_compression(inst, 0.004)
+        w = instance_law(inst, 0.0)
+        assert len(w.later) == HANDOVERS - 1
+        cur = inst if phase == COMPRESSION else recompress(inst)
+        y_max = 0.004
+        for stiffness_r, ratio in ((w.stiffness_r, w.ratio),) + w.later:
+            assert stiffness_r == pytest.approx(cur.lambda_r * p.k_g, rel=1e-15)
+            after, _ = reach_max_compression(cur, y_max)
+            assert cur.y_start + (y_max - cur.y_start) * (1 - ratio) == pytest.approx(after.y_end, abs=1e-15)
+            cur, y_max = recompress(after), y_max + 0.001
+
+
+def reference_bounces(p, z0, w, g, T):
+    """DOP853 from z0 (foot in the ground) over T with every maximum compression a located
+    event handing over to the law's next spring; returns (state at T, turn heights)."""
+    table = ((w.stiffness_r, w.ratio),) + tuple(w.later)
+    level, stiffness, t, z, turns = w.y_ref, w.stiffness, 0.0, z0, []
+
+    def rhs(level, stiffness):
+        def f(t, z):
+            F = law_force(z[5], z[7], level, stiffness, g)
+            return rd.derivatives(z, 0.0, F, F >= p.F_stick, p)
+        return f
+
+    def turn(t, z):
+        return z[7] if z[5] < level else -1.0
+    turn.terminal, turn.direction = True, 1
+    while True:
+        sol = solve_ivp(rhs(level, stiffness), (t, T), z, events=turn, method="DOP853", rtol=1e-12, atol=1e-14)
+        if not sol.t_events[0].size:
+            return sol.y[:, -1], turns
+        t, z = sol.t_events[0][0], sol.y_events[0][0].copy()
+        z[7] = max(z[7], 1e-15)   # just past the turn, so that the event is not found again
+        turns.append(z[5])
+        if len(turns) <= len(table):
+            stiffness_r, ratio = table[len(turns) - 1]
+            level, stiffness = z[5] + (level - z[5]) * ratio, stiffness_r
+
+
+def test_several_hand_overs_in_one_step_follow_dop853():
+    """One 20 ms robot step on stiff plastic ground (k_g = 1e6, max lambda 4) through four
+    maximum compressions of the bouncing foot, each handed over to the next spring of the
+    terrain's table, against DOP853 with every turn a located event: at 4e-4 s substeps the
+    turns within 3e-6 m (1.4e-6 measured), the state within 1e-6 m and 1e-2 m/s (3.5e-7 m, 4.1e-3
+    m/s: the foot rings at 2,000 rad/s there); at 1e-4 s within 1e-7 m, 5e-8 m and 1e-4 m/s
+    (RK4 converging). With only the first hand-over (no table) the foot ends 7e-5 m off."""
+    p = RobotParams()
+    inst = start_instance(1, 0.0, 1.0, TerrainParams(k_g=1e6, c_a=0.2, a=3.0))
+    w = instance_law(inst, 0.0)
+    z0, T = oscillating_drop(p), 0.02
+    res_F = law.force(-z0[5], -z0[7], inst.spring)
+    g = GroundInput(res_F, 0.0, 0.0, w.form, w.y_ref, w.stiffness, w.b_g, w.n, w.stiffness_r, w.ratio, w.later)
+    ref, ref_turns = reference_bounces(p, z0, w, g, T)
+    assert len(ref_turns) >= 3
+    for sub, bound_turn, bound_y, bound_v in ((4e-4, 3e-6, 1e-6, 1e-2), (1e-4, 1e-7, 5e-8, 1e-4)):
+        s = advance(RobotState(list(z0), held=True), TorqueInput(0.0), g, T, p, sub, 1e-3)
+        assert len(s.turns) == len(ref_turns)
+        assert max(abs(a - b) for a, b in zip(s.turns, ref_turns)) < bound_turn
+        dy, dv = max(abs(s.z[i] - ref[i]) for i in (1, 5)), max(abs(s.z[i] - ref[i]) for i in (3, 7))
+        assert dy < bound_y and dv < bound_v, (sub, dy, dv)
+    dy = 1e-6
+    one = advance(RobotState(list(z0), held=True), TorqueInput(0.0), ground_of(w, res_F), T, p, 4e-4, 1e-3)
+    assert abs(one.z[5] - ref[5]) > 20 * dy
+
+
+def test_the_terrain_takes_the_robots_turns():
+    """The terrain, handed the robot's turn heights for a step with several maximum
+    compressions, ends in the instance the robot integrated: its law for the next step has
+    the unloaded level and stiffness the robot ended the step with, and the force is the same."""
+    from terrain_fmu.contact import Terrain
+    p = RobotParams()
+    terrain = Terrain(TerrainParams(k_g=1e6, c_a=0.2, a=3.0))
+    z0 = oscillating_drop(p)
+    z0[5], z0[1] = 0.002, p.L + 0.002       # from 2 mm above the ground: the armed law
+    terrain.sample(0.0, 0.0, z0[5], z0[7])
+    w = terrain.sample(1e-3, 0.0, 0.0015, z0[7]).law
+    z0[5], z0[1] = 0.0015, p.L + 0.0015
+    g = GroundInput(0.0, 0.0, 0.0, w.form, w.y_ref, w.stiffness, w.b_g, w.n, w.stiffness_r, w.ratio, w.later)
+    s = advance(RobotState(list(z0)), TorqueInput(0.0), g, 0.02, p, 4e-4, 1e-3)
+    assert len(s.turns) >= 3
+    r = terrain.sample(0.021, s.z[4], s.z[5], s.z[7], turns=s.turns)
+    spring = (r.law.y_ref, r.law.stiffness)
+    robot_spring = _spring_after(w, s.turns)
+    assert spring[0] == pytest.approx(robot_spring[0], abs=1e-15) and spring[1] == pytest.approx(robot_spring[1], rel=1e-15)
+    assert r.F == pytest.approx(s.F_end, rel=1e-12)
+    assert terrain.n_instances == len(s.turns) + (terrain.instance.phase == COMPRESSION)
+
+
+def _spring_after(w, turns):
+    """The (unloaded level, stiffness) after the hand-overs of the turns at `turns`."""
+    level, stiffness = w.y_ref, w.stiffness
+    for (stiffness_r, ratio), y_turn in zip(((w.stiffness_r, w.ratio),) + w.later, turns):
+        level, stiffness = y_turn + (level - y_turn) * ratio, stiffness_r
+    return level, stiffness
+
+
+def test_the_written_out_hand_over_tables_give_the_numbers_of_the_generic_rk4():
+    """advance against advance_generic, bit for bit, with hand-over tables of random lengths on
+    stiff plastic ground, long steps with several maximum compressions, and the turns the same."""
+    p = RobotParams()
+    rng = random.Random(8)
+    several = 0
+    for _ in range(150):
+        tp = TerrainParams(k_g=rng.uniform(3e5, 1e6), c_a=0.2, a=rng.uniform(0.5, 3.0))
+        inst = start_instance(1, 0.0, 1.0, tp)
+        w = instance_law(inst, 0.0)
+        z = vertical_drop(p, rng.uniform(0.0, 0.003), rng.uniform(-1.5, -0.2))
+        later = w.later[:rng.randrange(len(w.later) + 1)]
+        g = GroundInput(law.force(-z[5], -z[7], inst.spring), 0.0, 0.0, w.form, w.y_ref, w.stiffness, w.b_g, w.n,
+                        w.stiffness_r, w.ratio, later)
+        s, tau, h = RobotState(z, True), TorqueInput(rng.uniform(-3, 3)), rng.choice([4e-3, 1.2e-2, 2e-2])
+        a, b = advance(s, tau, g, h, p, 4e-4, 1e-3), advance_generic(s, tau, g, h, p, 4e-4, 1e-3)
+        assert list(a.z) == list(b.z) and a.turns == b.turns
+        assert (a.held, a.E_damp, a.E_act, a.E_impact, a.W_ground, a.L2, a.F_end) == \
+            (b.held, b.E_damp, b.E_act, b.E_impact, b.W_ground, b.L2, b.F_end)
+        several += len(a.turns) > 1 + len(later)
+    assert several > 10
