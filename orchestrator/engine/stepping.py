@@ -102,10 +102,13 @@ class ContactAdaptiveStep:
       switch_height); a stance step is at most as many ticks as the contact is old, and ends
       before the force can fall to F_switch (time_to_level through the last samples, divided by
       `edge_safety`), or, once that is at most `k_land` ticks away with the controller in
-      stance, at the first tick past it (where the controller sees the liftoff); and it is at
-      most `k_handover` ticks for each maximum compression the law's hand-overs cover
-      (law_handovers) while the terrain's law changes at the next one (on plastic ground the
-      foot turns inside a stance every few milliseconds, each turn a new impact instance);
+      stance, at the first tick past it (where the controller sees the liftoff); and while the
+      terrain's law changes at the next maximum compression (on plastic ground the foot turns
+      inside a stance every few milliseconds, each turn a new impact instance), it is at most
+      `k_handover` ticks for each maximum compression the law's hand-overs cover
+      (law_handovers) while the body descends, and `k_handover` once it rises (the bouncing
+      foot's force may dip below F_switch between samples, and with the body rising that is a
+      liftoff for the controller);
       `missed_handovers` counts steps with more maximum compressions than that (it should
       stay 0)."""
 
@@ -178,8 +181,10 @@ class ContactAdaptiveStep:
                 # force is seen turning
                 k = min(self.k_stance, max(1, master.tick - self._contact_start))
                 if self.k_handover is not None and _hands_over(tr):
-                    # k_handover ticks for each maximum compression the robot can hand over at in one step
-                    k = min(k, self.k_handover * max(1, tr.get("law_handovers", 1)))
+                    # k_handover ticks for each maximum compression the robot can hand over at in one
+                    # step while the body descends; one once it rises, where a dip of the bouncing
+                    # foot's force below F_switch is a liftoff for the controller
+                    k = min(k, self.k_handover * (max(1, tr.get("law_handovers", 1)) if r["vy"] <= 0.0 else 1))
                 if len(history) >= 2 and F > self.F_switch:
                     T = time_to_level(history, self.F_switch)
                     if stance and falling and T <= self.k_land * h:

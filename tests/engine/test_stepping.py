@@ -386,10 +386,14 @@ def test_switch_height_is_where_the_law_reaches_the_threshold():
 
 def test_a_stance_step_on_plastic_ground_covers_the_hand_overs_the_law_carries():
     """On plastic ground a stance step is at most k_handover ticks for each maximum compression
-    the terrain's law carries a hand-over for (law_handovers); a step in which the robot went
-    through more maximum compressions than that counts as a missed hand-over."""
-    for handovers, longest in ((1, 10), (6, 60)):
+    the terrain's law carries a hand-over for (law_handovers) while the body descends, and
+    k_handover once it rises (a dip of the bouncing foot's force below 5 N is then a liftoff:
+    with 6 ms steps there the Fig. 8 x-MP as published ran 1.4 mm off the reference engine);
+    a step in which the robot went through more maximum compressions than that counts as a
+    missed hand-over."""
+    for handovers, body_vy, longest in ((1, -0.1, 10), (6, -0.1, 60), (6, 0.2, 10)):
         c = Contact(180.0, 0.08, law_ratio=0.9)
+        c.values["robot"]["vy"] = body_vy
         c.values["terrain"]["law_handovers"] = handovers
         p = ContactAdaptiveStep(k_max=50, k_stance=100, anticipate_edge=True, k_handover=10)
         seen = []
