@@ -14,15 +14,18 @@ Format (all values SI; every key is optional unless marked)::
                                           #  ground (a whole multiple of step; default: step)
     step_stance = 1e-3                    # optional: the step inside a contact, while the ground
                                           #  force exceeds 10 N (a multiple of step; default: step)
-    step_handover = 2e-3                  # optional, coupling "law": the longest stance step while
-                                          #  the terrain's law changes at the next maximum
-                                          #  compression (plastic ground; default: step)
+    step_handover = 2e-3                  # optional, coupling "law": while the terrain's law
+                                          #  changes at the next maximum compression (plastic
+                                          #  ground), the longest stance step for each hand-over
+                                          #  the law carries while the body descends, and the
+                                          #  longest once it rises (default: step)
     algorithm = "gauss-seidel"            # or "jacobi"
     coupling = "jacobian"                 # "jacobian": the robot integrates the contact with the
                                           #  terrain's dF_dy, dF_dvy and the torque law with the
                                           #  controller's dtau_dgamma, dtau_dgamma_dot; "law": as
-                                          #  "jacobian", and inside a contact the robot integrates
-                                          #  the terrain's force law itself (law_*); "zoh": F_g
+                                          #  "jacobian", and the robot integrates the terrain's
+                                          #  force law itself (law_*: a touchdown and several
+                                          #  maximum compressions inside a step too); "zoh": F_g
                                           #  and tau held over the step; "extrapolation": held, at
                                           #  the value extrapolated linearly to mid-step
     t_end = 5.0                           # stop time, s

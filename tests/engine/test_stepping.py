@@ -230,6 +230,19 @@ class Contact(Values):
         self.values["controller"]["phase"] = 1 if self._seen and F > 5.0 else 0
 
 
+def stance_steps(contact, policy):
+    """Step `contact` through with `policy`: the lengths (ticks) of the steps taken with the
+    force above 10 N."""
+    seen = []
+    while contact.t < contact.D:
+        k = policy.ticks(contact)
+        if contact.values["terrain"]["F_g"] > 10.0:
+            seen.append(k)
+        contact.tick += k
+        contact.update()
+    return seen
+
+
 @pytest.mark.parametrize("F_peak, D", [(180.0, 0.08), (200.0, 0.2), (60.0, 0.03), (1000.0, 0.015)])
 @pytest.mark.parametrize("k_stance", [100, 500])
 def test_stance_steps_never_step_over_the_contact_edge(F_peak, D, k_stance):
@@ -265,16 +278,9 @@ def test_long_stance_steps_grow_with_the_contact_and_stop_for_a_hand_over():
         c.tick += k
         c.update()
     assert ticks == [1, 1, 1, 3, 6, 12, 24, 48]     # 1-tick edge until the controller's 5 N, then doubling
-    plastic = Contact(180.0, 0.08, law_ratio=0.9)
-    q = ContactAdaptiveStep(k_max=50, k_stance=100, anticipate_edge=True, k_handover=10)
-    seen = []
-    while plastic.t < 0.08:
-        k = q.ticks(plastic)
-        if plastic.values["terrain"]["F_g"] > 10.0:
-            seen.append(k)
-        plastic.tick += k
-        plastic.update()
-    assert max(seen) == 10
+    plastic = Contact(180.0, 0.08, law_ratio=0.9)     # the hand-over cap: below
+    assert max(stance_steps(plastic, ContactAdaptiveStep(k_max=50, k_stance=100, anticipate_edge=True,
+                                                         k_handover=10))) == 10
     with pytest.raises(ValueError, match="k_handover"):
         ContactAdaptiveStep(k_max=50, k_handover=0)
 
@@ -396,14 +402,7 @@ def test_a_stance_step_on_plastic_ground_covers_the_hand_overs_the_law_carries()
         c.values["robot"]["vy"] = body_vy
         c.values["terrain"]["law_handovers"] = handovers
         p = ContactAdaptiveStep(k_max=50, k_stance=100, anticipate_edge=True, k_handover=10)
-        seen = []
-        while c.t < 0.08:
-            k = p.ticks(c)
-            if c.values["terrain"]["F_g"] > 10.0:
-                seen.append(k)
-            c.tick += k
-            c.update()
-        assert max(seen) == longest and p.missed_handovers == 0
+        assert max(stance_steps(c, p)) == longest and p.missed_handovers == 0
     c = Contact(180.0, 0.08, law_ratio=0.9)
     c.values["terrain"]["law_handovers"] = 2
     p = ContactAdaptiveStep(k_max=50, k_stance=100, anticipate_edge=True, k_handover=10)
