@@ -18,10 +18,13 @@ foot turning from moving down to moving up; in restitution, that of the instance
 recompression starts): stiffness K_r, unloaded level y_ref' = y_turn + (y_ref - y_turn) ratio,
 where y_turn is the lowest foot height (force continuity, eq. 9; ratio = 1 and K_r = K: no
 hand-over). The robot
-then integrates the nonlinear force itself, locating the first turn of the foot from moving down
-to moving up below the spring's unloaded level between substeps (one hand-over per step: the
-master keeps steps on plastic ground short enough for that); the terrain samples the foot at the
-end of the step as always. With the foot clear of the ground the terrain hands the law of the
+then integrates the nonlinear force itself, locating each turn of the foot from moving down to
+moving up below the spring's unloaded level between substeps: the first takes the hand-over
+above, the 2nd to HANDOVERS-th those of GroundInput.law_later (each after a recompression, which
+starts with the same spring), and their heights are reported in RobotState.turns for the
+terrain to take as its maximum compressions (without law_later one hand-over a step: the master
+keeps steps on plastic ground short enough for that); the terrain samples the foot at the end of
+the step as always. With the foot clear of the ground the terrain hands the law of the
 instance a touchdown would open (`armed`): the robot then integrates a touchdown inside its step.
 
 Substeps are at most max_substep long, or max_substep_flight when the ground force is zero over
