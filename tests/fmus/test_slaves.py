@@ -179,3 +179,32 @@ def test_slaves_wired_as_the_master_wires_them_agree_through_long_steps_on_plast
         if t.phase >= 0:
             h = 2e-2
     assert most >= 2 and t.impact_index > 2
+
+
+@pytest.mark.parametrize("values, says", [
+    ({"law_handovers": 9}, "law_handovers = 9 at t = 0.0: must be an integer in [0, 6]"),
+    ({"law_handovers": 6, "law_ratio3": 1.5}, "law_stiffness_r3 = 0.0, law_ratio3 = 1.5 at t = 0.0: must be finite"),
+    ({"law_handovers": 3, "law_stiffness_r2": math.nan}, "law_stiffness_r2 = nan, law_ratio2 = 1.0 at t = 0.0"),
+])
+def test_robot_slave_names_a_bad_hand_over_table_input(values, says):
+    s = make(RobotSlave)
+    s.law, s.law_stiffness, s.law_b_g, s.law_stiffness_r = 1, 4e5, 1e5, 4e5
+    for name, value in values.items():
+        setattr(s, name, value)
+    assert s.do_step(0.0, 1e-3) is False and s.status == 3
+    assert "robot input " + says in s.log_queue[-1].msg
+    ok = make(RobotSlave)        # entries beyond law_handovers are not looked at
+    ok.law, ok.law_stiffness, ok.law_b_g, ok.law_stiffness_r = 1, 4e5, 1e5, 4e5
+    ok.law_handovers, ok.law_ratio6 = 2, math.nan
+    assert ok.do_step(0.0, 1e-3)
+
+
+@pytest.mark.parametrize("values, says", [({"turns": -2}, "turns = -2 at t = 0.0: must be an integer >= -1"),
+                                          ({"turns": 2, "turn_y2": math.inf}, "turn_y2 = inf at t = 0.0: must be finite")])
+def test_terrain_slave_names_a_bad_turns_input(values, says):
+    t = make(TerrainSlave)
+    t.foot_y = 0.01
+    for name, value in values.items():
+        setattr(t, name, value)
+    assert t.do_step(0.0, 1e-3) is False and t.status == 3
+    assert "terrain input " + says in t.log_queue[-1].msg
