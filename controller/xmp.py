@@ -64,10 +64,9 @@ def apex_between(s0: Sensors, s1: Sensors, h: float, g: float) -> tuple[float, f
     and vertical velocities, vx interpolated linearly to it; the ballistic refinement of s1 if
     the curve has no peak between them."""
     m0, m1 = h * s0.vy, h * s1.vy
-    inside = [u for u in hermite.stationary_points(s0.y, m0, s1.y, m1) if 0.0 <= u <= 1.0]
-    if not inside:
+    u = hermite.first_stationary_point(s0.y, m0, s1.y, m1)
+    if u is None:
         return apex_height(s1, g), s1.vx
-    u = min(inside)
     return hermite.value(u, s0.y, m0, s1.y, m1), s0.vx + u * (s1.vx - s0.vx)
 
 

@@ -39,3 +39,10 @@ def stationary_points(y0: float, m0: float, y1: float, m1: float) -> list:
         return []
     q = -0.5 * (qb + math.copysign(math.sqrt(disc), qb))
     return [q / qa, qc / q] if q != 0.0 else [0.0, 0.0]
+
+
+def first_stationary_point(y0: float, m0: float, y1: float, m1: float) -> float | None:
+    """The first s in [0, 1] where the curve is stationary (a peak or a bottom between the two
+    samples), or None."""
+    inside = [s for s in stationary_points(y0, m0, y1, m1) if 0.0 <= s <= 1.0]
+    return min(inside) if inside else None

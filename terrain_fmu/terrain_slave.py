@@ -222,7 +222,7 @@ class TerrainSlave(shell.Shell):
         """Sample the kernel at t (s) and write the outputs; False (outputs kept) if any result
         is not finite (inputs of ~1e300 overflow the force law)."""
         n = self.turns
-        turns = None if n < 0 else _TURN_HEIGHTS(self)[:n] if n < contact_mod.HANDOVERS else _TURN_HEIGHTS(self)
+        turns = None if n < 0 else _TURN_HEIGHTS(self)[:n]
         r = self.terrain.sample(t, self.foot_x, self.foot_y, self.foot_vy, turns)
         w = r.law
         if not all(map(math.isfinite, (r.F, r.depth, r.surface_y, r.E_damping, r.E_plastic, r.E_stored,
@@ -234,17 +234,12 @@ class TerrainSlave(shell.Shell):
         self.dF_dy, self.dF_dvy = r.dF_dy, r.dF_dvy
         self.law, self.law_y_ref, self.law_stiffness, self.law_b_g = w.form, w.y_ref, w.stiffness, w.b_g
         self.law_n, self.law_stiffness_r, self.law_ratio = w.n, w.stiffness_r, w.ratio
-        if w.later is self._later:
-            pass    # the same table (an instance's law changes only with it)
-        elif w.later:
+        if w.later is not self._later:   # a new table (an instance's law changes only with it)
             self._later = w.later
-            self.law_handovers = 1 + len(w.later)
+            self.law_handovers = 1 + len(w.later) if w.form else 0
             for j, (stiffness, ratio) in enumerate(w.later, 2):
                 setattr(self, "law_stiffness_r%d" % j, stiffness)
                 setattr(self, "law_ratio%d" % j, ratio)
-        else:
-            self._later = w.later
-            self.law_handovers = 0 if w.form == 0 else 1
         return True
 
     # --- FMU state: the shell's registered variables plus the contact memory ---------------

@@ -254,8 +254,9 @@ def _check_master(m, spec) -> None:
         w = "master.algorithm_state.policy"
         policy = pd.table(state["policy"], w)
         # forces and contact_start: what the policy keeps inside a contact under coupling "law";
-        # y_switch: the touchdown height its last flight step aimed above (checkpoints written
-        # before them have none of the three)
+        # y_switch: the touchdown height its last flight step aimed above; missed_handovers and
+        # given: its count of steps with more turns than hand-overs, and the last step's
+        # hand-overs (checkpoints written before them have none of these)
         pd.table({k: v for k, v in policy.items()
                   if k not in ("forces", "contact_start", "y_switch", "missed_handovers", "given")}, w,
                  keys=("late_contacts", "long_flight_step"))

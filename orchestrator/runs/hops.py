@@ -67,12 +67,10 @@ def apex_between(before, after, g: float = 9.81):
     t0, x0, y0, vx0, vy0 = before
     t1, x1, y1, vx1, vy1 = after
     h = t1 - t0
-    if h > 0.0:
-        inside = [u for u in hermite.stationary_points(y0, h * vy0, y1, h * vy1) if 0.0 <= u <= 1.0]
-        if inside:
-            u = min(inside)
-            return (t0 + u * h, hermite.value(u, x0, h * vx0, x1, h * vx1), hermite.value(u, y0, h * vy0, y1, h * vy1),
-                    hermite.slope(u, x0, h * vx0, x1, h * vx1) / h)
+    u = hermite.first_stationary_point(y0, h * vy0, y1, h * vy1) if h > 0.0 else None
+    if u is not None:
+        return (t0 + u * h, hermite.value(u, x0, h * vx0, x1, h * vx1), hermite.value(u, y0, h * vy0, y1, h * vy1),
+                hermite.slope(u, x0, h * vx0, x1, h * vx1) / h)
     tau = vy0 / g
     return t0 + tau, x0 + vx0 * tau, y0 + vy0 * vy0 / (2 * g), vx0
 
