@@ -81,11 +81,17 @@ def _run(args) -> int:
     t0 = time.perf_counter()
     try:
         results = run_scenario(scenario, out, engine=args.engine, jobs=args.jobs, progress=not args.quiet,
-                               checkpoint_every=args.checkpoint_every, overwrite=args.overwrite)
+                               checkpoint_every=args.checkpoint_every, overwrite=args.overwrite,
+                               meanwhile=_import_plots)
     except ValueError as exc:
         print("error: %s" % exc, file=sys.stderr)
         return 2
     return _finish(results, out, t0)
+
+
+def _import_plots() -> None:
+    """Import the plotting library (a third of a second) while the runs execute in workers."""
+    from . import plots  # noqa: F401
 
 
 def _positive(value, option, what) -> bool:

@@ -21,6 +21,23 @@ def save(fig, path, dpi) -> None:
         fig.savefig(f, format=fmt, dpi=dpi)
 
 
+def bars(ax, x, heights, width, bottom, **style):
+    """Bars of `heights` on `bottom` centred at `x` as one PolyCollection (ax.bar draws a
+    patch per bar, ten times slower for a run's hops); `style`: its colour, label, zorder."""
+    from matplotlib.collections import PolyCollection
+
+    x, top, base = (np.asarray(v, float) for v in np.broadcast_arrays(x, np.asarray(bottom) + heights, bottom))
+    left, right = x - 0.5 * width, x + 0.5 * width
+    verts = np.stack([np.c_[left, base], np.c_[left, top], np.c_[right, top], np.c_[right, base]], axis=1)
+    color = style.pop("color", None)
+    art = PolyCollection(verts, facecolors=color, edgecolors="none", **style)
+    ax.add_collection(art)
+    if len(x):
+        ax.update_datalim(np.r_[verts.reshape(-1, 2)])
+        ax.autoscale_view()
+    return art
+
+
 def _contact_curve(result):
     """(depth in mm, force in N) over the samples with a positive force."""
     depth = -result.z[:, 1] if result.plant_name == "ball" else -result.z[:, 5]
@@ -299,7 +316,7 @@ def plot_energy(results, path: str) -> None:
         flows = {key: np.array([b[key] - a[key] for a, b in zip(rows, rows[1:])]) for key, _ in ENERGY_FLOWS}
         bottom = np.zeros(len(hops))
         for (key, label), color in zip(ENERGY_FLOWS[1:], LOSS_COLORS):
-            ax.bar(hops, flows[key], 0.85, bottom=bottom, color=color, label=label, zorder=2)
+            bars(ax, hops, flows[key], 0.85, bottom, color=color, label=label, zorder=2)
             bottom = bottom + flows[key]
         ax.plot(hops, flows["E_act"], "k.-", lw=1, ms=4, label="actuator work (in)", zorder=3)
         later = hops >= 2
@@ -319,7 +336,10 @@ def plot_energy(results, path: str) -> None:
         ax.grid(alpha=0.3, zorder=0)
     axes[-1, 0].set_xlabel("hop")
     handles, labels = axes[0, 0].get_legend_handles_labels()
-    fig.legend(handles[::-1], labels[::-1], loc="lower center", ncol=5, fontsize=8, frameon=False)
+    order = ["actuator work (in)"] + [label for _, label in ENERGY_FLOWS[1:]]   # the top of the stack first
+    pairs = sorted(zip(handles, labels), key=lambda hl: order.index(hl[1]) if hl[1] in order else len(order))
+    fig.legend([h for h, _ in pairs[::-1]], [lab for _, lab in pairs[::-1]], loc="lower center", ncol=5,
+               fontsize=8, frameon=False)
     fig.tight_layout(rect=(0, 0.05, 1, 1))
     save(fig, path, dpi=120)
     plt.close(fig)

@@ -53,13 +53,16 @@ def _execute_run(args):
 
 
 def run_scenario(scenario: Scenario, out_dir: str, engine: str | None = None, jobs: int | None = None,
-                 progress: bool = True, checkpoint_every: int = 0, overwrite: bool = False) -> list:
+                 progress: bool = True, checkpoint_every: int = 0, overwrite: bool = False,
+                 meanwhile=None) -> list:
     """Run every run of the scenario (several in parallel processes); write results; return them.
     With checkpoint_every = N > 0, each run keeps a checkpoint in out_dir/checkpoint/ (written
     every N communication steps) that `hopper resume` continues from (orchestrator.checkpoint);
     checkpoints of an earlier run in out_dir are removed either way. out_dir is locked for the
     run and must hold this scenario's results or none (runs.folder; `overwrite`: replace another
-    scenario's); a file that cannot be written raises files.FileProblem."""
+    scenario's); a file that cannot be written raises files.FileProblem. `meanwhile`: a
+    callable run here while the runs execute in worker processes (`hopper run` imports its
+    plotting library then), else before they start."""
     for spec in scenario.runs:   # every engine known and available, and able to run it, before anything runs
         engines.runner(engine or spec.engine)
         why = engines.schedule_refusal(spec, engine or spec.engine)
@@ -74,10 +77,10 @@ def run_scenario(scenario: Scenario, out_dir: str, engine: str | None = None, jo
         raise ValueError("jobs = %r: must be >= 1 (parallel processes)" % (jobs,))
     names = [spec.name for spec in scenario.runs]
     with folder.claim(out_dir, "run", scenario.name, names, overwrite=overwrite):
-        return _run_scenario(scenario, out_dir, engine, jobs, progress, checkpoint_every)
+        return _run_scenario(scenario, out_dir, engine, jobs, progress, checkpoint_every, meanwhile)
 
 
-def _run_scenario(scenario, out_dir, engine, jobs, progress, checkpoint_every):
+def _run_scenario(scenario, out_dir, engine, jobs, progress, checkpoint_every, meanwhile=None):
     checkpoint.clear(out_dir)
     if any(engines.ENGINES[engine or spec.engine].fmus for spec in scenario.runs):
         build.ensure_built(log=lambda msg: print(msg, file=sys.stderr))   # once, before any worker starts
@@ -86,17 +89,20 @@ def _run_scenario(scenario, out_dir, engine, jobs, progress, checkpoint_every):
     tasks = [(spec, out_dir, engine or spec.engine, show,
               checkpoint.Plan(checkpoint.path_for(out_dir, spec.name), checkpoint_every, scenario.name, names)
               if checkpoint_every else None) for spec in scenario.runs]
-    results = run_tasks(tasks, jobs)
+    results = run_tasks(tasks, jobs, meanwhile)
     with interrupt.deferred():   # a signal now waits until the results are written
         write_results(results, out_dir)
     return results
 
 
-def run_tasks(tasks, jobs: int | None = None) -> list:
+def run_tasks(tasks, jobs: int | None = None, meanwhile=None) -> list:
     """_execute each (spec, out_dir, engine, progress[, plan]), in parallel processes if several;
-    after a Ctrl-C, the runs that did not start or finish their setup count as interrupted."""
+    after a Ctrl-C, the runs that did not start or finish their setup count as interrupted.
+    `meanwhile` (a callable): called once the workers are started, or before a sequential run."""
     if len(tasks) > 1 and (jobs or os.cpu_count() or 1) > 1:
-        return _run_parallel(tasks, min(len(tasks), jobs or os.cpu_count() or 1))
+        return _run_parallel(tasks, min(len(tasks), jobs or os.cpu_count() or 1), meanwhile)
+    if meanwhile is not None:
+        meanwhile()
     results = []
     with interrupt.delivered_outside_fmus():
         for task in tasks:
@@ -109,14 +115,16 @@ def run_tasks(tasks, jobs: int | None = None) -> list:
     return results + [_interrupted(t[0], "before it started") for t in tasks[len(results):]]
 
 
-def _run_parallel(tasks, workers):
+def _run_parallel(tasks, workers, meanwhile=None):
     """The runs in worker processes. On Ctrl-C (or SIGTERM, SIGHUP: engine.interrupt) every
     worker is interrupted once (its master returns what it recorded) and the results of
     finished runs are kept; further signals wait until the workers have returned. Workers die
     with this process if it is killed outright (interrupt.in_worker)."""
     with ProcessPoolExecutor(max_workers=workers, initializer=interrupt.in_worker) as pool:
-        futures = [pool.submit(_execute, t) for t in tasks]
+        futures = [pool.submit(_execute, t) for t in tasks]   # the workers are forked now
         try:
+            if meanwhile is not None:
+                meanwhile()
             wait(futures)
         except KeyboardInterrupt as exc:
             signum = getattr(signal, exc.args[0], signal.SIGINT) if exc.args else signal.SIGINT

@@ -1,0 +1,65 @@
+"""The figures' helpers: bars as one collection drawn like ax.bar; the plotting library is
+imported while `hopper run`'s workers run."""
+import time
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from orchestrator.app import plots  # noqa: E402
+from orchestrator.runs import execute  # noqa: E402
+
+
+def _pixels(fig):
+    fig.canvas.draw()
+    return np.asarray(fig.canvas.buffer_rgba()).copy()
+
+
+def test_bars_are_the_rectangles_ax_bar_draws():
+    x, heights, bottom = np.array([1, 2, 3, 5]), np.array([0.5, -0.2, 1.0, 0.3]), np.array([0.1, 0.0, 0.2, 0.0])
+    art = plots.bars(plt.figure().add_subplot(), x, heights, 0.8, bottom, color="tab:red", label="loss")
+    verts = [p.vertices[:4] for p in art.get_paths()]
+    for v, xi, hi, bi in zip(verts, x, heights, bottom):
+        assert np.allclose(sorted(set(v[:, 0])), [xi - 0.4, xi + 0.4])
+        assert np.allclose(sorted(set(v[:, 1])), sorted([bi, bi + hi]))
+    assert art.get_label() == "loss"
+    # drawn: the same pixels as ax.bar's patches, limits included
+    figs = []
+    for draw in (lambda ax: ax.bar(x, heights, 0.8, bottom=bottom, color="tab:red", lw=0),
+                 lambda ax: plots.bars(ax, x, heights, 0.8, bottom, color="tab:red")):
+        fig = plt.figure(figsize=(3, 2), dpi=50)
+        draw(fig.add_subplot())
+        figs.append(_pixels(fig))
+        plt.close(fig)
+    assert (figs[0] != figs[1]).any(axis=2).mean() < 0.01
+
+
+class _Outcome:
+    reason = "t_end"
+
+
+class _Done:
+    def __init__(self, name, saw):
+        self.name, self.saw, self.outcome = name, saw, _Outcome()
+
+
+def _waiting_run(task):
+    """A worker's run that waits (up to 20 s) for the file the parent makes meanwhile."""
+    name, flag = task
+    for _ in range(400):
+        if flag.exists():
+            return _Done(name, True)
+        time.sleep(0.05)
+    return _Done(name, False)
+
+
+def test_meanwhile_runs_while_the_workers_run(monkeypatch, tmp_path):
+    flag = tmp_path / "imported"
+    monkeypatch.setattr(execute, "_execute", _waiting_run)
+    out = execute.run_tasks([("a", flag), ("b", flag)], jobs=2, meanwhile=flag.touch)
+    assert [(r.name, r.saw) for r in out] == [("a", True), ("b", True)]
+    flag.unlink()   # one process: before the run
+    out = execute.run_tasks([("a", flag)], jobs=1, meanwhile=flag.touch)
+    assert out[0].saw
