@@ -452,13 +452,17 @@ class HoppingController(GaitController):
         h_aim = self.h_des - (self.apex_bias if p.mode == MODE_XMP and p.apex_correction else 0.0)
         self.plan_losses, self.plan_offset, self.h_aim = losses, offset, h_aim   # the terms, for tests and logs
 
+        plans = {}   # gamma -> plan(gamma): the root is the angle of one of the predictions made
+
         def miss(gamma):
-            pred, _ = plan(gamma)
+            if gamma not in plans:
+                plans[gamma] = plan(gamma)
+            pred, _ = plans[gamma]
             return math.inf if pred is None or not pred.ok else pred.apex_height - h_aim
 
         gamma = solve_touchdown_angle(miss, p.gamma_max, self.gamma_td if self.planned else 0.0,
                                       fallback=clamp(self.gamma_td, p.gamma_max))
-        pred, tau = plan(gamma)
+        pred, tau = plans[gamma] if gamma in plans else plan(gamma)
         self.gamma_td = gamma
         self.planned_tau_s = tau
         self.due_prediction = self.prediction

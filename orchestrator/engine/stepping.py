@@ -96,25 +96,26 @@ class ContactAdaptiveStep:
       is a tick, so the controller sees the touchdown within a tick of its threshold;
       `late_contacts` then counts the contacts seen more than a tick of the foot's travel past
       switch_height;
-    - in contact, one tick while F_g <= F_edge only until the controller has switched (in
-      stance with the force not falling: stance steps; in flight with the force falling and the
-      foot rising: rising_ticks; touching down, the controller still in flight: clear_ticks to
+    - in contact, one tick while F_g <= F_edge only until the controller has switched (in stance
+      with the force not falling: stance steps; in flight with the force falling and the foot
+      rising: rising_ticks; touching down, the controller still in flight: clear_ticks to
       switch_height); a stance step is at most as many ticks as the contact is old, and ends
       before the force can fall to F_switch (time_to_level through the last samples, divided by
-      `edge_safety`), or, once that is at most `k_land` ticks away with the controller in
-      stance, at the first tick past it (where the controller sees the liftoff); and while the
-      terrain's law changes at the next maximum compression (on plastic ground the foot turns
-      inside a stance every few milliseconds, each turn a new impact instance), it is at most
-      `k_handover` ticks for each maximum compression the law's hand-overs cover
-      (law_handovers) while the body descends, and `k_handover` once it rises (the bouncing
-      foot's force may dip below F_switch between samples, and with the body rising that is a
-      liftoff for the controller);
+      `edge_safety`: 1.25; with 2, the shipped runs took 6 to 10 % more steps at the same
+      accuracy, the k_land rule ending the approach either way), or, once that is at most
+      `k_land` ticks away with the controller in stance, at the first tick past it (where the
+      controller sees the liftoff); and while the terrain's law changes at the next maximum
+      compression (on plastic ground the foot turns inside a stance every few milliseconds, each
+      turn a new impact instance), it is at most `k_handover` ticks for each maximum compression
+      the law's hand-overs cover (law_handovers) while the body descends, and `k_handover` once
+      it rises (the bouncing foot's force may dip below F_switch between samples, and with the
+      body rising that is a liftoff for the controller);
       `missed_handovers` counts steps with more maximum compressions than that (it should
       stay 0)."""
 
     def __init__(self, k_max: int, k_stance: int = 1, F_edge: float = 10.0, margin: float = 1e-3,
                  accel_bound: float = 200.0, g: float = 9.81, anticipate_edge: bool = False,
-                 edge_safety: float = 2.0, k_handover: int | None = None, F_switch: float = 5.0,
+                 edge_safety: float = 1.25, k_handover: int | None = None, F_switch: float = 5.0,
                  k_land: int = 3):
         for name, k in (("k_max", k_max), ("k_stance", k_stance), ("k_handover", 1 if k_handover is None else k_handover),
                         ("k_land", k_land)):
