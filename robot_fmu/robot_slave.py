@@ -8,6 +8,9 @@ return a discard with the reason logged, and the robot stays fallen.
 import importlib
 import math
 import operator
+import os
+import struct
+import sys
 
 KERNELS = "robot_fmu"
 """Package holding the kernels; the build bundles them under a name unique to this FMU."""
@@ -18,9 +21,14 @@ params_mod = importlib.import_module(KERNELS + ".params")
 dyn = importlib.import_module(KERNELS + ".dynamics")
 stepper = importlib.import_module(KERNELS + ".stepper")
 sensors = importlib.import_module(KERNELS + ".sensors")
+ckernel = importlib.import_module(KERNELS + ".ckernel")
 shell = importlib.import_module(COMMON + ".shell")
 REQUIREMENTS = {"python": (3, 10), "modules": {}}
-"""Host needs (fmu_common.host): the standard library only (the RK4 runs on plain floats)."""
+"""Host needs (fmu_common.host): the standard library only (the RK4 runs on plain floats, or
+in the compiled kernel the FMU ships, loaded with ctypes)."""
+PLATFORM = {"linux": "linux64", "win32": "win64", "darwin": "darwin64"}.get(sys.platform, sys.platform) \
+    if struct.calcsize("P") == 8 else sys.platform
+"""The FMI binaries folder of this host."""
 _all_finite = importlib.import_module(COMMON + ".checks").all_finite
 
 STATUS_OK, STATUS_DISCARD, STATUS_ERROR = shell.STATUS_OK, shell.STATUS_DISCARD, shell.STATUS_ERROR
@@ -106,6 +114,10 @@ VARIABLES = (
     ("max_substep", "parameter", "Real", "s", "largest RK4 substep inside a communication step", (0.0, None)),
     ("max_substep_flight", "parameter", "Real", "s", "largest RK4 substep in a step without ground force (the foot in the "
                                                     "air); below max_substep it has no effect", (0.0, None)),
+    ("compiled_kernel", "parameter", "Integer", "", "1 (default): the RK4 substeps run in the compiled kernel this FMU "
+     "ships for the host's platform, where it has one (the same numbers as the Python, tested bit for bit); 0: in "
+     "Python", (0, 1)),
+    ("kernel_used", "local", "Integer", "", "1 while the compiled kernel runs the substeps, 0 while the Python does", None),
     ("sensor_seed", "parameter", "Integer", "", "seed of the sensor noise (the *_sensor outputs)", (0, None)),
     ("sensor_period", "parameter", "Real", "s", "sensor sample period: each noise draw is held over one period",
      (0.0, None)),
@@ -179,8 +191,23 @@ class RobotSlave(shell.Shell):
         self.max_substep_flight = 1e-3   # as every locomotion scenario runs
         self.state = None
         self.params = None
+        self.compiled_kernel = 1
+        self.kernel_used = 0
         self.register(VARIABLES)
         self._write_outputs_from(dyn.apex_state(self.x0, self.y0, self.vx0, self.gamma0, _P), _P)
+        self.kernel_problem = self._load_kernel()
+
+    def _load_kernel(self):
+        """Load the compiled substeps this FMU ships for the host's platform (once per
+        process); why they cannot be used, or None."""
+        if ckernel.loaded():
+            return None
+        if not self.resources:
+            return "no resources folder"
+        path = os.path.join(os.path.dirname(os.path.abspath(self.resources)), "binaries", PLATFORM, ckernel.FILE)
+        if not os.path.isfile(path):
+            return "no compiled kernel for %s in this FMU" % PLATFORM
+        return ckernel.load(path)
 
     def exit_initialization_mode(self):
         if self.host_problem:
@@ -194,6 +221,11 @@ class RobotSlave(shell.Shell):
             if not (isinstance(value, (int, float)) and math.isfinite(value)) or (name in _SUBSTEPS and value <= 0):
                 return self._fail("robot parameter %s = %r: must be %s" % (
                     name, value, "positive and finite" if name in _SUBSTEPS else "finite"))
+        if self.compiled_kernel not in (0, 1) or isinstance(self.compiled_kernel, bool):
+            return self._fail("robot parameter compiled_kernel = %r: must be 0 or 1" % (self.compiled_kernel,))
+        self.kernel_used = 1 if self.compiled_kernel == 1 and self.kernel_problem is None else 0
+        if self.compiled_kernel == 1 and self.kernel_problem is not None:
+            self.log("robot substeps run in Python: %s" % self.kernel_problem, shell.Fmi2Status.ok)
         try:
             self.sensor_params = sensors.SensorParams(**{n[len("sensor_"):]: getattr(self, n) for n in _SENSOR_PARAMS})
         except sensors.SensorParameterError as exc:
@@ -250,7 +282,7 @@ class RobotSlave(shell.Shell):
         torque = stepper.TorqueInput(self.tau, self.dtau_dgamma, self.dtau_dgamma_dot)
         try:
             self.state = stepper.advance(self.state, torque, ground, step_size, self.params, self.max_substep,
-                                         self.max_substep_flight)
+                                         self.max_substep_flight, compiled=self.kernel_used == 1)
         except ArithmeticError as exc:    # inputs of ~1e300 overflow the dynamics
             return self._fail("robot step from t = %r failed with %s: %s (inputs %s)"
                               % (current_time, type(exc).__name__, exc, self._inputs_text()))

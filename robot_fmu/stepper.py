@@ -38,6 +38,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from . import ckernel
 from . import dynamics as rd
 from .dynamics import I
 from .params import RobotParams
@@ -241,7 +242,8 @@ def _step_setup(s, torque, ground, h, p, max_substep, max_substep_flight):
 
 
 def advance(state: RobotState, torque, ground: GroundInput, h: float,
-            p: RobotParams, max_substep: float = 2e-5, max_substep_flight: float | None = None) -> RobotState:
+            p: RobotParams, max_substep: float = 2e-5, max_substep_flight: float | None = None,
+            compiled: bool = True) -> RobotState:
     """Return the state after one communication step of h seconds.
 
     torque: a command in N m held over the step, or a TorqueInput (the law linearised about the
@@ -252,7 +254,8 @@ def advance(state: RobotState, torque, ground: GroundInput, h: float,
     sets `fallen`.
 
     The substeps run in `_substeps`, the RK4 of `_rates` written out on local floats (the same
-    operations in the same order, so the same numbers: tested against `advance_generic`).
+    operations in the same order, so the same numbers: tested against `advance_generic`), or
+    with `compiled` in the kernel ckernel has loaded, if any (the same numbers again).
     """
     s = state.copy()
     if s.fallen:
@@ -263,13 +266,13 @@ def advance(state: RobotState, torque, ground: GroundInput, h: float,
     n_flight = _flight_first(z, ground, h, max_substep, max_substep_flight)
     if n_flight:   # airborne substeps until the foot would reach the ground, the rest in contact-sized ones
         z, held, meters, spring, done = _substeps(z, held, meters, law, leg0, ground, h / n_flight, n_flight, p,
-                                                  stop_below=ground.law_y_ref)
+                                                  stop_below=ground.law_y_ref, compiled=compiled)
         rest = h - done * (h / n_flight)
         n_sub = max(1, int(math.ceil(rest / max_substep - 1e-9))) if done < n_flight else 0
     s.turns = []
     if n_sub:
         z, held, meters, spring, _ = _substeps(z, held, meters, law, leg0, ground, rest / n_sub, n_sub, p,
-                                               turns=s.turns)
+                                               turns=s.turns, compiled=compiled)
     s.E_impact, s.E_damp, s.E_act, s.W_ground, s.L2 = meters
     s.fallen = rd.fall_reason(z, p)
     s.z, s.held = z, held     # a list of floats: no numpy in the per-step path
@@ -278,7 +281,7 @@ def advance(state: RobotState, torque, ground: GroundInput, h: float,
     return s
 
 
-def _substeps(z, held, meters, law, leg0, ground, dt, n_sub, p, stop_below=None, turns=None):
+def _substeps(z, held, meters, law, leg0, ground, dt, n_sub, p, stop_below=None, turns=None, compiled=True):
     """n_sub RK4 substeps of dt from z: (state, held, meters, spring, done), the meters
     (E_impact, E_damp, E_act, W_ground, L2) cumulative, each substep added to them as in
     advance_generic; spring is None, or with the terrain's law the (y_ref, stiffness) active at
@@ -286,7 +289,13 @@ def _substeps(z, held, meters, law, leg0, ground, dt, n_sub, p, stop_below=None,
     foot below that height (it is undone): `done` substeps were taken (n_sub if none did).
     With the law, each maximum compression (the foot turning from moving down to moving up
     below the unloaded level) takes the next of ground.handovers() and its height is appended
-    to `turns` (a list, if given; the hand-overs run out after the last: the spring is kept)."""
+    to `turns` (a list, if given; the hand-overs run out after the last: the spring is kept).
+    With `compiled` and the compiled kernel loaded (ckernel), it runs these substeps, with the
+    same result."""
+    if compiled and ckernel._fn is not None:
+        done = ckernel.substeps(z, held, meters, law, leg0, ground, dt, n_sub, p, stop_below, turns)
+        if done is not None:
+            return done
     M, m, L, k, b, g, tau_max, F_stick = p.M, p.m, p.L, p.k, p.b, p.g, p.tau_max, p.F_stick
     F0, dF_dy, dF_dvy = ground.F_g, ground.dF_dy, ground.dF_dvy
     yf0, vyf0 = z[5], z[7]

@@ -53,7 +53,7 @@ from . import fmu_docs
 ROOT = paths.SOURCE_ROOT
 FMU_DIR = paths.fmu_dir()
 SHIM_SOURCE = paths.SHIM_SOURCE
-BUILD_FORMAT = "6"
+BUILD_FORMAT = "7"
 """Bumped when the build's own output changes, so older FMUs count as stale."""
 
 
@@ -121,7 +121,8 @@ def source_hash(spec: FmuSpec, plain_binary: bool = False, platforms=None) -> st
     h = hashlib.sha256()
     h.update(("format %s %s %s\n" % (BUILD_FORMAT, spec.identifier, pythonfmu.__version__)).encode())
     h.update(_binary_identity(plain_binary, platforms).encode())
-    for path in _wing_files(spec) + _common_files() + _pythonfmu_files() + _pythonfmu_binaries() + [
+    kernel = [KERNEL_SOURCES[spec.identifier]] if spec.identifier in KERNEL_SOURCES and not plain_binary else []
+    for path in _wing_files(spec) + _common_files() + _pythonfmu_files() + _pythonfmu_binaries() + kernel + [
             SHIM_SOURCE, Path(__file__), Path(fmu_docs.__file__)]:
         h.update(path.name.encode())
         h.update(path.read_bytes())
@@ -223,6 +224,13 @@ SHIM_TARGETS = {
                          "-Wl,--disable-auto-image-base"),
                         ".dll", "pythonfmu-export.dll", "Debian's gcc-mingw-w64-x86-64"),
 }
+KERNEL_SOURCES = {"robot": ROOT / "robot_fmu" / "kernel.c"}
+"""The compiled kernels an FMU ships beside its binary (binaries/<platform>/robot_kernel.so):
+the robot's RK4 substeps, which its Python loads with ctypes and falls back from (robot_fmu.ckernel)."""
+KERNEL_FLAGS = {"linux64": ("-shared", "-fPIC", "-O2", "-ffp-contract=off", "-fvisibility=hidden", "-lm")}
+"""Per platform the kernel is built for: no fused multiply-add and no fast-math, so that it
+computes what the Python computes. linux64 only: elsewhere the C library's pow and atan2 may
+round differently from the ones the host's Python calls, and the Python runs."""
 PLAIN_BINARY_HINT = ("or build with pythonfmu's plain binary (build_all(..., plain_binary=True), "
                      "`hopper build --plain-binary`), where exceptions become fmi2Fatal and calls are not checked")
 
@@ -267,6 +275,8 @@ def _binary_identity(plain: bool, platforms) -> str:
         target = SHIM_TARGETS[name]
         compiler = os.path.basename(_compiler(target) or target.compilers[0])
         lines.append("%s %s %s" % (name, compiler, " ".join(target.flags)))
+        if name in KERNEL_FLAGS:
+            lines.append("kernel %s %s" % (name, " ".join(KERNEL_FLAGS[name])))
     return "\n".join(lines) + "\n"
 
 
@@ -288,23 +298,46 @@ def shim_binary(platform: str = "linux64") -> bytes:
 def compile_shim(dest: Path, platform: str = "linux64") -> Path:
     """Compile the status shim for `platform` to dest; BuildError with the compiler's output
     if there is no compiler or it fails."""
+    return _compile(SHIM_SOURCE, dest, platform, SHIM_TARGETS[platform].flags, "status shim")
+
+
+def compile_kernel(identifier: str, dest: Path, platform: str = "linux64") -> Path:
+    """Compile FMU `identifier`'s kernel (KERNEL_SOURCES) for `platform` to dest; BuildError
+    as compile_shim."""
+    return _compile(KERNEL_SOURCES[identifier], dest, platform, KERNEL_FLAGS[platform], "%s kernel" % identifier)
+
+
+def _compile(source: Path, dest: Path, platform: str, all_flags, what: str) -> Path:
     target = SHIM_TARGETS[platform]
     cc = _compiler(target)
     if not cc:
-        raise BuildError("no C compiler for the %s status shim (set %s, or install %s), %s"
-                         % (platform, target.compiler_env, target.package, PLAIN_BINARY_HINT))
-    flags = [f for f in target.flags if not f.startswith("-l")]
-    libs = [f for f in target.flags if f.startswith("-l")]
-    cmd = [cc, *flags, "-o", str(dest), str(SHIM_SOURCE), *libs]
+        raise BuildError("no C compiler for the %s %s (set %s, or install %s), %s"
+                         % (platform, what, target.compiler_env, target.package, PLAIN_BINARY_HINT))
+    flags = [f for f in all_flags if not f.startswith("-l")]
+    libs = [f for f in all_flags if f.startswith("-l")]
+    cmd = [cc, *flags, "-o", str(dest), str(source), *libs]
     try:
         res = subprocess.run(cmd, capture_output=True, text=True)
     except OSError as exc:
-        raise BuildError("cannot run the C compiler %r for the %s status shim: %s; %s"
-                         % (cc, platform, exc, PLAIN_BINARY_HINT)) from None
+        raise BuildError("cannot run the C compiler %r for the %s %s: %s; %s"
+                         % (cc, platform, what, exc, PLAIN_BINARY_HINT)) from None
     if res.returncode != 0 or not dest.is_file():
-        raise BuildError("compiling the %s status shim failed (exit %d): %s\n%s%s"
-                         % (platform, res.returncode, " ".join(cmd), res.stdout, res.stderr))
+        raise BuildError("compiling the %s %s failed (exit %d): %s\n%s%s"
+                         % (platform, what, res.returncode, " ".join(cmd), res.stdout, res.stderr))
     return dest
+
+
+def kernel_binary(identifier: str, platform: str = "linux64") -> bytes:
+    """FMU `identifier`'s kernel compiled for `platform` (once per process, source and compiler)."""
+    target = SHIM_TARGETS[platform]
+    source = KERNEL_SOURCES[identifier]
+    key = ("kernel", identifier, platform, _compiler(target), hashlib.sha256(source.read_bytes()).hexdigest())
+    if key not in _SHIM_CACHE:
+        with tempfile.TemporaryDirectory(prefix="hopper_kernel_") as tmp:
+            dest = Path(tmp) / ("%s_kernel%s" % (identifier, target.suffix))
+            compile_kernel(identifier, dest, platform)
+            _SHIM_CACHE[key] = dest.read_bytes()
+    return _SHIM_CACHE[key]
 
 
 # --- model description ------------------------------------------------------------------
@@ -417,7 +450,9 @@ def _num(v) -> str:
 # --- the archive ------------------------------------------------------------------------
 def _binaries(spec: FmuSpec, plain_binary: bool, platforms) -> dict[str, bytes]:
     """binaries/: per platform the status shim as <identifier> beside pythonfmu's library
-    (under its own name, which the shim loads), or pythonfmu's library as <identifier>."""
+    (under its own name, which the shim loads), or pythonfmu's library as <identifier>; and
+    the FMU's compiled kernel where KERNEL_FLAGS has the platform (not in a plain-binary build,
+    which needs no compiler: the Python runs)."""
     libs = {lib.parent.name: lib for lib in _pythonfmu_binaries()}
     entries = {}
     if plain_binary:
@@ -436,6 +471,9 @@ def _binaries(spec: FmuSpec, plain_binary: bool, platforms) -> dict[str, bytes]:
             raise BuildError("pythonfmu's %s library is %s; the shim loads %s" % (platform, lib.name, target.inner))
         entries["binaries/%s/%s%s" % (platform, spec.identifier, target.suffix)] = shim_binary(platform)
         entries["binaries/%s/%s" % (platform, target.inner)] = lib.read_bytes()
+        if spec.identifier in KERNEL_SOURCES and platform in KERNEL_FLAGS:
+            entries["binaries/%s/%s_kernel%s" % (platform, spec.identifier, target.suffix)] = \
+                kernel_binary(spec.identifier, platform)
     return entries
 
 

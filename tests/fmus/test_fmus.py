@@ -116,6 +116,27 @@ def run_three(fmus, h, n_steps, robot_params=None, terrain_params=None, ctrl_par
             s.free()
 
 
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="the robot's kernel ships for linux64")
+def test_the_robot_fmu_runs_its_substeps_compiled_with_the_same_numbers(fmus, fmu_dir):
+    """The robot FMU ships its compiled substeps for linux64 (only it), runs them by default
+    (kernel_used = 1) and in Python with compiled_kernel = 0: the same run either way, bit for
+    bit."""
+    for name in ("terrain", "robot", "controller"):
+        with zipfile.ZipFile(fmu_dir / ("%s.fmu" % name)) as zf:
+            assert ("binaries/linux64/robot_kernel.so" in zf.namelist()) == (name == "robot")
+    runs = {}
+    for flag in (1, 0):
+        r = fmus["robot"].instance("kernel%d" % flag)
+        try:
+            r.initialize({"compiled_kernel": flag})
+            assert r.get_values(["kernel_used"])["kernel_used"] == flag
+        finally:
+            r.free()
+        runs[flag] = run_three(fmus, 2e-3, 300, robot_params={"vx0": 1.0, "compiled_kernel": flag},
+                               ctrl_params={"mode": 2, "gamma_td_fixed": 0.1, "tau_s_fixed": -0.5}, tag=str(flag))
+    assert runs[1][:, 4].max() > 50.0 and np.array_equal(runs[0], runs[1])
+
+
 def test_three_fmus_run_together_and_track_the_reference(fmus):
     """Open-loop running on deformable ground: the first apex after touchdown matches the
     monolithic reference within 0.2 mm (Jacobian coupling at 1e-4 s)."""
@@ -250,7 +271,7 @@ INVALID = [
     ("terrain", "memory_capacity", 0), ("terrain", "lambda_c_fixed", 0.5),
     ("robot", "M", 0.0), ("robot", "m", -0.1), ("robot", "L", math.nan), ("robot", "k", -1.0), ("robot", "b", -3.0),
     ("robot", "g", math.inf), ("robot", "tau_max", 0.0), ("robot", "F_stick", -5.0), ("robot", "y0", math.nan),
-    ("robot", "max_substep", 0.0), ("robot", "y0", 0.05),
+    ("robot", "max_substep", 0.0), ("robot", "y0", 0.05), ("robot", "compiled_kernel", 2),
     ("controller", "mode", 7), ("controller", "kp", 0.0), ("controller", "kd", -1.0), ("controller", "F_contact", 0.0),
     ("controller", "gamma_max", -0.1), ("controller", "tau_max", math.nan), ("controller", "M", 0.0),
     ("controller", "k", -1.0), ("controller", "b", -1.0), ("controller", "ident", 2),

@@ -1,0 +1,87 @@
+"""The robot's RK4 substeps compiled (kernel.c), loaded with ctypes (standard library) where
+the build shipped them for this platform; `stepper._substeps` runs them through `substeps`
+below, and runs its own Python when no kernel is loaded or the kernel cannot give the Python's
+result (a result that is not finite, where Python arithmetic may raise instead; more turns
+than TURNS). The kernel computes the same operations in the same order as the Python, so it
+gives the same numbers (tests compare them bit for bit)."""
+from __future__ import annotations
+
+import ctypes
+import math
+import os
+
+TURNS = 64
+"""Turn heights the kernel records in one call (a step with more runs in Python)."""
+FILE = {"nt": "robot_kernel.dll"}.get(os.name, "robot_kernel.so")
+"""The kernel's file name on this platform."""
+
+_fn = None
+_io = (ctypes.c_double * 16)()
+_par = (ctypes.c_double * 25)()
+_table = (ctypes.c_double * 64)()
+_turns = (ctypes.c_double * TURNS)()
+_n_turns = ctypes.c_int(0)
+
+
+def load(path) -> str | None:
+    """Use the kernel at `path` (None: stop using one); returns why it cannot be used, or None."""
+    global _fn
+    if path is None:
+        _fn = None
+        return None
+    try:
+        lib = ctypes.CDLL(os.fspath(path))
+        fn = lib.robot_substeps
+    except (OSError, AttributeError) as exc:
+        return "robot kernel %s cannot be loaded: %s" % (path, exc)
+    fn.restype = ctypes.c_int
+    fn.argtypes = [ctypes.POINTER(ctypes.c_double), ctypes.POINTER(ctypes.c_double), ctypes.POINTER(ctypes.c_double),
+                   ctypes.c_int, ctypes.c_double, ctypes.c_int, ctypes.POINTER(ctypes.c_double), ctypes.c_int,
+                   ctypes.POINTER(ctypes.c_int)]
+    _fn = fn
+    return None
+
+
+def loaded() -> bool:
+    return _fn is not None
+
+
+def substeps(z, held, meters, law, leg0, ground, dt, n_sub, p, stop_below, turns):
+    """stepper._substeps in the kernel: the same result, or None where the Python must run it."""
+    if _fn is None:
+        return None
+    kind = ground.law
+    table = ground.handovers() if kind != 0 else ()
+    if 2 * len(table) > len(_table):
+        return None
+    io = _io
+    io[0:8] = z
+    io[8] = 1.0 if held else 0.0
+    io[9:14] = meters
+    io[14], io[15] = ground.law_y_ref, ground.law_stiffness
+    linear = leg0 is not None
+    if linear:
+        torque = (1.0, law.tau, law.dtau_dgamma, law.dtau_dgamma_dot, leg0[0], leg0[1])
+    else:
+        torque = (0.0, law, 0.0, 0.0, 0.0, 0.0)
+    _par[:] = (p.M, p.m, p.L, p.k, p.b, p.g, p.tau_max, p.F_stick, ground.F_g, ground.dF_dy, ground.dF_dvy,
+               z[5], z[7], float(kind), ground.law_b_g, ground.law_n) + torque + (
+        0.0 if stop_below is None else 1.0, 0.0 if stop_below is None else stop_below,
+        0.0 if turns is None else 1.0)
+    for j, (stiffness, ratio) in enumerate(table):
+        _table[2 * j], _table[2 * j + 1] = stiffness, ratio
+    before = 0 if turns is None else len(turns)
+    if before:
+        return None   # the kernel counts turns from the step's start
+    _n_turns.value = 0
+    done = _fn(io, _par, _table, len(table), dt, n_sub, _turns, TURNS, ctypes.byref(_n_turns))
+    out = io[:]
+    if not all(map(math.isfinite, out)):
+        return None
+    n = _n_turns.value
+    if turns is not None:
+        if n > TURNS:
+            return None
+        turns.extend(_turns[:n])
+    spring = None if kind == 0 else (out[14], out[15])
+    return out[0:8], out[8] != 0.0, tuple(out[9:14]), spring, done

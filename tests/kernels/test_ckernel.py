@@ -1,0 +1,110 @@
+"""The robot's compiled substeps (robot_fmu/kernel.c through robot_fmu.ckernel) against the
+Python, bit for bit: the four random-step comparisons of advance with advance_generic run again
+with the kernel loaded (and are seen to run in it), and the cases the kernel leaves to the
+Python (a result that is not finite, where Python raises; more turns than it records)."""
+import math
+import sys
+
+import pytest
+
+from orchestrator.packaging import build
+from robot_fmu import ckernel
+from robot_fmu import dynamics as rd
+from robot_fmu.params import RobotParams
+from robot_fmu.stepper import GroundInput, RobotState, TorqueInput, advance, advance_generic
+
+pytestmark = pytest.mark.skipif(not sys.platform.startswith("linux"), reason="the kernel ships for linux64")
+
+
+@pytest.fixture(scope="module")
+def kernel(tmp_path_factory):
+    """The kernel compiled as the build compiles it, loaded for this module's tests, and the
+    number of calls it answered (not handed back to the Python)."""
+    path = build.compile_kernel("robot", tmp_path_factory.mktemp("kernel") / ckernel.FILE)
+    assert ckernel.load(path) is None
+    answered = {"n": 0}
+    real = ckernel.substeps
+
+    def counted(*args):
+        out = real(*args)
+        answered["n"] += out is not None
+        return out
+
+    ckernel.substeps = counted
+    yield answered
+    ckernel.substeps = real
+    ckernel.load(None)
+
+
+def _run(test, kernel):
+    before = kernel["n"]
+    test()
+    return kernel["n"] - before
+
+
+def test_the_kernel_gives_the_numbers_of_the_generic_rk4(kernel):
+    """Random flight and contact steps with linearised contact and torque; the law in both
+    forms, pending hand-overs, armed touchdowns; hand-over tables with several turns a step:
+    every one bit for bit the generic RK4's (the tests of the Python's written-out substeps,
+    now answered by the kernel)."""
+    sys.path.insert(0, __file__.rsplit("/", 1)[0])
+    import test_ground_law
+    import test_stepper
+    for test, steps in ((test_stepper.test_the_written_out_substeps_give_the_numbers_of_the_generic_rk4, 1500),
+                        (test_ground_law.test_the_written_out_law_substeps_give_the_numbers_of_the_generic_rk4, 600),
+                        (test_ground_law.test_the_written_out_armed_substeps_give_the_numbers_of_the_generic_rk4, 400),
+                        (test_ground_law.test_the_written_out_hand_over_tables_give_the_numbers_of_the_generic_rk4,
+                         150)):
+        assert _run(test, kernel) >= steps, test.__name__   # each step ran in the kernel
+
+
+def test_the_kernel_is_used_only_when_asked(kernel):
+    p = RobotParams()
+    s = RobotState(list(rd.apex_state(0.0, 0.3, 1.0, 0.1, p)))
+    before = kernel["n"]
+    a = advance(s, TorqueInput(1.0, -30.0, -1.0), GroundInput(0.0), 0.02, p, 4e-4, 1e-3, compiled=False)
+    assert kernel["n"] == before
+    b = advance(s, TorqueInput(1.0, -30.0, -1.0), GroundInput(0.0), 0.02, p, 4e-4, 1e-3)
+    assert kernel["n"] == before + 1 and a.z == b.z
+
+
+def test_where_python_raises_the_python_runs(kernel):
+    """A foot at the hip (leg length 0) divides by zero: the kernel's result is not finite, the
+    Python runs the step and raises as it always did (the robot FMU reports it as an error)."""
+    p = RobotParams()
+    z = [0.0, 0.3, 0.0, 0.0, 0.0, 0.3, 0.0, 0.0]
+    with pytest.raises(ZeroDivisionError):
+        advance(RobotState(z), TorqueInput(0.0), GroundInput(0.0), 2e-3, p, 4e-4)
+    huge = list(rd.apex_state(0.0, 0.3, 0.0, 0.0, p))
+    huge[6] = 1e200     # 1/2 m vx_ft^2 overflows when the hold starts
+    with pytest.raises(OverflowError):
+        advance(RobotState(huge), TorqueInput(0.0), GroundInput(100.0), 2e-3, p, 4e-4)
+
+
+def test_more_turns_than_the_kernel_records_run_in_python(kernel, monkeypatch):
+    """A step with more turns than ckernel.TURNS is run again in Python: the same turns."""
+    sys.path.insert(0, __file__.rsplit("/", 1)[0])
+    from test_ground_law import instance_law, start_instance, vertical_drop
+
+    from terrain_fmu import law
+    from terrain_fmu.params import TerrainParams
+    p = RobotParams()
+    tp = TerrainParams(k_g=1e6, c_a=0.2, a=4.0)
+    inst = start_instance(1, 0.0, 1.0, tp)
+    w = instance_law(inst, 0.0)
+    z = vertical_drop(p, 0.001, -1.0)
+    g = GroundInput(law.force(-z[5], -z[7], inst.spring), 0.0, 0.0, w.form, w.y_ref, w.stiffness, w.b_g, w.n,
+                    w.stiffness_r, w.ratio, w.later)
+    ref = advance_generic(RobotState(z, True), TorqueInput(0.0), g, 0.02, p, 4e-4, 1e-3)
+    assert len(ref.turns) >= 2
+    monkeypatch.setattr(ckernel, "TURNS", 1)
+    before = kernel["n"]
+    got = advance(RobotState(z, True), TorqueInput(0.0), g, 0.02, p, 4e-4, 1e-3)
+    assert kernel["n"] == before and got.turns == ref.turns and got.z == ref.z
+    assert all(math.isfinite(v) for v in got.z)
+
+
+def test_a_missing_or_broken_kernel_is_reported(tmp_path):
+    assert "cannot be loaded" in ckernel.load(tmp_path / "nothing.so")
+    (tmp_path / "bad.so").write_bytes(b"not a library")
+    assert "cannot be loaded" in ckernel.load(tmp_path / "bad.so")
