@@ -17,9 +17,12 @@ COMMON = "fmu_common"
 params_mod = importlib.import_module(KERNELS + ".params")
 xmp = importlib.import_module(KERNELS + ".xmp")
 shell = importlib.import_module(COMMON + ".shell")
+native = importlib.import_module(COMMON + ".native")
+ckernel = importlib.import_module(KERNELS + ".ckernel")
 REQUIREMENTS = {"python": (3, 10), "modules": {}}
 """Host needs (fmu_common.host): the standard library only (the touchdown-angle search is our
-own bracketing and Brent, controller.roots)."""
+own bracketing and Brent, controller.roots; the stance predictions run in Python or in the
+compiled kernel the FMU ships, loaded with ctypes)."""
 
 STATUS_OK, STATUS_DISCARD, STATUS_ERROR = shell.STATUS_OK, shell.STATUS_DISCARD, shell.STATUS_ERROR
 _P = params_mod.ControllerParams()
@@ -94,6 +97,11 @@ VARIABLES = (
      (0, 1)),
     ("td_friction", "parameter", "Integer", "", "eq. 21: 1 = E_gdis includes the touchdown friction loss 1/2 m "
                                                 "vx_ft^2 (default), 0 = as published", (0, 1)),
+    ("compiled_kernel", "parameter", "Integer", "", "1 (default): the stance predictions run in the compiled kernel this "
+     "FMU ships for the host's platform, where it has one (the same numbers as the Python, tested bit for bit); 0: in "
+     "Python", (0, 1)),
+    ("kernel_used", "local", "Integer", "", "1 while the compiled kernel runs the stance predictions, 0 while the Python "
+                                            "does", None),
 )
 
 
@@ -118,7 +126,18 @@ class ControllerSlave(shell.Shell):
         for name in _PARAM_NAMES:
             setattr(self, name, getattr(_P, name))
         self.ctl = None
+        self.compiled_kernel = 1
+        self.kernel_used = 0
         self.register(VARIABLES)
+        self.kernel_problem = self._load_kernel()
+
+    def _load_kernel(self):
+        """Load the compiled stance prediction this FMU ships for the host's platform (once
+        per process); why it cannot be used, or None."""
+        if ckernel.loaded():
+            return None
+        path, problem = native.kernel_path(self.resources, ckernel.STEM)
+        return problem if path is None else ckernel.load(path)
 
     def exit_initialization_mode(self):
         if self.host_problem:
@@ -129,7 +148,13 @@ class ControllerSlave(shell.Shell):
             return self._fail(str(exc))
         if not self._inputs_finite(0.0):
             return False
+        if self.compiled_kernel not in (0, 1) or isinstance(self.compiled_kernel, bool):
+            return self._fail("controller parameter compiled_kernel = %r: must be 0 or 1" % (self.compiled_kernel,))
+        self.kernel_used = 1 if self.compiled_kernel == 1 and self.kernel_problem is None else 0
+        if self.compiled_kernel == 1 and self.kernel_problem is not None:
+            self.log("controller stance predictions run in Python: %s" % self.kernel_problem, shell.Fmi2Status.ok)
         self.ctl = xmp.make_controller(p)
+        self.ctl.compiled = self.kernel_used == 1
         self.status = STATUS_OK
         self._t_next = self._t_start
         self.ctl.h_des, self.ctl.vx_des = self.h_des, self.vx_des
@@ -198,3 +223,4 @@ class ControllerSlave(shell.Shell):
             return
         self.ctl = xmp.make_controller(params_mod.ControllerParams(**{n: getattr(self, n) for n in _PARAM_NAMES}))
         self.ctl.load_data(private["_controller"])
+        self.ctl.compiled = self.kernel_used == 1 and ckernel.loaded()

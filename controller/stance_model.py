@@ -14,6 +14,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from . import ckernel
+
 
 @dataclass(frozen=True)
 class NominalModel:
@@ -73,7 +75,7 @@ def stance_rhs(t, s, tau, m: NominalModel):
 def ground_reaction(s, tau, m: NominalModel) -> float:
     """Vertical force the rigid ground exerts on the massless foot, N."""
     px, py, vx, vy, _ = s
-    l = math.hypot(px, py)
+    l = math.sqrt(px * px + py * py)
     sg, cg = -px / l, py / l
     l_dot = (px * vx + py * vy) / l
     F_s = m.k * (m.L - l) - m.b * l_dot
@@ -119,7 +121,7 @@ def _stepper(tau, m: NominalModel):
     model's numbers, _accel written out (the same operations in the same order, so the same
     results: tested against _rk4 and ground_reaction; the controller's hot loop)."""
     M, L, k, b, g = m.M, m.L, m.k, m.b, m.g
-    sqrt, hypot = math.sqrt, math.hypot
+    sqrt = math.sqrt
 
     def step(s, dt):
         px, py, vx, vy, q = s
@@ -157,7 +159,7 @@ def _stepper(tau, m: NominalModel):
 
     def lift(s):
         px, py, vx, vy, _ = s
-        l = hypot(px, py)
+        l = sqrt(px * px + py * py)
         sg, cg = -px / l, py / l
         l_dot = (px * vx + py * vy) / l
         F_s = k * (L - l) - b * l_dot
@@ -187,11 +189,20 @@ def _locate(s, dt, f, step, f0, f1):
     return theta, state
 
 
-def simulate_stance(td: BodyState, gamma_td: float, tau: float, m: NominalModel, dt: float = STANCE_DT):
+def simulate_stance(td: BodyState, gamma_td: float, tau: float, m: NominalModel, dt: float = STANCE_DT,
+                    compiled: bool = True):
     """Integrate the nominal stance from touchdown (RK4, step dt; the liftoff located inside its
     step); returns (ok, T, l_dot_sq, gamma_lo, liftoff). Not ok if the leg collapses below
-    0.2 L or no liftoff comes within 2 s."""
+    0.2 L or no liftoff comes within 2 s. With `compiled` and the compiled kernel loaded
+    (controller.ckernel), the kernel runs it, with the same result."""
     s = (-m.L * math.sin(gamma_td), m.L * math.cos(gamma_td), td.vx, td.vy, 0.0)
+    if compiled and ckernel._fn is not None:
+        out = ckernel.stance(s, tau, m, dt)
+        if out is not None:
+            if not out[0]:
+                return False, math.nan, math.nan, math.nan, None
+            _, T, ldsq, px, py, vx, vy = out
+            return True, T, ldsq, math.atan2(-px, py), BodyState(py, vx, vy)
     step, lift = _stepper(tau, m)
     isfinite, floor = math.isfinite, 0.2 * m.L
     f0 = lift(s)
@@ -210,12 +221,13 @@ def simulate_stance(td: BodyState, gamma_td: float, tau: float, m: NominalModel,
     return False, math.nan, math.nan, math.nan, None
 
 
-def predict_apex(lo: BodyState, gamma_td: float, tau_s: float, m: NominalModel) -> Prediction:
-    """Apex after the next stance, from the body state `lo` at the last liftoff."""
+def predict_apex(lo: BodyState, gamma_td: float, tau_s: float, m: NominalModel, compiled: bool = True) -> Prediction:
+    """Apex after the next stance, from the body state `lo` at the last liftoff (`compiled`:
+    simulate_stance's)."""
     td = touchdown_state(lo, gamma_td, m)
     if td is None:
         return Prediction(False, math.nan, math.nan)
-    ok, T, ldsq, gamma_lo, out = simulate_stance(td, gamma_td, tau_s, m)
+    ok, T, ldsq, gamma_lo, out = simulate_stance(td, gamma_td, tau_s, m, compiled=compiled)
     if not ok:
         return Prediction(False, math.nan, math.nan)
     apex = out.y + max(out.vy, 0.0) ** 2 / (2 * m.g)

@@ -290,6 +290,9 @@ class HoppingController(GaitController):
     gamma_td^j solves predict_apex(...) = h_des within +-gamma_max (eq. 1) with the planned
     tau_s^j of eqs. (23)-(26) inside the prediction (eq. 3)."""
 
+    compiled = True
+    """The predictions run in the compiled kernel where one is loaded (controller.ckernel)."""
+
     def __init__(self, params: ControllerParams, ident: int | None = None, setpoints=None):
         self.ident = params.ident if ident is None else ident
         self.setpoints = setpoints          # optional callable (hop, t) -> (h_des, vx_des)
@@ -436,7 +439,7 @@ class HoppingController(GaitController):
             E_m = desired_energy(self.h_des, self.vx_des, gamma, p.M, p.m, p.L, p.g) + offset - E_lo
             if sweep is None or losses is None:
                 # before the first gait: nominal losses and sweep from the model itself
-                pre = predict_apex(lo, gamma, 0.0, model)
+                pre = predict_apex(lo, gamma, 0.0, model, compiled=self.compiled)
                 if not pre.ok:
                     return None, 0.0
                 loss0 = self.b_est * pre.l_dot_sq if losses is None else losses
@@ -444,7 +447,7 @@ class HoppingController(GaitController):
                 tau = stance_torque(E_m + loss0, sw, p.tau_max)
             else:
                 tau = stance_torque(E_m + losses, sweep, p.tau_max)
-            return predict_apex(lo, gamma, tau, model), tau
+            return predict_apex(lo, gamma, tau, model, compiled=self.compiled), tau
 
         # x-MP: the nominal model's apex prediction is biased against the two-mass plant (after
         # liftoff the body is not ballistic while the foot oscillates); aim off by the error the

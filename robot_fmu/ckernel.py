@@ -8,12 +8,13 @@ from __future__ import annotations
 
 import ctypes
 import math
-import os
+
+from fmu_common import native
 
 TURNS = 64
 """Turn heights the kernel records in one call (a step with more runs in Python)."""
-FILE = {"nt": "robot_kernel.dll"}.get(os.name, "robot_kernel.so")
-"""The kernel's file name on this platform."""
+STEM = "robot_kernel"
+"""The kernel's file name, without the platform's suffix (fmu_common.native.SUFFIX)."""
 
 _fn = None
 _io = (ctypes.c_double * 16)()
@@ -29,17 +30,13 @@ def load(path) -> str | None:
     if path is None:
         _fn = None
         return None
-    try:
-        lib = ctypes.CDLL(os.fspath(path))
-        fn = lib.robot_substeps
-    except (OSError, AttributeError) as exc:
-        return "robot kernel %s cannot be loaded: %s" % (path, exc)
-    fn.restype = ctypes.c_int
-    fn.argtypes = [ctypes.POINTER(ctypes.c_double), ctypes.POINTER(ctypes.c_double), ctypes.POINTER(ctypes.c_double),
-                   ctypes.c_int, ctypes.c_double, ctypes.c_int, ctypes.POINTER(ctypes.c_double), ctypes.c_int,
-                   ctypes.POINTER(ctypes.c_int)]
-    _fn = fn
-    return None
+    dp = ctypes.POINTER(ctypes.c_double)
+    fn, problem = native.load(path, "robot_substeps", ctypes.c_int,
+                              [dp, dp, dp, ctypes.c_int, ctypes.c_double, ctypes.c_int, dp, ctypes.c_int,
+                               ctypes.POINTER(ctypes.c_int)])
+    if fn is not None:
+        _fn = fn
+    return problem
 
 
 def loaded() -> bool:

@@ -8,9 +8,6 @@ return a discard with the reason logged, and the robot stays fallen.
 import importlib
 import math
 import operator
-import os
-import struct
-import sys
 
 KERNELS = "robot_fmu"
 """Package holding the kernels; the build bundles them under a name unique to this FMU."""
@@ -23,12 +20,10 @@ stepper = importlib.import_module(KERNELS + ".stepper")
 sensors = importlib.import_module(KERNELS + ".sensors")
 ckernel = importlib.import_module(KERNELS + ".ckernel")
 shell = importlib.import_module(COMMON + ".shell")
+native = importlib.import_module(COMMON + ".native")
 REQUIREMENTS = {"python": (3, 10), "modules": {}}
 """Host needs (fmu_common.host): the standard library only (the RK4 runs on plain floats, or
 in the compiled kernel the FMU ships, loaded with ctypes)."""
-PLATFORM = {"linux": "linux64", "win32": "win64", "darwin": "darwin64"}.get(sys.platform, sys.platform) \
-    if struct.calcsize("P") == 8 else sys.platform
-"""The FMI binaries folder of this host."""
 _all_finite = importlib.import_module(COMMON + ".checks").all_finite
 
 STATUS_OK, STATUS_DISCARD, STATUS_ERROR = shell.STATUS_OK, shell.STATUS_DISCARD, shell.STATUS_ERROR
@@ -202,12 +197,8 @@ class RobotSlave(shell.Shell):
         process); why they cannot be used, or None."""
         if ckernel.loaded():
             return None
-        if not self.resources:
-            return "no resources folder"
-        path = os.path.join(os.path.dirname(os.path.abspath(self.resources)), "binaries", PLATFORM, ckernel.FILE)
-        if not os.path.isfile(path):
-            return "no compiled kernel for %s in this FMU" % PLATFORM
-        return ckernel.load(path)
+        path, problem = native.kernel_path(self.resources, ckernel.STEM)
+        return problem if path is None else ckernel.load(path)
 
     def exit_initialization_mode(self):
         if self.host_problem:

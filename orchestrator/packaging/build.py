@@ -224,9 +224,10 @@ SHIM_TARGETS = {
                          "-Wl,--disable-auto-image-base"),
                         ".dll", "pythonfmu-export.dll", "Debian's gcc-mingw-w64-x86-64"),
 }
-KERNEL_SOURCES = {"robot": ROOT / "robot_fmu" / "kernel.c"}
-"""The compiled kernels an FMU ships beside its binary (binaries/<platform>/robot_kernel.so):
-the robot's RK4 substeps, which its Python loads with ctypes and falls back from (robot_fmu.ckernel)."""
+KERNEL_SOURCES = {"robot": ROOT / "robot_fmu" / "kernel.c", "controller": ROOT / "controller" / "kernel.c"}
+"""The compiled kernels an FMU ships beside its binary (binaries/<platform>/<id>_kernel.so):
+the robot's RK4 substeps and the controller's stance prediction, which their Python loads with
+ctypes and falls back from (robot_fmu.ckernel, controller.ckernel)."""
 KERNEL_FLAGS = {"linux64": ("-shared", "-fPIC", "-O2", "-ffp-contract=off", "-fvisibility=hidden", "-lm")}
 """Per platform the kernel is built for: no fused multiply-add and no fast-math, so that it
 computes what the Python computes. linux64 only: elsewhere the C library's pow and atan2 may

@@ -116,24 +116,26 @@ def run_three(fmus, h, n_steps, robot_params=None, terrain_params=None, ctrl_par
             s.free()
 
 
-@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="the robot's kernel ships for linux64")
-def test_the_robot_fmu_runs_its_substeps_compiled_with_the_same_numbers(fmus, fmu_dir):
-    """The robot FMU ships its compiled substeps for linux64 (only it), runs them by default
-    (kernel_used = 1) and in Python with compiled_kernel = 0: the same run either way, bit for
-    bit."""
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="the kernels ship for linux64")
+def test_robot_and_controller_run_compiled_kernels_with_the_same_numbers(fmus, fmu_dir):
+    """The robot FMU ships its compiled substeps for linux64 and the controller its stance
+    prediction (the terrain none); they run by default (kernel_used = 1) and in Python with
+    compiled_kernel = 0: the same run either way, bit for bit (the MP controller, predicting)."""
     for name in ("terrain", "robot", "controller"):
         with zipfile.ZipFile(fmu_dir / ("%s.fmu" % name)) as zf:
-            assert ("binaries/linux64/robot_kernel.so" in zf.namelist()) == (name == "robot")
+            kernels = [n for n in zf.namelist() if n.startswith("binaries/linux64/") and "_kernel" in n]
+        assert kernels == ([] if name == "terrain" else ["binaries/linux64/%s_kernel.so" % name])
     runs = {}
     for flag in (1, 0):
-        r = fmus["robot"].instance("kernel%d" % flag)
-        try:
-            r.initialize({"compiled_kernel": flag})
-            assert r.get_values(["kernel_used"])["kernel_used"] == flag
-        finally:
-            r.free()
-        runs[flag] = run_three(fmus, 2e-3, 300, robot_params={"vx0": 1.0, "compiled_kernel": flag},
-                               ctrl_params={"mode": 2, "gamma_td_fixed": 0.1, "tau_s_fixed": -0.5}, tag=str(flag))
+        for name in ("robot", "controller"):
+            s = fmus[name].instance("kernel%d" % flag)
+            try:
+                s.initialize({"compiled_kernel": flag, **({"mode": 0} if name == "controller" else {})})
+                assert s.get_values(["kernel_used"])["kernel_used"] == flag
+            finally:
+                s.free()
+        runs[flag] = run_three(fmus, 2e-3, 1000, robot_params={"vx0": 0.8, "compiled_kernel": flag},
+                               ctrl_params={"mode": 0, "compiled_kernel": flag}, tag=str(flag))
     assert runs[1][:, 4].max() > 50.0 and np.array_equal(runs[0], runs[1])
 
 
@@ -274,7 +276,7 @@ INVALID = [
     ("robot", "max_substep", 0.0), ("robot", "y0", 0.05), ("robot", "compiled_kernel", 2),
     ("controller", "mode", 7), ("controller", "kp", 0.0), ("controller", "kd", -1.0), ("controller", "F_contact", 0.0),
     ("controller", "gamma_max", -0.1), ("controller", "tau_max", math.nan), ("controller", "M", 0.0),
-    ("controller", "k", -1.0), ("controller", "b", -1.0), ("controller", "ident", 2),
+    ("controller", "k", -1.0), ("controller", "b", -1.0), ("controller", "ident", 2), ("controller", "compiled_kernel", 2),
 ]
 
 

@@ -1,12 +1,15 @@
-"""The robot's compiled substeps (robot_fmu/kernel.c through robot_fmu.ckernel) against the
-Python, bit for bit: the four random-step comparisons of advance with advance_generic run again
-with the kernel loaded (and are seen to run in it), and the cases the kernel leaves to the
-Python (a result that is not finite, where Python raises; more turns than it records)."""
+"""The compiled kernels against the Python, bit for bit. The robot's substeps (robot_fmu/kernel.c
+through robot_fmu.ckernel): the four random-step comparisons of advance with advance_generic
+run again with the kernel loaded (and are seen to run in it), and the cases the kernel leaves to
+the Python (a result that is not finite, where Python raises; more turns than it records). The
+controller's stance prediction (controller/kernel.c through controller.ckernel): random
+touchdowns, models and torques, with and without a liftoff."""
 import math
 import sys
 
 import pytest
 
+from fmu_common import native
 from orchestrator.packaging import build
 from robot_fmu import ckernel
 from robot_fmu import dynamics as rd
@@ -20,7 +23,7 @@ pytestmark = pytest.mark.skipif(not sys.platform.startswith("linux"), reason="th
 def kernel(tmp_path_factory):
     """The kernel compiled as the build compiles it, loaded for this module's tests, and the
     number of calls it answered (not handed back to the Python)."""
-    path = build.compile_kernel("robot", tmp_path_factory.mktemp("kernel") / ckernel.FILE)
+    path = build.compile_kernel("robot", tmp_path_factory.mktemp("kernel") / (ckernel.STEM + native.SUFFIX))
     assert ckernel.load(path) is None
     answered = {"n": 0}
     real = ckernel.substeps
@@ -108,3 +111,51 @@ def test_a_missing_or_broken_kernel_is_reported(tmp_path):
     assert "cannot be loaded" in ckernel.load(tmp_path / "nothing.so")
     (tmp_path / "bad.so").write_bytes(b"not a library")
     assert "cannot be loaded" in ckernel.load(tmp_path / "bad.so")
+
+
+@pytest.fixture()
+def stance_kernel(tmp_path):
+    from controller import ckernel as cck
+    path = build.compile_kernel("controller", tmp_path / (cck.STEM + native.SUFFIX))
+    assert cck.load(path) is None
+    yield cck
+    cck.load(None)
+
+
+def test_the_stance_kernel_gives_the_numbers_of_the_python(stance_kernel):
+    import random
+
+    from controller import stance_model as sm
+    rng = random.Random(3)
+    lifted = collapsed = 0
+    for _ in range(2000):
+        m = sm.NominalModel(rng.uniform(2, 6), rng.uniform(0.2, 0.4), rng.uniform(3e3, 3e4), rng.uniform(0, 10), 9.81)
+        td = sm.BodyState(0.0, rng.uniform(-1.5, 2.0), rng.uniform(-2.5, -0.1))
+        gamma, tau = rng.uniform(-0.4, 0.4), rng.uniform(-10, 10)
+        a = sm.simulate_stance(td, gamma, tau, m)
+        b = sm.simulate_stance(td, gamma, tau, m, compiled=False)
+        assert a[0] == b[0] and a[4] == b[4]
+        assert all(x == y or (math.isnan(x) and math.isnan(y)) for x, y in zip(a[1:4], b[1:4]))
+        lifted += a[0]
+        collapsed += not a[0]
+    assert lifted > 1500 and collapsed > 10
+    # and it ran in the kernel: the Python is not called
+    calls = []
+    real = sm._stepper
+    sm._stepper = lambda *args: calls.append(1) or real(*args)
+    try:
+        sm.simulate_stance(sm.BodyState(0.0, 1.0, -0.6), 0.1, -0.5, sm.NominalModel(4.0, 0.3, 1.2e4, 3.0, 9.81))
+        assert not calls
+        sm.simulate_stance(sm.BodyState(0.0, 1.0, -0.6), 0.1, -0.5, sm.NominalModel(4.0, 0.3, 1.2e4, 3.0, 9.81),
+                           compiled=False)
+        assert calls
+    finally:
+        sm._stepper = real
+
+
+def test_where_the_stance_python_raises_the_python_runs(stance_kernel):
+    """A leg of zero length divides by zero: the kernel hands the prediction to the Python,
+    which raises as it always did."""
+    from controller import stance_model as sm
+    with pytest.raises(ZeroDivisionError):
+        sm.simulate_stance(sm.BodyState(0.0, 0.0, 0.0), 0.0, 0.0, sm.NominalModel(4.0, 0.0, 1.2e4, 3.0, 9.81))
