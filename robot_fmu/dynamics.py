@@ -9,8 +9,8 @@ the reaction on the body; the leg force F_s = k (L - l) - b l_dot pushes body an
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 from enum import IntEnum
+from typing import NamedTuple
 
 from .params import RobotParams
 
@@ -31,9 +31,9 @@ class I(IntEnum):
 N_STATES = 8
 
 
-@dataclass(frozen=True)
-class Leg:
-    """Leg geometry: length l (m), rate l_dot (m/s), angle gamma (rad), rate gamma_dot (rad/s)."""
+class Leg(NamedTuple):
+    """Leg geometry: length l (m), rate l_dot (m/s), angle gamma (rad), rate gamma_dot (rad/s)
+    (a named tuple: made at every step, twice as fast as a frozen dataclass)."""
 
     l: float
     l_dot: float
