@@ -107,21 +107,25 @@ class ContactAdaptiveStep:
       controller sees the liftoff); and while the terrain's law changes at the next maximum
       compression (on plastic ground the foot turns inside a stance every few milliseconds, each
       turn a new impact instance), it is at most `k_handover` ticks for each maximum compression
-      the law's hand-overs cover (law_handovers) while the body descends, and `k_handover` once
-      it rises (the bouncing foot's force may dip below F_switch between samples, and with the
-      body rising that is a liftoff for the controller);
+      the law's hand-overs cover (law_handovers), and with `k_rise` at most that many ticks once
+      the body rises: the paper's identification (the controller's ident = 1) takes k' from the
+      stance time, and on a foot bouncing in its crater as the body rises a long step there
+      moved the Fig. 8 x-MP as published 0.40 mm and 0.0072 m/s off the reference engine at 4 ms
+      (0.104 mm and 0.0016 m/s at 2 ms); with the default identification the shipped Fig. 8 run
+      and the plastic corners of the stability map gave the same apexes (to 0.001 mm) without
+      that limit as with 2 ms, in 18 to 25 % fewer steps;
       `missed_handovers` counts steps with more maximum compressions than that (it should
       stay 0)."""
 
     def __init__(self, k_max: int, k_stance: int = 1, F_edge: float = 10.0, margin: float = 1e-3,
                  accel_bound: float = 200.0, g: float = 9.81, anticipate_edge: bool = False,
                  edge_safety: float = 1.25, k_handover: int | None = None, F_switch: float = 5.0,
-                 k_land: int = 3):
+                 k_land: int = 3, k_rise: int | None = None):
         for name, k in (("k_max", k_max), ("k_stance", k_stance), ("k_handover", 1 if k_handover is None else k_handover),
-                        ("k_land", k_land)):
+                        ("k_land", k_land), ("k_rise", 1 if k_rise is None else k_rise)):
             if not (isinstance(k, int) and k >= 1):
                 raise ValueError("%s = %r: must be an integer >= 1" % (name, k))
-        self.k_handover = k_handover
+        self.k_handover, self.k_rise = k_handover, k_rise
         if not edge_safety >= 1.0:
             raise ValueError("edge_safety = %r: must be >= 1" % (edge_safety,))
         if not 0.0 < F_switch <= F_edge:
@@ -183,9 +187,10 @@ class ContactAdaptiveStep:
                 k = min(self.k_stance, max(1, master.tick - self._contact_start))
                 if self.k_handover is not None and _hands_over(tr):
                     # k_handover ticks for each maximum compression the robot can hand over at in one
-                    # step while the body descends; one once it rises, where a dip of the bouncing
-                    # foot's force below F_switch is a liftoff for the controller
-                    k = min(k, self.k_handover * (max(1, tr.get("law_handovers", 1)) if r["vy"] <= 0.0 else 1))
+                    # step; with k_rise, at most that once the body rises (where the paper's
+                    # identification needs the stance sampled finely: k_rise below)
+                    k = min(k, self.k_handover * max(1, tr.get("law_handovers", 1)) if r["vy"] <= 0.0 or
+                            self.k_rise is None else self.k_rise)
                 if len(history) >= 2 and F > self.F_switch:
                     T = time_to_level(history, self.F_switch)
                     if stance and falling and T <= self.k_land * h:

@@ -108,8 +108,11 @@ def step_policy(spec: RunSpec):
         return None
     law = spec.coupling == "law"
     k_handover = int(round((spec.step_handover or spec.step) / spec.step)) if law else None
+    # the paper's identification (ident = 1) takes k' from the stance time: a bouncing foot's
+    # stance is sampled every step_handover while the body rises (ContactAdaptiveStep.k_rise)
+    k_rise = k_handover if law and spec.controller_params.ident == 1 else None
     return ContactAdaptiveStep(k_flight, k_stance, g=spec.robot_params.g, anticipate_edge=law, k_handover=k_handover,
-                               F_switch=min(spec.controller_params.F_contact, 10.0))
+                               F_switch=min(spec.controller_params.F_contact, 10.0), k_rise=k_rise)
 
 
 def terrain_profile(spec: RunSpec):

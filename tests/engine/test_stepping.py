@@ -392,17 +392,20 @@ def test_switch_height_is_where_the_law_reaches_the_threshold():
 
 def test_a_stance_step_on_plastic_ground_covers_the_hand_overs_the_law_carries():
     """On plastic ground a stance step is at most k_handover ticks for each maximum compression
-    the terrain's law carries a hand-over for (law_handovers) while the body descends, and
-    k_handover once it rises (a dip of the bouncing foot's force below 5 N is then a liftoff:
-    with 6 ms steps there the Fig. 8 x-MP as published ran 1.4 mm off the reference engine);
-    a step in which the robot went through more maximum compressions than that counts as a
-    missed hand-over."""
-    for handovers, body_vy, longest in ((1, -0.1, 10), (6, -0.1, 60), (6, 0.2, 10)):
+    the terrain's law carries a hand-over for (law_handovers); with k_rise, at most k_rise once
+    the body rises (the paper's identification: a long step on a foot bouncing as the body rises
+    moved the Fig. 8 x-MP as published 0.40 mm off the reference engine at 4 ms); a step in
+    which the robot went through more maximum compressions than that counts as a missed
+    hand-over."""
+    for handovers, body_vy, k_rise, longest in ((1, -0.1, None, 10), (6, -0.1, None, 60), (6, 0.2, None, 60),
+                                                (6, -0.1, 10, 60), (6, 0.2, 10, 10)):
         c = Contact(180.0, 0.08, law_ratio=0.9)
         c.values["robot"]["vy"] = body_vy
         c.values["terrain"]["law_handovers"] = handovers
-        p = ContactAdaptiveStep(k_max=50, k_stance=100, anticipate_edge=True, k_handover=10)
+        p = ContactAdaptiveStep(k_max=50, k_stance=100, anticipate_edge=True, k_handover=10, k_rise=k_rise)
         assert max(stance_steps(c, p)) == longest and p.missed_handovers == 0
+    with pytest.raises(ValueError, match="k_rise"):
+        ContactAdaptiveStep(k_max=50, k_handover=10, k_rise=0)
     c = Contact(180.0, 0.08, law_ratio=0.9)
     c.values["terrain"]["law_handovers"] = 2
     p = ContactAdaptiveStep(k_max=50, k_stance=100, anticipate_edge=True, k_handover=10)
@@ -412,3 +415,16 @@ def test_a_stance_step_on_plastic_ground_covers_the_hand_overs_the_law_carries()
         c.values["robot"]["turns"] = turns
         p.ticks(c)
     assert p.missed_handovers == 1
+
+
+def test_the_rising_limit_is_set_for_the_papers_identification_only():
+    """The shipped Fig. 8 runs: the x-MP as published (ident = 1) keeps 2 ms stance steps on
+    plastic ground while the body rises; the default identification does not need them."""
+    from orchestrator import paths
+    from orchestrator.runs.spec import load_scenario
+    from orchestrator.runs.wiring import step_policy
+    paper = load_scenario(str(paths.SCENARIOS / "fig8_paper.toml")).runs[0]
+    ours = load_scenario(str(paths.SCENARIOS / "fig8.toml")).runs[0]
+    assert paper.controller_params.ident == 1 and ours.controller_params.ident == 0
+    assert step_policy(paper).k_rise == step_policy(paper).k_handover == 10
+    assert step_policy(ours).k_rise is None
