@@ -13,7 +13,8 @@ What it gives a shell, so each `*_slave.py` keeps only what is its own:
   interpreter, logged at error level and kept in `message`;
 - fast get/set of Real and Integer variables as plain attributes (pythonfmu's generic loop goes
   through a closure and a type check per variable; the status shim has checked references and
-  types already); a reference of another type falls back to pythonfmu;
+  types already), the attribute names of each list of references found once; a reference of
+  another type falls back to pythonfmu;
 - the time checks of doStep (`step_problem`) and the FMU state: the registered variables plus
   the shell's private entries (`_private_state` / `_restore_private`), serialized as JSON
   (never code), checked on the way in (`state_problem`), a malformed blob refused with the
@@ -23,6 +24,7 @@ from __future__ import annotations
 
 import json
 import math
+import operator
 
 from pythonfmu import Boolean, Fmi2Causality, Fmi2Slave, Fmi2Variability, Integer, Real, String
 from pythonfmu.enums import Fmi2Status
@@ -71,6 +73,7 @@ class Shell(Fmi2Slave):
                                                 variability=variability, description=description))
         self._names_by_type = {kind.__name__: {vr: v.local_name for vr, v in self.vars.items() if isinstance(v, kind)}
                                for kind in (Real, Integer)}
+        self._attr_cache = {"Real": {}, "Integer": {}}
 
     def setup_experiment(self, start_time, stop_time=None, tolerance=None):
         self._t_start = start_time if isinstance(start_time, (int, float)) and math.isfinite(start_time) else None
@@ -97,27 +100,47 @@ class Shell(Fmi2Slave):
         return None
 
     # --- value access ------------------------------------------------------------------
+    # the attribute names of a list of value references once (a host passes the same lists
+    # step after step; pythonfmu hands a new list each call): then one C-level attrgetter read,
+    # or a setattr per value. A reference of another type falls back to pythonfmu.
+    def _attributes(self, kind, vrs):
+        key = tuple(vrs)
+        cache = self._attr_cache[kind]
+        attrs = cache.get(key)
+        if attrs is None:
+            names = self._names_by_type[kind]
+            if not all(vr in names for vr in key):
+                return None
+            attrs = tuple(names[vr] for vr in key)
+            read = operator.attrgetter(*attrs)
+            cache[key] = attrs = (attrs, read if len(attrs) > 1 else (lambda obj, r=read: (r(obj),)))
+        return attrs
+
     def get_real(self, vrs):
-        names = self._names_by_type["Real"]
-        try:
-            return [float(getattr(self, names[vr])) for vr in vrs]
-        except KeyError:
+        found = self._attributes("Real", vrs)
+        if found is None:
             return super().get_real(vrs)
+        return list(map(float, found[1](self)))
 
     def set_real(self, vrs, values):
-        names = self._names_by_type["Real"]
-        if all(vr in names for vr in vrs):
-            for vr, value in zip(vrs, values):
-                setattr(self, names[vr], value)
-        else:
-            super().set_real(vrs, values)
+        found = self._attributes("Real", vrs)
+        if found is None:
+            return super().set_real(vrs, values)
+        for name, value in zip(found[0], values):
+            setattr(self, name, value)
 
     def get_integer(self, vrs):
-        names = self._names_by_type["Integer"]
-        try:
-            return [int(getattr(self, names[vr])) for vr in vrs]
-        except KeyError:
+        found = self._attributes("Integer", vrs)
+        if found is None:
             return super().get_integer(vrs)
+        return list(map(int, found[1](self)))
+
+    def set_integer(self, vrs, values):
+        found = self._attributes("Integer", vrs)
+        if found is None:
+            return super().set_integer(vrs, values)
+        for name, value in zip(found[0], values):
+            setattr(self, name, value)
 
     # --- FMU state ----------------------------------------------------------------------
     def _get_fmu_state(self):

@@ -147,14 +147,15 @@ def apex_state(x0: float, y0: float, vx0: float, gamma0: float, p: RobotParams) 
     return z
 
 
-def fall_reason(z, p: RobotParams, tol: float = 0.0) -> str | None:
+def fall_reason(z, p: RobotParams, tol: float = 0.0, lg: Leg | None = None) -> str | None:
     """Why the robot counts as fallen in state z, or None while it is fine. `tol` widens each
-    limit slightly, for a state located exactly on one (an event root)."""
+    limit slightly, for a state located exactly on one (an event root). `lg`: leg(z), if the
+    caller has it."""
     if not all(map(math.isfinite, z)):
         return "non-finite state %s" % (list(map(float, z)),)
     if z[I.Y] < p.y_fall + tol:
         return "body height y = %.4g m below y_fall = %.4g m" % (z[I.Y], p.y_fall)
-    lg = leg(z)
+    lg = leg(z) if lg is None else lg
     if abs(lg.gamma) > p.gamma_fall - tol:
         return "leg angle gamma = %.4g rad beyond gamma_fall = %.4g rad" % (lg.gamma, p.gamma_fall)
     if lg.l < p.l_min_ratio * p.L + tol:

@@ -264,11 +264,14 @@ class RobotSlave(shell.Shell):
                 if not (isinstance(n, int) and not isinstance(n, bool) and 0 <= n <= HANDOVERS):
                     return self._fail("robot input law_handovers = %r at t = %r: must be an integer in [0, %d]"
                                       % (n, current_time, HANDOVERS))
-                later = tuple(zip(_READ_STIFFNESS_R(self), _READ_RATIOS(self)))[:max(n - 1, 0)]
-                for j, (stiffness, ratio) in enumerate(later, 2):
-                    if not (_all_finite((stiffness, ratio)) and stiffness >= 0.0 and 0.0 <= ratio <= 1.0):
-                        return self._fail("robot input law_stiffness_r%d = %r, law_ratio%d = %r at t = %r: must be "
-                                          "finite, >= 0, and in [0, 1]" % (j, stiffness, j, ratio, current_time))
+                stiffnesses, ratios = _READ_STIFFNESS_R(self)[:max(n - 1, 0)], _READ_RATIOS(self)[:max(n - 1, 0)]
+                later = tuple(zip(stiffnesses, ratios))
+                if later and not (_all_finite(stiffnesses + ratios) and min(stiffnesses) >= 0.0
+                                  and min(ratios) >= 0.0 and max(ratios) <= 1.0):
+                    for j, (stiffness, ratio) in enumerate(later, 2):   # name the first bad pair
+                        if not (_all_finite((stiffness, ratio)) and stiffness >= 0.0 and 0.0 <= ratio <= 1.0):
+                            return self._fail("robot input law_stiffness_r%d = %r, law_ratio%d = %r at t = %r: must "
+                                              "be finite, >= 0, and in [0, 1]" % (j, stiffness, j, ratio, current_time))
             ground = stepper.GroundInput(max(self.F_g, 0.0), self.dF_dy, self.dF_dvy, self.law, *law, later)
         torque = stepper.TorqueInput(self.tau, self.dtau_dgamma, self.dtau_dgamma_dot)
         try:
@@ -308,7 +311,7 @@ class RobotSlave(shell.Shell):
 
     def _write_outputs(self):
         s = self.state
-        lg = self._write_outputs_from(s.z, self.params)
+        lg = self._write_outputs_from(s.z, self.params, s.leg)
         self.stance = s.held
         self.F_friction = dyn.friction_force(s.z, self.tau_applied, s.held, self.params, lg)
         self.E_damp, self.E_act, self.E_impact, self.W_ground = s.E_damp, s.E_act, s.E_impact, s.W_ground
@@ -324,12 +327,12 @@ class RobotSlave(shell.Shell):
              self.foot_vy_sensor) = sensors.measure(getattr(self, "_F_end", 0.0), self.gamma, self.vx, self.vy,
                                                     self.foot_vx, self.foot_vy, self._t_now, self.sensor_params)
 
-    def _write_outputs_from(self, z, p):
+    def _write_outputs_from(self, z, p, lg=None):
         if not _all_finite(z):
             return None   # a non-finite state is a fall (logged with a discard): outputs keep the last finite state
         # the order of dyn.I: body x, y, vx, vy, then the foot's
         (self.x, self.y, self.vx, self.vy, self.foot_x, self.foot_y, self.foot_vx, self.foot_vy) = map(float, z)
-        lg = dyn.leg(z)
+        lg = dyn.leg(z) if lg is None else lg
         self.gamma, self.gamma_dot, self.l, self.l_dot = lg.gamma, lg.gamma_dot, lg.l, lg.l_dot
         self.E_mech = dyn.mechanical_energy(z, p, lg.l)
         return lg

@@ -119,6 +119,9 @@ class RobotState:
     """m, the foot heights at the maximum compressions of the last step with the terrain's law
     (turns from moving down to moving up below the unloaded level), in order; not part of the
     FMU state either."""
+    leg: rd.Leg | None = None
+    """rd.leg(z) at the end of the last step where advance computed it (for the outputs); not
+    part of the FMU state."""
 
     def copy(self) -> RobotState:
         return RobotState(list(self.z), self.held, self.E_damp, self.E_act, self.E_impact,
@@ -274,7 +277,8 @@ def advance(state: RobotState, torque, ground: GroundInput, h: float,
         z, held, meters, spring, _ = _substeps(z, held, meters, law, leg0, ground, rest / n_sub, n_sub, p,
                                                turns=s.turns, compiled=compiled)
     s.E_impact, s.E_damp, s.E_act, s.W_ground, s.L2 = meters
-    s.fallen = rd.fall_reason(z, p)
+    s.leg = rd.leg(z) if all(map(math.isfinite, z)) and z[1] >= p.y_fall else None
+    s.fallen = rd.fall_reason(z, p, lg=s.leg)
     s.z, s.held = z, held     # a list of floats: no numpy in the per-step path
     s.F_end = linear_force(z[5], z[7], yf0, vyf0, ground) if spring is None else \
         law_force(z[5], z[7], spring[0], spring[1], ground)

@@ -37,9 +37,10 @@ def write_results(results, out_dir: str) -> None:
     for res in results:
         add_residuals(res.hops)
         with files.writing(os.path.join(out_dir, "%s.csv" % res.name), newline="") as f:
-            w = csv.writer(f)
-            w.writerow(res.header)
-            w.writerows([["%.10g" % v for v in row] for row in res.samples])
+            csv.writer(f).writerow(res.header)
+            # the numbers as csv.writer writes them ("%.10g" each, never quoted), a row per format
+            row = ",".join(["%.10g"] * len(res.header)) + "\r\n"
+            f.write("".join(row % tuple(values) for values in res.samples.tolist()))
         files.write_text(os.path.join(out_dir, "%s.outcome.txt" % res.name), res.outcome.describe() + "\n")
     with files.writing(os.path.join(out_dir, "hops.csv"), newline="") as f:
         w = csv.DictWriter(f, fieldnames=HOPS_COLUMNS)
