@@ -7,7 +7,6 @@ gives the same numbers (tests compare them bit for bit)."""
 from __future__ import annotations
 
 import ctypes
-import math
 
 from fmu_common import native
 
@@ -22,11 +21,14 @@ _par = (ctypes.c_double * 25)()
 _table = (ctypes.c_double * 64)()
 _turns = (ctypes.c_double * TURNS)()
 _n_turns = ctypes.c_int(0)
+_n_turns_ref = ctypes.byref(_n_turns)
+_params = None   # the RobotParams whose numbers _par holds
 
 
 def load(path) -> str | None:
     """Use the kernel at `path` (None: stop using one); returns why it cannot be used, or None."""
-    global _fn
+    global _fn, _params
+    _params = None
     if path is None:
         _fn = None
         return None
@@ -45,40 +47,38 @@ def loaded() -> bool:
 
 def substeps(z, held, meters, law, leg0, ground, dt, n_sub, p, stop_below, turns):
     """stepper._substeps in the kernel: the same result, or None where the Python must run it."""
+    global _params
     if _fn is None:
         return None
     kind = ground.law
     table = ground.handovers() if kind != 0 else ()
-    if 2 * len(table) > len(_table):
-        return None
+    if 2 * len(table) > len(_table) or (turns is not None and len(turns)):
+        return None   # (the kernel counts turns from the step's start)
     io = _io
     io[0:8] = z
     io[8] = 1.0 if held else 0.0
     io[9:14] = meters
     io[14], io[15] = ground.law_y_ref, ground.law_stiffness
-    linear = leg0 is not None
-    if linear:
+    if p is not _params:   # the robot's parameters, once per instance
+        _par[0:8] = (p.M, p.m, p.L, p.k, p.b, p.g, p.tau_max, p.F_stick)
+        _params = p
+    if leg0 is not None:
         torque = (1.0, law.tau, law.dtau_dgamma, law.dtau_dgamma_dot, leg0[0], leg0[1])
     else:
         torque = (0.0, law, 0.0, 0.0, 0.0, 0.0)
-    _par[:] = (p.M, p.m, p.L, p.k, p.b, p.g, p.tau_max, p.F_stick, ground.F_g, ground.dF_dy, ground.dF_dvy,
-               z[5], z[7], float(kind), ground.law_b_g, ground.law_n) + torque + (
-        0.0 if stop_below is None else 1.0, 0.0 if stop_below is None else stop_below,
-        0.0 if turns is None else 1.0)
-    for j, (stiffness, ratio) in enumerate(table):
-        _table[2 * j], _table[2 * j + 1] = stiffness, ratio
-    before = 0 if turns is None else len(turns)
-    if before:
-        return None   # the kernel counts turns from the step's start
+    _par[8:25] = (ground.F_g, ground.dF_dy, ground.dF_dvy, z[5], z[7], float(kind), ground.law_b_g,
+                  ground.law_n) + torque + (0.0 if stop_below is None else 1.0,
+                                            0.0 if stop_below is None else stop_below, 0.0 if turns is None else 1.0)
+    if table:
+        _table[0:2 * len(table)] = [v for pair in table for v in pair]
     _n_turns.value = 0
-    done = _fn(io, _par, _table, len(table), dt, n_sub, _turns, TURNS, ctypes.byref(_n_turns))
-    out = io[:]
-    if not all(map(math.isfinite, out)):
+    done = _fn(io, _par, _table, len(table), dt, n_sub, _turns, TURNS, _n_turns_ref)
+    if done < 0:
         return None
     n = _n_turns.value
     if turns is not None:
         if n > TURNS:
             return None
         turns.extend(_turns[:n])
-    spring = None if kind == 0 else (out[14], out[15])
-    return out[0:8], out[8] != 0.0, tuple(out[9:14]), spring, done
+    out = io[:]
+    return out[0:8], out[8] != 0.0, tuple(out[9:14]), None if kind == 0 else (out[14], out[15]), done

@@ -12,7 +12,8 @@
  *   gamma_dot0, stop (1: stop_below applies), stop_below, has_turns (1: record turns)
  * table: n_table pairs (stiffness_r, ratio); turns: room for max_turns heights, *n_turns in and
  *   out (the turns recorded before and after).
- * Returns the substeps done (n_sub unless stop_below stopped them).
+ * Returns the substeps done (n_sub unless stop_below stopped them), or -1 when a number of io
+ * is not finite at the end (the Python then runs the step: where it raises, this cannot).
  */
 #include <math.h>
 
@@ -193,5 +194,8 @@ int robot_substeps(double *io, const double *par, const double *table, int n_tab
     io[8] = c.held; io[9] = E_impact; io[10] = E_damp; io[11] = E_act; io[12] = W_ground; io[13] = L2;
     io[14] = c.y_ref; io[15] = c.K;
     *n_turns_io = n_turns;
+    for (i = 0; i < 16; i++)
+        if (!isfinite(io[i]))
+            return -1;
     return done;
 }
