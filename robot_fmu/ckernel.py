@@ -22,13 +22,11 @@ _table = (ctypes.c_double * 64)()
 _turns = (ctypes.c_double * TURNS)()
 _n_turns = ctypes.c_int(0)
 _n_turns_ref = ctypes.byref(_n_turns)
-_params = None   # the RobotParams whose numbers _par holds
 
 
 def load(path) -> str | None:
     """Use the kernel at `path` (None: stop using one); returns why it cannot be used, or None."""
-    global _fn, _params
-    _params = None
+    global _fn
     if path is None:
         _fn = None
         return None
@@ -47,7 +45,6 @@ def loaded() -> bool:
 
 def substeps(z, held, meters, law, leg0, ground, dt, n_sub, p, stop_below, turns):
     """stepper._substeps in the kernel: the same result, or None where the Python must run it."""
-    global _params
     if _fn is None:
         return None
     kind = ground.law
@@ -59,16 +56,14 @@ def substeps(z, held, meters, law, leg0, ground, dt, n_sub, p, stop_below, turns
     io[8] = 1.0 if held else 0.0
     io[9:14] = meters
     io[14], io[15] = ground.law_y_ref, ground.law_stiffness
-    if p is not _params:   # the robot's parameters, once per instance
-        _par[0:8] = (p.M, p.m, p.L, p.k, p.b, p.g, p.tau_max, p.F_stick)
-        _params = p
     if leg0 is not None:
         torque = (1.0, law.tau, law.dtau_dgamma, law.dtau_dgamma_dot, leg0[0], leg0[1])
     else:
         torque = (0.0, law, 0.0, 0.0, 0.0, 0.0)
-    _par[8:25] = (ground.F_g, ground.dF_dy, ground.dF_dvy, z[5], z[7], float(kind), ground.law_b_g,
-                  ground.law_n) + torque + (0.0 if stop_below is None else 1.0,
-                                            0.0 if stop_below is None else stop_below, 0.0 if turns is None else 1.0)
+    _par[:] = (p.M, p.m, p.L, p.k, p.b, p.g, p.tau_max, p.F_stick, ground.F_g, ground.dF_dy, ground.dF_dvy,
+               z[5], z[7], float(kind), ground.law_b_g, ground.law_n) + torque + (
+        0.0 if stop_below is None else 1.0, 0.0 if stop_below is None else stop_below,
+        0.0 if turns is None else 1.0)
     if table:
         _table[0:2 * len(table)] = [v for pair in table for v in pair]
     _n_turns.value = 0

@@ -256,12 +256,7 @@ class FmuSlave:
         as_int = ctype is fmi2Integer
 
         def write(values):
-            try:
-                buf[:] = values
-            except TypeError:   # an Integer input given as a float
-                if not as_int:
-                    raise
-                buf[:] = [int(v) for v in values]
+            buf[:] = [int(v) for v in values] if as_int else values
             status = raw(component, vr_array, n, buf)
             if status > 1:
                 raise FmuCallError(self.name, fname, status, self.messages)
