@@ -186,15 +186,26 @@ OWNER_FILE = ".owner.json"
 """The owner record of a temporary folder (e.g. an extracted FMU)."""
 
 
+UNREADABLE_GRACE = 60.0
+"""Seconds an unreadable owner record is left alone (its writer may be an older hopper that
+wrote it in place, caught half-way) before its folder counts as an orphan."""
+
+
 def claim_owner(folder: str) -> None:
-    """Record this process as the owner of the temporary folder `folder`."""
-    with open(os.path.join(folder, OWNER_FILE), "w", encoding="utf-8") as f:
+    """Record this process as the owner of the temporary folder `folder`. The record appears
+    whole or not at all (written beside and renamed), so a process sweeping orphans never reads
+    it half-written and takes a live folder for a dead one's."""
+    path = os.path.join(folder, OWNER_FILE)
+    tmp = "%s.%d.tmp" % (path, os.getpid())
+    with open(tmp, "w", encoding="utf-8") as f:
         json.dump(owner_record(), f)
+    os.replace(tmp, path)
 
 
 def remove_orphans(parent: str, prefix: str) -> list[str]:
     """Remove the folders parent/<prefix>* whose recorded owner is dead (killed before it could
-    clean up); folders without a record (made by an older hopper, or being set up now) stay.
+    clean up); folders without a record (made by an older hopper, or being set up now) stay, and
+    so do those whose record cannot be read for UNREADABLE_GRACE seconds after it was written.
     Returns the folders removed."""
     removed = []
     try:
@@ -209,10 +220,20 @@ def remove_orphans(parent: str, prefix: str) -> list[str]:
         record = read_owner(record_path)
         if record is not None and record.get("pid") == os.getpid():
             continue
+        if record is None and _age(record_path) < UNREADABLE_GRACE:
+            continue
         if record is None or not owner_alive(record):
             shutil.rmtree(folder, ignore_errors=True)
             removed.append(folder)
     return removed
+
+
+def _age(path: str) -> float:
+    """Seconds since `path` was last written (0 when it cannot be asked)."""
+    try:
+        return time.time() - os.stat(path).st_mtime
+    except OSError:
+        return 0.0
 
 
 # --- the lock of a folder ---------------------------------------------------------------------------

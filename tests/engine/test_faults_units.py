@@ -7,6 +7,7 @@ import os
 import signal
 import subprocess
 import sys
+import threading
 import time
 
 import numpy as np
@@ -18,6 +19,8 @@ from orchestrator.engine import interrupt
 from orchestrator.engine.master import Outcome
 from orchestrator.runs import checkpoint, folder
 from orchestrator.runs.results import RunResult
+
+ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 
 # --- the atomic writer ----------------------------------------------------------------------------
@@ -114,9 +117,8 @@ except files.FolderInUse as exc:
 
 
 def test_a_second_process_is_refused_while_the_first_holds_the_folder(tmp_path):
-    root = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
     with files.FolderLock(str(tmp_path), "run mine"):
-        res = subprocess.run([sys.executable, "-c", LOCK_OTHER, str(tmp_path)], cwd=root, capture_output=True,
+        res = subprocess.run([sys.executable, "-c", LOCK_OTHER, str(tmp_path)], cwd=ROOT, capture_output=True,
                              text=True)
         assert res.returncode == 7, res.stderr
         assert "in use by another hopper (pid %d, run mine" % os.getpid() in res.stdout
@@ -255,3 +257,44 @@ def test_speed_counts_the_simulated_time_of_this_session_only():
     res = RunResult("xmp", Outcome("t_end", 10.0, 100, wall=2.0, t_start=8.0), ["time"], np.zeros((0, 1)), [])
     line = summary_table([res]).splitlines()[1]
     assert line.split()[-2] == "1.00", line   # (10 - 8) s in 2 s, not 10 s in 2 s
+
+
+def test_an_owner_record_being_written_does_not_make_its_folder_an_orphan(tmp_path):
+    """A sweep that reads a record half-written (empty) must not take the live folder for a
+    dead one's: CI lost a run's extracted FMU that way (two workers starting together)."""
+    young, old = tmp_path / "hopper_fmu_young", tmp_path / "hopper_fmu_old"
+    for d in (young, old):
+        d.mkdir()
+        (d / files.OWNER_FILE).write_text("")
+    past = time.time() - 2 * files.UNREADABLE_GRACE
+    os.utime(old / files.OWNER_FILE, (past, past))
+    assert files.remove_orphans(str(tmp_path), "hopper_fmu_") == [str(old)]
+    assert young.exists()
+    files.claim_owner(str(young))   # written beside and renamed: no temporary left
+    assert os.listdir(young) == [files.OWNER_FILE]
+    assert files.read_owner(str(young / files.OWNER_FILE))["pid"] == os.getpid()
+
+
+def test_a_sweep_while_the_owner_record_is_being_written_leaves_the_folder(tmp_path, monkeypatch):
+    """The owner's writer is held half-way through its record while another sweep runs."""
+    folder_ = tmp_path / "hopper_fmu_setting_up"
+    folder_.mkdir()
+    half_written, go_on = threading.Event(), threading.Event()
+
+    def slow_dump(record, f):
+        f.write("{")
+        f.flush()
+        half_written.set()
+        go_on.wait(10)
+        f.write(json.dumps(record)[1:])
+
+    monkeypatch.setattr(files.json, "dump", slow_dump)
+    writer = threading.Thread(target=files.claim_owner, args=(str(folder_),))
+    writer.start()
+    try:
+        assert half_written.wait(10)
+        assert files.remove_orphans(str(tmp_path), "hopper_fmu_") == []
+    finally:
+        go_on.set()
+        writer.join()
+    assert folder_.exists() and files.read_owner(str(folder_ / files.OWNER_FILE))["pid"] == os.getpid()
