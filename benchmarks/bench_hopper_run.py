@@ -1,8 +1,12 @@
 """Wall time of `hopper run` with no argument (the Fig. 7 comparison: two co-simulated runs in
 parallel processes, CSVs, plots and summary), as a user runs it, in a fresh process each time;
-the FMUs are built first. Median of repeats (target: under 20 s on a 2-core machine).
+the FMUs are built first. Median of repeats.
 
-    python benchmarks/bench_hopper_run.py [--repeat 3]
+With --phases, one more `hopper run` whose phases are stamped as they begin and end (the
+command's own functions wrapped, in the process and in its forked workers): where its wall time
+goes (start-up, the workers' FMU set-up, the runs, the plots, the interpreter's exit).
+
+    python benchmarks/bench_hopper_run.py [--repeat 3] [--phases]
 """
 import argparse
 import statistics
@@ -13,10 +17,54 @@ import time
 
 from orchestrator.packaging import build
 
+PHASES = r'''
+import os, sys, time
+T0 = float(sys.argv[1])
+def stamp(what):
+    print("%.3f %d %s" % (time.time() - T0, os.getpid(), what), file=sys.stderr, flush=True)
+stamp("interpreter up")
+from orchestrator.app import cli
+from orchestrator.engine import master
+from orchestrator.runs import execute
+stamp("command imported")
+def wrapped(owner, name):
+    inner = getattr(owner, name)
+    def outer(*a, **k):
+        stamp("> " + name)
+        try:
+            return inner(*a, **k)
+        finally:
+            stamp("< " + name)
+    setattr(owner, name, outer)
+for owner, name in ((execute, "run_tasks"), (cli, "_import_plots"), (cli, "_finish"), (master.Master, "run")):
+    wrapped(owner, name)
+code = cli.main(["run", "--quiet", "--out", sys.argv[2]])
+stamp("main returned")
+sys.exit(code)
+'''
+
+
+def phases(out):
+    t0 = time.time()
+    res = subprocess.run([sys.executable, "-c", PHASES, repr(t0), out], capture_output=True, text=True)
+    wall = time.time() - t0
+    if res.returncode != 0:
+        sys.exit("hopper run failed (%d): %s" % (res.returncode, res.stderr[-2000:]))
+    main_pid = None
+    print("hopper run, phases (s since the command was started; w = a worker process):")
+    for line in res.stderr.splitlines():
+        parts = line.split(" ", 2)
+        if len(parts) != 3 or not parts[1].isdigit():
+            continue   # a warning of the plotting library
+        main_pid = main_pid or parts[1]
+        print("  %6s %s %s" % (parts[0], " " if parts[1] == main_pid else "w", parts[2]))
+    print("  %6.3f   process ended (its exit: the interpreter's teardown)" % wall)
+
 
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--phases", action="store_true", help="also one run with its phases stamped")
     args = ap.parse_args()
     build.ensure_built()
     walls = []
@@ -28,8 +76,11 @@ def main():
             walls.append(time.perf_counter() - t0)
             if res.returncode != 0:
                 sys.exit("hopper run failed (%d): %s" % (res.returncode, res.stderr[-2000:]))
-    print("hopper run (Fig. 7, plots included): median %.2f s over %d runs (min %.2f, max %.2f); target < 20 s"
+    print("hopper run (Fig. 7, plots included): median %.2f s over %d runs (min %.2f, max %.2f)"
           % (statistics.median(walls), len(walls), min(walls), max(walls)))
+    if args.phases:
+        with tempfile.TemporaryDirectory() as out:
+            phases(out)
 
 
 if __name__ == "__main__":

@@ -1,5 +1,8 @@
-"""Where a communication step goes: master overhead with three trivial FMUs, and each of our
-FMUs' set + doStep + get cost on its own, side by side in one run, medians of repeats.
+"""Where a communication step goes: master overhead with three trivial FMUs, each of our
+FMUs' set + doStep + get cost on its own, and the cost of one FMI get or set as the master
+makes it (one batched call through fmpy, the status shim and pythonfmu into the shell: of one
+Real output, of every Real output, of every Real input), side by side in one run, medians of
+repeats.
 
     python benchmarks/bench_overhead.py [--steps 5000] [--repeat 5]
 """
@@ -57,6 +60,31 @@ def time_alone(fmu, params, inputs, outputs, steps, h=1e-4):
         s.free()
 
 
+def crossing_cases(fmu, label, calls):
+    """Timers of one batched get of one Real output, of all Real outputs, one set of all Real
+    inputs (the master's own readers and writers), each per call."""
+    s = fmu.instance("crossings_" + label, logging=False)
+    s.initialize({})
+    variables = fmu.md.modelVariables
+    outs = [v.name for v in variables if v.causality == "output" and v.type == "Real"]
+    ins = [v.name for v in variables if v.causality == "input" and v.type == "Real"]
+    values = [float(v) for v in s.get_real(s.refs(ins))]
+    write = s.real_writer(s.refs(ins))
+
+    def per_call(fn):
+        def timer():
+            t0 = time.perf_counter()
+            for _ in range(calls):
+                fn()
+            return (time.perf_counter() - t0) / calls
+        return timer
+    return s, {
+        "%s: get 1 Real" % label: per_call(s.reader("Real", s.refs(outs[:1]))),
+        "%s: get %d Reals" % (label, len(outs)): per_call(s.reader("Real", s.refs(outs))),
+        "%s: set %d Reals" % (label, len(ins)): per_call(lambda: write(values)),
+    }
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--steps", type=int, default=5000)
@@ -85,13 +113,20 @@ def main():
                                                   "foot_vy": 0.1, "F_g": 0.0},
                 ["tau"], args.steps),
         }
+        live = []
+        for name in ("terrain", "robot", "controller"):
+            slave, timers = crossing_cases(fmus[name], name, 10 * args.steps)
+            live.append(slave)
+            cases.update(timers)
         results = {name: [] for name in cases}
         for _ in range(args.repeat):
             for name, fn in cases.items():
                 results[name].append(fn())
-        print("per communication step, median of %d:" % args.repeat)
+        print("per communication step (an FMI get or set: per call), median of %d:" % args.repeat)
         for name, vals in results.items():
-            print("  %-34s %7.1f us" % (name, 1e6 * statistics.median(vals)))
+            print("  %-34s %7.2f us" % (name, 1e6 * statistics.median(vals)))
+        for slave in live:
+            slave.free()
 
 
 if __name__ == "__main__":

@@ -113,6 +113,13 @@ VARIABLES = (
      "ships for the host's platform, where it has one (the same numbers as the Python, tested bit for bit); 0: in "
      "Python", (0, 1)),
     ("kernel_used", "local", "Integer", "", "1 while the compiled kernel runs the substeps, 0 while the Python does", None),
+    ("lookahead_F", "parameter", "Real", "N", "with a force above 0: after each step, predict when the terrain's armed "
+     "law (foot in the air, coupling law) pushes the foot with this force, the step's inputs held (output lookahead_t); "
+     "0 (default): no prediction", (0.0, None)),
+    ("lookahead_horizon", "parameter", "Real", "s", "how far ahead lookahead_t looks (default 0.02 s)", (0.0, None)),
+    ("lookahead_t", "output", "Real", "s", "with lookahead_F: the time from the end of the last step until the armed "
+     "law's force on the foot reaches lookahead_F, with that step's inputs held (lookahead_horizon if not within it); "
+     "-1 when there is nothing to predict (no law armed, the foot on the ground, lookahead_F = 0)", None),
     ("sensor_seed", "parameter", "Integer", "", "seed of the sensor noise (the *_sensor outputs)", (0, None)),
     ("sensor_period", "parameter", "Real", "s", "sensor sample period: each noise draw is held over one period",
      (0.0, None)),
@@ -188,6 +195,7 @@ class RobotSlave(shell.Shell):
         self.params = None
         self.compiled_kernel = 1
         self.kernel_used = 0
+        self.lookahead_F, self.lookahead_horizon, self.lookahead_t = 0.0, 0.02, -1.0
         self.register(VARIABLES)
         self._write_outputs_from(dyn.apex_state(self.x0, self.y0, self.vx0, self.gamma0, _P), _P)
         self.kernel_problem = self._load_kernel()
@@ -212,6 +220,11 @@ class RobotSlave(shell.Shell):
             if not (isinstance(value, (int, float)) and math.isfinite(value)) or (name in _SUBSTEPS and value <= 0):
                 return self._fail("robot parameter %s = %r: must be %s" % (
                     name, value, "positive and finite" if name in _SUBSTEPS else "finite"))
+        for name, positive in (("lookahead_F", False), ("lookahead_horizon", True)):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and (value > 0 if positive else value >= 0)):
+                return self._fail("robot parameter %s = %r: must be %s and finite" % (
+                    name, value, "positive" if positive else ">= 0"))
         if self.compiled_kernel not in (0, 1) or isinstance(self.compiled_kernel, bool):
             return self._fail("robot parameter compiled_kernel = %r: must be 0 or 1" % (self.compiled_kernel,))
         self.kernel_used = 1 if self.compiled_kernel == 1 and self.kernel_problem is None else 0
@@ -282,6 +295,14 @@ class RobotSlave(shell.Shell):
                               % (current_time, type(exc).__name__, exc, self._inputs_text()))
         self.tau_applied = dyn.saturate(self.tau, self.params)
         self._t_now = current_time + step_size
+        if self.lookahead_F > 0.0:
+            try:
+                ahead = stepper.time_to_force(self.state, torque, ground, self.lookahead_F, self.lookahead_horizon,
+                                              self.params, self.max_substep, self.max_substep_flight,
+                                              compiled=self.kernel_used == 1)
+            except ArithmeticError:   # a state the step survived but its look-ahead overflows: no prediction
+                ahead = None
+            self.lookahead_t = -1.0 if ahead is None else ahead
         self._F_end = self.state.F_end
         self._write_outputs()
         bad = [] if _all_finite(_READ_OUTPUTS(self)) else [n for n in _REAL_OUTPUTS

@@ -285,6 +285,51 @@ def advance(state: RobotState, torque, ground: GroundInput, h: float,
     return s
 
 
+def time_to_force(state: RobotState, torque, ground: GroundInput, F: float, horizon: float, p: RobotParams,
+                  max_substep: float = 2e-5, max_substep_flight: float | None = None,
+                  compiled: bool = True) -> float | None:
+    """How long (s) from `state`, with the step's inputs held (the torque law, the law the
+    terrain armed), until the armed law's force on the foot first reaches F newtons: the time a
+    step may last before the touchdown it integrates is strong enough to be seen (the
+    controller's contact threshold); `horizon` if not within it; None when no law is armed (the
+    foot on the ground, or no law handed over) or the robot has fallen.
+
+    The look-ahead is the step's own integration: airborne substeps (max_substep_flight, if
+    larger) until the one that would end with the foot below the law's unloaded level (undone),
+    then contact substeps (max_substep) one at a time, the force checked after each and its
+    crossing of F placed linearly between the two substeps around it (a force rising as d^n,
+    n >= 1, crosses no earlier than that), or at the start of the substep the foot reaches the
+    ground in (a force that may jump there)."""
+    if state.fallen or not armed(state.z, ground) or not (F > 0.0 and horizon > 0.0):
+        return None
+    z, law, leg0, _ = _step_setup(state, torque, ground, horizon, p, max_substep, max_substep_flight)
+    held, meters = state.held, (state.E_impact, state.E_damp, state.E_act, state.W_ground, state.L2)
+    dt = max_substep_flight if max_substep_flight is not None and max_substep_flight > max_substep else max_substep
+    n = max(1, int(math.ceil(horizon / dt - 1e-9)))
+    dt = horizon / n
+    z, held, meters, spring, done = _substeps(z, held, meters, law, leg0, ground, dt, n, p,
+                                              stop_below=ground.law_y_ref, compiled=compiled)
+    t = done * dt
+    if done == n:
+        return horizon          # the foot stays above the unloaded level over the whole horizon
+    y_ref, stiffness = ground.law_y_ref, ground.law_stiffness
+    F_before = law_force(z[I.YF], z[I.VYF], y_ref, stiffness, ground)
+    while t < horizon:
+        dt = min(max_substep, horizon - t)
+        z, held, meters, spring, _ = _substeps(z, held, meters, law, leg0, ground, dt, 1, p, compiled=compiled)
+        y_ref, stiffness = spring
+        F_now = law_force(z[I.YF], z[I.VYF], y_ref, stiffness, ground)
+        if F_now >= F:
+            if not F_before > 0.0:
+                return t     # the foot reaches the ground in this substep: a force that jumps there (a
+                             # damper, Kelvin-Voigt) may pass F at once; the substep's start is never late
+            return min(t + dt * (F - F_before) / (F_now - F_before), horizon)
+        if not all(map(math.isfinite, z)):
+            return None
+        t, F_before = t + dt, F_now
+    return horizon
+
+
 def _substeps(z, held, meters, law, leg0, ground, dt, n_sub, p, stop_below=None, turns=None, compiled=True):
     """n_sub RK4 substeps of dt from z: (state, held, meters, spring, done), the meters
     (E_impact, E_damp, E_act, W_ground, L2) cumulative, each substep added to them as in

@@ -216,9 +216,17 @@ class ContactAdaptiveStep:
         else:
             clearance = r["foot_y"] - max(tr.get("surface_y", 0.0), 0.0) - self.margin
         self._y_switch = y_sw
-        k = clear_ticks(clearance, -r["foot_vy"], h, self.k_max, self.accel_bound)
-        if r["foot_vy"] > 0.0 and (r["foot_y"] >= tr.get("surface_y", 0.0) or self._no_contact(master)):
-            k = max(k, rising_ticks(r["foot_vy"], h, self.k_max, self.accel_bound))
+        ahead = r.get("lookahead_t", -1.0) if y_sw is not None else -1.0
+        if ahead >= 0.0:
+            # the robot's look-ahead (its own integration of the coming flight with the law armed
+            # and the torque law held): the step ends at the last tick before the force can reach
+            # the controller's threshold, so that the next step, a tick, is the one the controller
+            # sees the touchdown at
+            k = max(1, min(self.k_max, int(math.floor(ahead / h * (1 - 1e-12)))))
+        else:
+            k = clear_ticks(clearance, -r["foot_vy"], h, self.k_max, self.accel_bound)
+            if r["foot_vy"] > 0.0 and (r["foot_y"] >= tr.get("surface_y", 0.0) or self._no_contact(master)):
+                k = max(k, rising_ticks(r["foot_vy"], h, self.k_max, self.accel_bound))
         self._long_flight_step = k > 1
         return k
 

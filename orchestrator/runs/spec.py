@@ -32,6 +32,11 @@ Format (all values SI; every key is optional unless marked)::
     max_hops = 10                         # stop at the apex after this many liftoffs (0: no limit)
     record = ["robot.y", "terrain.F_g"]   # extra variables to record (component.variable)
     decimation = 10                       # record every n-th step
+    flight_lookahead = true               # coupling "law" with step_flight: each flight step as
+                                          #  long as the robot's own look-ahead allows (its
+                                          #  lookahead_t: until the armed law's force can reach
+                                          #  the controller's threshold); false: as long as a
+                                          #  bound on the foot's acceleration allows
 
     [robot]        # robot FMU parameters by their the public interface (docs/fmus.md) names (M, m, L, ..., y0, vx0);
                    # sensor_* (robot_fmu/sensors.py): any of them makes the controller read the
@@ -82,7 +87,7 @@ except ModuleNotFoundError:  # Python < 3.11
 COMPONENTS = ("robot", "terrain", "controller")
 RUN_KEYS = {"engine": str, "step": float, "step_flight": float, "step_stance": float, "step_handover": float,
             "algorithm": str, "coupling": str,
-            "t_end": float, "max_hops": int, "record": list, "decimation": int}
+            "t_end": float, "max_hops": int, "record": list, "decimation": int, "flight_lookahead": bool}
 ROBOT_KEYS = ("M", "m", "L", "k", "b", "g", "tau_max", "F_stick", "y_fall", "gamma_fall", "x0", "y0", "vx0",
               "gamma0", "max_substep", "max_substep_flight", "sensor_seed", "sensor_period", "sensor_noise_F",
               "sensor_quant_F", "sensor_noise_gamma", "sensor_quant_gamma", "sensor_noise_v", "sensor_level")
@@ -136,6 +141,7 @@ class RunSpec:
     max_hops: int = 0
     record: list = field(default_factory=list)
     decimation: int = 10
+    flight_lookahead: bool = True
 
     # the components' frozen parameter classes, defaults from the kernels (never literals here);
     # the dicts above hold what the scenario gave, which is what the FMUs are told

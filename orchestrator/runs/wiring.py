@@ -115,6 +115,16 @@ def step_policy(spec: RunSpec):
                                F_switch=min(spec.controller_params.F_contact, 10.0), k_rise=k_rise)
 
 
+def flight_lookahead(spec: RunSpec, policy) -> dict:
+    """The robot parameters of its flight look-ahead (lookahead_F, lookahead_horizon) for a run
+    whose step policy takes flight steps from it (coupling "law", contact-adaptive steps,
+    `flight_lookahead` on): the controller's contact threshold and the longest flight step; {}
+    for the others (the robot then predicts nothing)."""
+    if not (spec.flight_lookahead and isinstance(policy, ContactAdaptiveStep) and policy.anticipate_edge):
+        return {}
+    return {"lookahead_F": policy.F_switch, "lookahead_horizon": policy.k_max * spec.step}
+
+
 def terrain_profile(spec: RunSpec):
     """The terrain profile a run uses (for the tables and plots), and the FMU parameters."""
     params = {k: v for k, v in spec.terrain.items() if k != "segment"}
@@ -197,10 +207,13 @@ def run_cosim(spec: RunSpec, work_dir: str, fmu_dir=None, progress=True, fmus=No
         raise
     try:   # until the master owns the instances (it frees them whatever happens in run)
         wires = connections(spec.coupling, sensors=uses_sensor_model(spec))
+        policy = step_policy(spec)
+        lookahead = flight_lookahead(spec, policy)
+        watch = {**WATCH, "robot": {**WATCH["robot"], "lookahead_t": "Real"}} if lookahead else WATCH
         master = Master(slaves, wires, ORDER, spec.algorithm, outputs=outputs,
-                        external_inputs={"controller": setpoints_at(spec, 0, 0.0)}, watch=WATCH,
+                        external_inputs={"controller": setpoints_at(spec, 0, 0.0)}, watch=watch,
                         extrapolate=spec.coupling == "extrapolation", terminal={"robot": ("fallen", "fall")})
-        hot = {(c, v) for c in WATCH for v in WATCH[c]} | {(w.src, w.src_var) for w in wires}
+        hot = {(c, v) for c in watch for v in watch[c]} | {(w.src, w.src_var) for w in wires}
         columns = [(c, v) for c in ORDER for v in record[c]]
         recorder = Recorder(columns, spec.decimation, refresh=not set(columns) <= hot)
         hops = HopsObserver(spec.name, profile, g=spec.robot_params.g)
@@ -210,8 +223,8 @@ def run_cosim(spec: RunSpec, work_dir: str, fmu_dir=None, progress=True, fmus=No
                                                counter=("controller", "hop")))
         n_max = int(math.floor(spec.t_end / spec.step + 1e-9))
         stop = (lambda m: hops.hops >= spec.max_hops) if spec.max_hops else None
-        params = {"robot": spec.robot, "terrain": terrain_params, "controller": {"meters": 1, **spec.controller}}
-        policy = step_policy(spec)
+        params = {"robot": {**spec.robot, **lookahead}, "terrain": terrain_params,
+                  "controller": {"meters": 1, **spec.controller}}
         start = plan.attach(master, observers, spec) if plan is not None else None
     except Exception:
         for s in slaves.values():

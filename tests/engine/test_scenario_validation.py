@@ -45,6 +45,7 @@ BAD = [
     ("[run]\nt_end = 0.0\n", ["t_end = 0.0"]),
     ("[run]\nt_end = -5.0\n", ["t_end = -5.0"]),
     ("[run]\ndecimation = 0\n", ["decimation = 0"]),
+    ("[run]\nflight_lookahead = 1\n", ["flight_lookahead = 1", "must be"]),
     ("[run]\nmax_hops = -1\n", ["max_hops = -1"]),
     ("[run]\nengine = 'matlab'\n", ["engine = 'matlab'"]),
     ("[run]\ncoupling = 'magic'\n", ["coupling = 'magic'"]),

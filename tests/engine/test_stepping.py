@@ -374,6 +374,56 @@ def test_an_armed_touchdown_is_seen_within_a_tick_of_the_threshold(y0, v0, a):
     assert old > steps
 
 
+class LookingAhead(Landing):
+    """Landing, with the robot's look-ahead (its output lookahead_t): the time until the force
+    reaches 5 N, from the closed form, capped at the horizon (k_max ticks)."""
+
+    def __init__(self, y0, v0, a, horizon, h=2e-4):
+        self.horizon = horizon
+        super().__init__(y0, v0, a, h=h)
+
+    def update(self):
+        super().update()
+        if self.values["terrain"]["F_g"] > 0.0:
+            self.values["robot"]["lookahead_t"] = -1.0    # on the ground: nothing to predict
+            return
+        ahead = next((i * 1e-6 for i in range(int(self.horizon / 1e-6) + 1)
+                      if self.force(self.t + i * 1e-6) >= 5.0), self.horizon)
+        self.values["robot"]["lookahead_t"] = ahead
+
+
+@pytest.mark.parametrize("y0, v0, a", [(0.02, -0.6, 9.81), (0.05, 0.0, 150.0), (0.004, -0.3, 9.81)])
+def test_flight_steps_from_the_robots_look_ahead_end_a_tick_before_the_threshold(y0, v0, a):
+    """With the robot's lookahead_t, a flight step is as long as the look-ahead allows (at most
+    k_max ticks): the touchdown is seen less than a tick past the 5 N crossing, as with the
+    bound on the foot's acceleration, in fewer steps (a long step to the last tick before the
+    crossing, then that tick); none counts as late. A look-ahead of -1 (nothing predicted)
+    leaves the bound's rule."""
+    p = ContactAdaptiveStep(k_max=50, k_stance=100, anticipate_edge=True)
+    c = LookingAhead(y0, v0, a, horizon=50 * 2e-4)
+    t_cross = next(i * 1e-7 for i in range(10 ** 6) if c.force(i * 1e-7) > 5.0)
+    steps = 0
+    while c.values["controller"]["phase"] == 0:
+        c.tick += p.ticks(c)
+        c.update()
+        steps += 1
+    assert t_cross <= c.t < t_cross + 2e-4 + 1e-7, (c.t - t_cross) / 2e-4
+    assert p.late_contacts == 0
+    assert steps <= math.ceil(t_cross / (50 * 2e-4)) + 1
+    q, d = ContactAdaptiveStep(k_max=50, k_stance=100, anticipate_edge=True), Landing(y0, v0, a)
+    bound = 0
+    while d.values["controller"]["phase"] == 0:
+        d.tick += q.ticks(d)
+        d.update()
+        bound += 1
+    assert bound > steps
+    unknown = LookingAhead(y0, v0, a, horizon=50 * 2e-4)
+    unknown.values["robot"]["lookahead_t"] = -1.0
+    fresh = ContactAdaptiveStep(k_max=50, k_stance=100, anticipate_edge=True)
+    assert fresh.ticks(unknown) == ContactAdaptiveStep(k_max=50, k_stance=100, anticipate_edge=True).ticks(
+        Landing(y0, v0, a))
+
+
 def test_switch_height_is_where_the_law_reaches_the_threshold():
     """switch_height inverts the terrain's law at the foot's speed: the force there is F_switch,
     for the Hunt-Crossley and Kelvin-Voigt forms; no law, no height."""

@@ -150,6 +150,35 @@ def test_terrain_and_robot_slaves_hand_the_law_over():
         pytest.approx(r.F_g_sensor, rel=1e-12)
 
 
+def test_robot_slave_looks_ahead_to_the_force_the_armed_law_reaches():
+    """With lookahead_F, after each step in the air with the terrain's armed law the robot
+    outputs lookahead_t: stepper.time_to_force from its state, the step's inputs held; the
+    step that long ends before the force reaches lookahead_F, and a tick more passes it.
+    Without it (0, the default) or on the ground: -1. A negative lookahead_F is refused by name."""
+    from robot_fmu import stepper
+    r = make(RobotSlave, y0=0.33, vx0=0.5, lookahead_F=5.0, lookahead_horizon=0.2)
+    off = make(RobotSlave, y0=0.33, vx0=0.5)
+    law = {"law": 1, "law_y_ref": 0.0, "law_stiffness": 4e5, "law_b_g": 8e4, "law_n": 1.5,
+           "law_stiffness_r": 4e5, "law_ratio": 1.0}
+    for slave in (r, off):
+        for name, value in law.items():
+            setattr(slave, name, value)
+        assert slave.do_step(0.0, 0.01)
+    ground = stepper.GroundInput(0.0, 0.0, 0.0, 1, 0.0, 4e5, 8e4, 1.5, 4e5, 1.0)
+    ahead = stepper.time_to_force(r.state, stepper.TorqueInput(0.0), ground, 5.0, 0.2, r.params, r.max_substep,
+                                  r.max_substep_flight)
+    assert r.lookahead_t == ahead and 0.05 < ahead < 0.2 and off.lookahead_t == -1.0
+    before = stepper.advance(r.state, stepper.TorqueInput(0.0), ground, ahead, r.params, r.max_substep,
+                             r.max_substep_flight)
+    past = stepper.advance(r.state, stepper.TorqueInput(0.0), ground, ahead + 2e-4, r.params, r.max_substep,
+                           r.max_substep_flight)
+    assert before.F_end < 5.0 <= past.F_end
+    bad = RobotSlave(instance_name="test", resources=".")
+    bad.lookahead_F = -1.0
+    assert bad.exit_initialization_mode() is False
+    assert "robot parameter lookahead_F = -1.0: must be >= 0 and finite" in bad.message
+
+
 def test_slaves_wired_as_the_master_wires_them_agree_through_long_steps_on_plastic_ground():
     """Terrain and robot slaves exchanging what coupling "law" connects (the law with its
     hand-over table one way, the robot's maximum compressions the other) through 20 ms steps on

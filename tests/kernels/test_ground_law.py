@@ -23,6 +23,7 @@ from robot_fmu.stepper import (
     advance_generic,
     handed_over,
     law_force,
+    time_to_force,
     turn_height,
 )
 from terrain_fmu import law
@@ -492,3 +493,50 @@ def test_the_written_out_hand_over_tables_give_the_numbers_of_the_generic_rk4():
             (b.held, b.E_damp, b.E_act, b.E_impact, b.W_ground, b.L2, b.F_end)
         several += len(a.turns) > 1 + len(later)
     assert several > 10
+
+
+def reference_time_to_force(p, z0, torque, g, F, T):
+    """DOP853 from z0 (foot in the air) with the torque law applied continuously and the armed
+    law's force on the foot: the time it first reaches F newtons (a located event), or None."""
+    lg0 = rd.leg(z0)
+
+    def f(t, z):
+        lg = rd.leg(z)
+        tau = torque.tau + torque.dtau_dgamma * (lg.gamma - lg0.gamma) + \
+            torque.dtau_dgamma_dot * (lg.gamma_dot - lg0.gamma_dot)
+        return rd.derivatives(z, rd.saturate(tau, p), law_force(z[5], z[7], g.law_y_ref, g.law_stiffness, g),
+                              False, p)
+
+    reach = lambda t, z: law_force(z[5], z[7], g.law_y_ref, g.law_stiffness, g) - F
+    reach.terminal, reach.direction = True, 1
+    sol = solve_ivp(f, (0, T), z0, events=reach, method="DOP853", rtol=1e-12, atol=1e-14)
+    return sol.t_events[0][0] if len(sol.t_events[0]) else None
+
+
+@pytest.mark.parametrize("form", [LAW_HUNT_CROSSLEY, LAW_KELVIN_VOIGT])
+def test_the_flight_look_ahead_finds_the_force_crossing_of_dop853(form):
+    """The robot's look-ahead (lookahead_t: how long until the armed law's force reaches the
+    controller's 5 N) against DOP853 with the crossing as a located event, from feet 1 to 30 mm
+    above soft to stiff ground, descending at 0.2 to 1.2 m/s, with the flight PD swinging the
+    leg: never later than the crossing (a step that long cannot pass it by more than 1e-6 s)
+    and earlier by less than a contact substep (0.4 ms: the force placed linearly between two);
+    the horizon when the crossing lies beyond it; None with no law armed."""
+    p = RobotParams()
+    rng = random.Random(7)
+    for _ in range(12):
+        clearance, v = rng.uniform(0.001, 0.03), -rng.uniform(0.2, 1.2)
+        z0 = rd.apex_state(0.0, p.L + clearance, rng.uniform(0.3, 1.0), rng.uniform(-0.2, 0.2), p)
+        z0[3] = z0[7] = v
+        k_g = 10 ** rng.uniform(4.3, 5.7)
+        g = GroundInput(0.0, 0.0, 0.0, form, rng.uniform(-0.01, 0.0), k_g, 0.2 * k_g ** 0.5 if form == 1 else 50.0,
+                        1.5, k_g, 1.0)
+        torque = TorqueInput(rng.uniform(-2.0, 2.0), -rng.uniform(10.0, 40.0), -rng.uniform(0.5, 2.0))
+        ref = reference_time_to_force(p, list(z0), torque, g, 5.0, 0.2)
+        assert ref is not None
+        got = time_to_force(RobotState(list(z0)), torque, g, 5.0, 0.2, p, 4e-4, 1e-3)
+        assert ref - 4e-4 < got <= ref + 1e-6, (got, ref)
+        assert time_to_force(RobotState(list(z0)), torque, g, 5.0, 0.5 * ref, p, 4e-4, 1e-3) == 0.5 * ref
+    z0 = rd.apex_state(0.0, p.L + 0.01, 0.5, 0.0, p)
+    assert time_to_force(RobotState(list(z0)), TorqueInput(0.0), GroundInput(0.0), 5.0, 0.02, p, 4e-4, 1e-3) is None
+    touching = GroundInput(3.0, 0.0, 0.0, LAW_HUNT_CROSSLEY, 0.02, 1e5, 100.0, 1.5, 1e5, 1.0)
+    assert time_to_force(RobotState(list(z0)), TorqueInput(0.0), touching, 5.0, 0.02, p, 4e-4, 1e-3) is None
