@@ -43,7 +43,7 @@ def loaded() -> bool:
     return _fn is not None
 
 
-def substeps(z, held, meters, law, leg0, ground, dt, n_sub, p, stop_below, turns):
+def substeps(z, held, meters, law, leg0, ground, dt, n_sub, p, stop_below, turns, stop_force=None):
     """stepper._substeps in the kernel: the same result, or None where the Python must run it."""
     if _fn is None:
         return None
@@ -62,7 +62,8 @@ def substeps(z, held, meters, law, leg0, ground, dt, n_sub, p, stop_below, turns
         torque = (0.0, law, 0.0, 0.0, 0.0, 0.0)
     _par[:] = (p.M, p.m, p.L, p.k, p.b, p.g, p.tau_max, p.F_stick, ground.F_g, ground.dF_dy, ground.dF_dvy,
                z[5], z[7], float(kind), ground.law_b_g, ground.law_n) + torque + (
-        0.0 if stop_below is None else 1.0, 0.0 if stop_below is None else stop_below,
+        2.0 if stop_force is not None else 0.0 if stop_below is None else 1.0,
+        stop_force if stop_force is not None else 0.0 if stop_below is None else stop_below,
         0.0 if turns is None else 1.0)
     if table:
         _table[0:2 * len(table)] = [v for pair in table for v in pair]

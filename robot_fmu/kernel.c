@@ -9,10 +9,12 @@
  *   y_ref, K (the spring active at the end with the terrain's law)
  * par: M, m, L, k, b, g, tau_max, F_stick, F0, dF_dy, dF_dvy, yf0, vyf0, kind, B, n_law,
  *   linear, tau (held, or tau0 of the linear law), dtau_dgamma, dtau_dgamma_dot, gamma0,
- *   gamma_dot0, stop (1: stop_below applies), stop_below, has_turns (1: record turns)
+ *   gamma_dot0, stop (1: stop before the substep that ends with the foot below stop_below; 2:
+ *   before the one that ends with the foot rising and the law's force below stop_below, N), stop_below,
+ *   has_turns (1: record turns)
  * table: n_table pairs (stiffness_r, ratio); turns: room for max_turns heights, *n_turns in and
  *   out (the turns recorded before and after).
- * Returns the substeps done (n_sub unless stop_below stopped them), or -1 when a number of io
+ * Returns the substeps done (n_sub unless a stop stopped them), or -1 when a number of io
  * is not finite at the end (the Python then runs the step: where it raises, this cannot).
  */
 #include <math.h>
@@ -124,7 +126,7 @@ int robot_substeps(double *io, const double *par, const double *table, int n_tab
     double E_impact = io[9], E_damp = io[10], E_act = io[11], W_ground = io[12], L2 = io[13];
     double F_stick = par[7], h2 = 0.5 * dt, w = dt / 6.0, stop_below = par[23];
     double a[12], b[12], cc[12], d[12];
-    int stop = par[22] != 0.0, has_turns = par[24] != 0.0, n_turns = *n_turns_io, done = n_sub, i;
+    int stop = (int)par[22], has_turns = par[24] != 0.0, n_turns = *n_turns_io, done = n_sub, i;
     c.M = par[0]; c.m = par[1]; c.L = par[2]; c.k = par[3]; c.b = par[4]; c.g = par[5]; c.tau_max = par[6];
     c.F0 = par[8]; c.dF_dy = par[9]; c.dF_dvy = par[10]; c.yf0 = par[11]; c.vyf0 = par[12];
     c.kind = (int)par[13]; c.B = par[14]; c.n_law = par[15]; c.linear = par[16] != 0.0;
@@ -134,7 +136,8 @@ int robot_substeps(double *io, const double *par, const double *table, int n_tab
     for (i = 0; i < n_sub; i++) {
         double bx = x, by = y, bvx = vx, bvy = vy, bxf = xf, byf = yf, bvxf = vxf, bvyf = vyf;
         double bEi = E_impact, bEd = E_damp, bEa = E_act, bW = W_ground, bL2 = L2;
-        int bheld = c.held;
+        int bheld = c.held, bn_turns = n_turns;
+        double by_ref = c.y_ref, bK = c.K;
         double F, yf_s, vyf_s;
         if (c.kind == 0)
             F = c.F0 + c.dF_dy * (yf - c.yf0) + c.dF_dvy * (vyf - c.vyf0);
@@ -170,12 +173,6 @@ int robot_substeps(double *io, const double *par, const double *table, int n_tab
         E_act += w * (a[9] + 2.0 * (b[9] + cc[9]) + d[9]);
         W_ground += w * (a[10] + 2.0 * (b[10] + cc[10]) + d[10]);
         L2 += w * (a[11] + 2.0 * (b[11] + cc[11]) + d[11]);
-        if (stop && yf < stop_below) {   /* the foot reaches the ground in this substep: undo it */
-            x = bx; y = by; vx = bvx; vy = bvy; xf = bxf; yf = byf; vxf = bvxf; vyf = bvyf;
-            E_impact = bEi; E_damp = bEd; E_act = bEa; W_ground = bW; L2 = bL2; c.held = bheld;
-            done = i;
-            break;
-        }
         if (c.kind != 0 && vyf > 0.0 && 0.0 >= vyf_s && yf_s < c.y_ref) {   /* maximum compression: hand over */
             double y_turn = turn_height(yf_s, vyf_s, yf, vyf, dt);
             if (n_turns < n_table) {
@@ -188,6 +185,15 @@ int robot_substeps(double *io, const double *par, const double *table, int n_tab
             if (has_turns && n_turns < max_turns)
                 turns[n_turns] = y_turn;
             n_turns += 1;
+        }
+        if ((stop == 1 && yf < stop_below) || (stop == 2 && vyf > 0.0 && law_force(yf, vyf, &c) < stop_below)) {
+            /* the foot reaches the ground in this substep, or the force (after the substep's
+             * hand-over) falls below the level: undo it, its hand-over too */
+            x = bx; y = by; vx = bvx; vy = bvy; xf = bxf; yf = byf; vxf = bvxf; vyf = bvyf;
+            E_impact = bEi; E_damp = bEd; E_act = bEa; W_ground = bW; L2 = bL2; c.held = bheld;
+            c.y_ref = by_ref; c.K = bK; n_turns = bn_turns;
+            done = i;
+            break;
         }
     }
     io[0] = x; io[1] = y; io[2] = vx; io[3] = vy; io[4] = xf; io[5] = yf; io[6] = vxf; io[7] = vyf;

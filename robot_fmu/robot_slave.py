@@ -113,13 +113,14 @@ VARIABLES = (
      "ships for the host's platform, where it has one (the same numbers as the Python, tested bit for bit); 0: in "
      "Python", (0, 1)),
     ("kernel_used", "local", "Integer", "", "1 while the compiled kernel runs the substeps, 0 while the Python does", None),
-    ("lookahead_F", "parameter", "Real", "N", "with a force above 0: after each step, predict when the terrain's armed "
-     "law (foot in the air, coupling law) pushes the foot with this force, the step's inputs held (output lookahead_t); "
-     "0 (default): no prediction", (0.0, None)),
+    ("lookahead_F", "parameter", "Real", "N", "with a force above 0: after each step with the terrain's law (coupling "
+     "law), predict when its force on the foot crosses this level, the step's inputs held (output lookahead_t); 0 "
+     "(default): no prediction", (0.0, None)),
     ("lookahead_horizon", "parameter", "Real", "s", "how far ahead lookahead_t looks (default 0.02 s)", (0.0, None)),
-    ("lookahead_t", "output", "Real", "s", "with lookahead_F: the time from the end of the last step until the armed "
-     "law's force on the foot reaches lookahead_F, with that step's inputs held (lookahead_horizon if not within it); "
-     "-1 when there is nothing to predict (no law armed, the foot on the ground, lookahead_F = 0)", None),
+    ("lookahead_t", "output", "Real", "s", "with lookahead_F, from the end of the last step with that step's inputs "
+     "held: in the air with the law armed, the time until its force on the foot reaches lookahead_F; in a contact "
+     "pushing harder than that, the time until the force falls below it with the foot rising; lookahead_horizon if "
+     "not within it; -1 when there is nothing to predict (no law, lookahead_F = 0)", None),
     ("sensor_seed", "parameter", "Integer", "", "seed of the sensor noise (the *_sensor outputs)", (0, None)),
     ("sensor_period", "parameter", "Real", "s", "sensor sample period: each noise draw is held over one period",
      (0.0, None)),
@@ -300,6 +301,10 @@ class RobotSlave(shell.Shell):
                 ahead = stepper.time_to_force(self.state, torque, ground, self.lookahead_F, self.lookahead_horizon,
                                               self.params, self.max_substep, self.max_substep_flight,
                                               compiled=self.kernel_used == 1)
+                if ahead is None and self.law != 0 and not self.state.fallen:
+                    ahead = stepper.time_to_release(self.state, torque, stepper.ground_after(self.state, ground),
+                                                    self.lookahead_F, self.lookahead_horizon, self.params,
+                                                    self.max_substep, compiled=self.kernel_used == 1)
             except ArithmeticError:   # a state the step survived but its look-ahead overflows: no prediction
                 ahead = None
             self.lookahead_t = -1.0 if ahead is None else ahead

@@ -122,6 +122,9 @@ class RobotState:
     leg: rd.Leg | None = None
     """rd.leg(z) at the end of the last step where advance computed it (for the outputs); not
     part of the FMU state."""
+    spring: tuple | None = None
+    """With the terrain's law: (y_ref, stiffness) of the spring active at the end of the last
+    step (after its hand-overs); not part of the FMU state."""
 
     def copy(self) -> RobotState:
         return RobotState(list(self.z), self.held, self.E_damp, self.E_act, self.E_impact,
@@ -279,7 +282,7 @@ def advance(state: RobotState, torque, ground: GroundInput, h: float,
     s.E_impact, s.E_damp, s.E_act, s.W_ground, s.L2 = meters
     s.leg = rd.leg(z) if all(map(math.isfinite, z)) and z[1] >= p.y_fall else None
     s.fallen = rd.fall_reason(z, p, lg=s.leg)
-    s.z, s.held = z, held     # a list of floats: no numpy in the per-step path
+    s.z, s.held, s.spring = z, held, spring     # a list of floats: no numpy in the per-step path
     s.F_end = linear_force(z[5], z[7], yf0, vyf0, ground) if spring is None else \
         law_force(z[5], z[7], spring[0], spring[1], ground)
     return s
@@ -330,19 +333,67 @@ def time_to_force(state: RobotState, torque, ground: GroundInput, F: float, hori
     return horizon
 
 
-def _substeps(z, held, meters, law, leg0, ground, dt, n_sub, p, stop_below=None, turns=None, compiled=True):
+def ground_after(state: RobotState, ground: GroundInput) -> GroundInput:
+    """The terrain's law as it stands at the end of a step the robot took with `ground`: the
+    spring active then (handed over at the step's maximum compressions, state.turns) and the
+    hand-overs the law still carries for the maximum compressions to come (none left: the spring
+    kept)."""
+    table = ground.handovers()[len(state.turns or ()):]
+    y_ref, stiffness = state.spring if state.spring is not None else (ground.law_y_ref, ground.law_stiffness)
+    first, later = table[0] if table else (stiffness, 1.0), tuple(table[1:])
+    return GroundInput(state.F_end, 0.0, 0.0, ground.law, y_ref, stiffness, ground.law_b_g, ground.law_n,
+                       first[0], first[1], later)
+
+
+def time_to_release(state: RobotState, torque, ground: GroundInput, F: float, horizon: float, p: RobotParams,
+                    max_substep: float = 2e-5, compiled: bool = True) -> float | None:
+    """In a contact with the terrain's law (`ground` as it stands now: ground_after), how long
+    (s) until the force falls below F newtons with the foot rising (the controller's liftoff),
+    the inputs held (the stance torque); `horizon` if not within it; None when the foot is not
+    in such a contact (no law, the force at or below F) or the robot has fallen.
+
+    The look-ahead is the step's own integration in contact substeps (max_substep), the force
+    checked after each; its crossing is placed linearly between the two substeps around it."""
+    if state.fallen or ground.law == LAW_NONE or not (F > 0.0 and horizon > 0.0):
+        return None
+    z = [float(v) for v in state.z]
+    if not law_force(z[I.YF], z[I.VYF], ground.law_y_ref, ground.law_stiffness, ground) > F:
+        return None
+    _, law, leg0, _ = _step_setup(state, torque, ground, horizon, p, max_substep, None)
+    held, meters = state.held, (state.E_impact, state.E_damp, state.E_act, state.W_ground, state.L2)
+    n = max(1, int(math.ceil(horizon / max_substep - 1e-9)))
+    dt = horizon / n
+    turns = []
+    z, held, meters, spring, done = _substeps(z, held, meters, law, leg0, ground, dt, n, p, turns=turns,
+                                              compiled=compiled, stop_force=F)
+    if done == n:
+        return horizon
+    F_before = law_force(z[I.YF], z[I.VYF], spring[0], spring[1], ground)
+    rest = ground.handovers()[len(turns):] or ((spring[1], 1.0),)
+    last = GroundInput(ground.F_g, 0.0, 0.0, ground.law, spring[0], spring[1], ground.law_b_g, ground.law_n,
+                       rest[0][0], rest[0][1], tuple(rest[1:]))
+    z, _, _, spring, _ = _substeps(z, held, meters, law, leg0, last, dt, 1, p, compiled=compiled)
+    F_after = law_force(z[I.YF], z[I.VYF], spring[0], spring[1], ground)
+    frac = (F_before - F) / (F_before - F_after) if F_before > F_after else 1.0
+    return min(done * dt + dt * min(max(frac, 0.0), 1.0), horizon)
+
+
+def _substeps(z, held, meters, law, leg0, ground, dt, n_sub, p, stop_below=None, turns=None, compiled=True,
+              stop_force=None):
     """n_sub RK4 substeps of dt from z: (state, held, meters, spring, done), the meters
     (E_impact, E_damp, E_act, W_ground, L2) cumulative, each substep added to them as in
     advance_generic; spring is None, or with the terrain's law the (y_ref, stiffness) active at
     the end. With `stop_below` (m), the substeps stop before the first one that ends with the
-    foot below that height (it is undone): `done` substeps were taken (n_sub if none did).
+    foot below that height (it is undone): `done` substeps were taken (n_sub if none did); with
+    `stop_force` (N, the terrain's law), before the first that ends with the foot rising and the
+    law's force below it (after that substep's hand-over, undone with it), likewise.
     With the law, each maximum compression (the foot turning from moving down to moving up
     below the unloaded level) takes the next of ground.handovers() and its height is appended
     to `turns` (a list, if given; the hand-overs run out after the last: the spring is kept).
     With `compiled` and the compiled kernel loaded (ckernel), it runs these substeps, with the
     same result."""
     if compiled and ckernel._fn is not None:
-        done = ckernel.substeps(z, held, meters, law, leg0, ground, dt, n_sub, p, stop_below, turns)
+        done = ckernel.substeps(z, held, meters, law, leg0, ground, dt, n_sub, p, stop_below, turns, stop_force)
         if done is not None:
             return done
     M, m, L, k, b, g, tau_max, F_stick = p.M, p.m, p.L, p.k, p.b, p.g, p.tau_max, p.F_stick
@@ -403,11 +454,11 @@ def _substeps(z, held, meters, law, leg0, ground, dt, n_sub, p, stop_below=None,
     x, y, vx, vy, xf, yf, vxf, vyf = z
     h2 = 0.5 * dt
     w = dt / 6.0
-    stop = stop_below is not None
+    stop = stop_below is not None or stop_force is not None
     done = n_sub
     for i in range(n_sub):
         if stop:
-            before = (x, y, vx, vy, xf, yf, vxf, vyf, held, E_impact, E_damp, E_act, W_ground, L2)
+            before = (x, y, vx, vy, xf, yf, vxf, vyf, held, E_impact, E_damp, E_act, W_ground, L2, y_ref, K, n_turns)
         if kind == 0:
             F = F0 + dF_dy * (yf - yf0) + dF_dvy * (vyf - vyf0)     # rd.update_hold with linear_force
         else:
@@ -443,10 +494,6 @@ def _substeps(z, held, meters, law, leg0, ground, dt, n_sub, p, stop_below=None,
         E_act += w * (a9 + 2.0 * (b9 + c9) + d9)
         W_ground += w * (a10 + 2.0 * (b10 + c10) + d10)
         L2 += w * (a11 + 2.0 * (b11 + c11) + d11)
-        if stop and yf < stop_below:   # the foot reaches the ground in this substep: undo it
-            x, y, vx, vy, xf, yf, vxf, vyf, held, E_impact, E_damp, E_act, W_ground, L2 = before
-            done = i
-            break
         if table and vyf > 0.0 >= vyf_s and yf_s < y_ref:   # maximum compression in this substep: the hand-over
             y_turn = turn_height(yf_s, vyf_s, yf, vyf, dt)
             if n_turns < len(table):
@@ -456,6 +503,16 @@ def _substeps(z, held, meters, law, leg0, ground, dt, n_sub, p, stop_below=None,
             n_turns += 1
             if turns is not None:
                 turns.append(y_turn)
+        if stop and ((yf < stop_below) if stop_force is None else
+                     (vyf > 0.0 and law_force(yf, vyf, y_ref, K, ground) < stop_force)):
+            # the foot reaches the ground in this substep (no turn can precede that: the foot was
+            # above stop_below), or the force, after the substep's hand-over, falls below
+            # stop_force: undo it, its hand-over too
+            x, y, vx, vy, xf, yf, vxf, vyf, held, E_impact, E_damp, E_act, W_ground, L2, y_ref, K, n_turns = before
+            if turns is not None:
+                del turns[n_turns:]
+            done = i
+            break
     spring = None if kind == 0 else (y_ref, K)
     return [x, y, vx, vy, xf, yf, vxf, vyf], held, (E_impact, E_damp, E_act, W_ground, L2), spring, done
 

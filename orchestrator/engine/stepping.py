@@ -120,9 +120,9 @@ class ContactAdaptiveStep:
     def __init__(self, k_max: int, k_stance: int = 1, F_edge: float = 10.0, margin: float = 1e-3,
                  accel_bound: float = 200.0, g: float = 9.81, anticipate_edge: bool = False,
                  edge_safety: float = 1.25, k_handover: int | None = None, F_switch: float = 5.0,
-                 k_land: int = 3, k_rise: int | None = None):
+                 k_land: int = 3, k_rise: int | None = None, growth: int = 2):
         for name, k in (("k_max", k_max), ("k_stance", k_stance), ("k_handover", 1 if k_handover is None else k_handover),
-                        ("k_land", k_land), ("k_rise", 1 if k_rise is None else k_rise)):
+                        ("k_land", k_land), ("k_rise", 1 if k_rise is None else k_rise), ("growth", growth)):
             if not (isinstance(k, int) and k >= 1):
                 raise ValueError("%s = %r: must be an integer >= 1" % (name, k))
         self.k_handover, self.k_rise = k_handover, k_rise
@@ -130,7 +130,7 @@ class ContactAdaptiveStep:
             raise ValueError("edge_safety = %r: must be >= 1" % (edge_safety,))
         if not 0.0 < F_switch <= F_edge:
             raise ValueError("F_switch = %r: must be in (0, F_edge = %r] N" % (F_switch, F_edge))
-        self.k_max, self.k_stance, self.F_edge = k_max, k_stance, F_edge
+        self.k_max, self.k_stance, self.F_edge, self.growth = k_max, k_stance, F_edge, growth
         self.margin, self.accel_bound, self.g = margin, accel_bound, g
         self.anticipate_edge, self.edge_safety = bool(anticipate_edge), float(edge_safety)
         self.F_switch, self.k_land = float(F_switch), k_land
@@ -141,6 +141,7 @@ class ContactAdaptiveStep:
         self._forces = []   # (t, F_g) at the start of the last three steps of this contact
         self._contact_start = None   # the tick the contact began at
         self._y_switch = None   # foot height at which the armed law reaches F_switch (the last flight step)
+        self._stance_before = False   # the controller was in stance at the last step's start (inside a contact)
 
     def switch_height(self, tr: dict, foot_vy: float) -> float | None:
         """The foot height (m) at which the terrain's law for the step (an instance open, or the
@@ -181,17 +182,27 @@ class ContactAdaptiveStep:
             falling = len(history) >= 2 and F < history[-2][1]
             stance = c.get("phase", 0) == 1
             if F > self.F_edge or (stance and F > 0.0 and (not falling or F > self.F_switch)):
-                # inside the contact, or the controller has seen the touchdown; no longer than the
-                # contact has lasted, so that a short contact is not stepped over before its
-                # force is seen turning
-                k = min(self.k_stance, max(1, master.tick - self._contact_start))
+                # inside the contact, or the controller has seen the touchdown: no longer than the
+                # contact has lasted, so that a short contact is not stepped over before its force
+                # is seen turning. With the robot's look-ahead of the liftoff (its last step already
+                # ran with the stance torque): twice that (the look-ahead sees the contact end; the
+                # limit keeps the terrain's bookkeeping of its damping, on a cubic through each
+                # step, within 2 mJ a hop), the last step ending at the first tick past the force
+                # falling to F_switch
+                ahead = r.get("lookahead_t", -1.0) if stance and self._stance_before else -1.0
+                self._stance_before = stance
+                age = max(1, master.tick - self._contact_start)
+                k = min(self.k_stance, self.growth * age if ahead >= 0.0 else age)
                 if self.k_handover is not None and _hands_over(tr):
                     # k_handover ticks for each maximum compression the robot can hand over at in one
                     # step; with k_rise, at most that once the body rises (where the paper's
                     # identification needs the stance sampled finely: k_rise below)
                     k = min(k, self.k_handover * max(1, tr.get("law_handovers", 1)) if r["vy"] <= 0.0 or
                             self.k_rise is None else self.k_rise)
-                if len(history) >= 2 and F > self.F_switch:
+                if ahead >= 0.0:
+                    if ahead < k * h:
+                        k = max(1, int(math.ceil(ahead / h * (1 - 1e-12))))
+                elif len(history) >= 2 and F > self.F_switch:
                     T = time_to_level(history, self.F_switch)
                     if stance and falling and T <= self.k_land * h:
                         # the liftoff is near: end the step just past it, where the controller sees it
@@ -199,6 +210,7 @@ class ContactAdaptiveStep:
                     elif T / self.edge_safety < k * h:
                         k = max(1, int(math.floor(T / self.edge_safety / h * (1 - 1e-12))))
                 return k
+            self._stance_before = stance
             if not stance and falling and r["foot_vy"] > 0.0:   # the controller has seen the liftoff
                 return rising_ticks(r["foot_vy"], h, self.k_max, self.accel_bound)
             if not stance and F <= self.F_switch and r["foot_vy"] < 0.0:
@@ -207,7 +219,7 @@ class ContactAdaptiveStep:
                 if y_sw is not None:
                     return clear_ticks(r["foot_y"] - y_sw, -r["foot_vy"], h, self.k_max, self.accel_bound)
             return 1
-        self._forces, self._contact_start = [], None
+        self._forces, self._contact_start, self._stance_before = [], None, False
         y_sw = self.switch_height(tr, r["foot_vy"]) if self.anticipate_edge else None
         if y_sw is not None:
             # the robot integrates a touchdown inside its step with the law the terrain armed: the
@@ -222,7 +234,7 @@ class ContactAdaptiveStep:
             # and the torque law held): the step ends at the last tick before the force can reach
             # the controller's threshold, so that the next step, a tick, is the one the controller
             # sees the touchdown at
-            k = max(1, min(self.k_max, int(math.floor(ahead / h * (1 - 1e-12)))))
+            k = self.k_max if ahead >= self.k_max * h else max(1, int(math.floor(ahead / h * (1 - 1e-12))))
         else:
             k = clear_ticks(clearance, -r["foot_vy"], h, self.k_max, self.accel_bound)
             if r["foot_vy"] > 0.0 and (r["foot_y"] >= tr.get("surface_y", 0.0) or self._no_contact(master)):
@@ -243,7 +255,8 @@ class ContactAdaptiveStep:
         """What the policy keeps between steps (for checkpoints), as plain data."""
         return {"late_contacts": self.late_contacts, "long_flight_step": self._long_flight_step,
                 "forces": [list(v) for v in self._forces], "contact_start": self._contact_start,
-                "y_switch": self._y_switch, "missed_handovers": self.missed_handovers, "given": self._given}
+                "y_switch": self._y_switch, "missed_handovers": self.missed_handovers, "given": self._given,
+                "stance_before": self._stance_before}
 
     def load_data(self, data: dict) -> None:
         """Take back to_data() (checked by orchestrator.checkpoint)."""
@@ -256,3 +269,4 @@ class ContactAdaptiveStep:
         self.missed_handovers = int(data.get("missed_handovers", 0))
         given = data.get("given")
         self._given = None if given is None else int(given)
+        self._stance_before = bool(data.get("stance_before", False))

@@ -256,10 +256,11 @@ def _check_master(m, spec) -> None:
         # forces and contact_start: what the policy keeps inside a contact under coupling "law";
         # y_switch: the touchdown height its last flight step aimed above; missed_handovers and
         # given: its count of steps with more turns than hand-overs, and the last step's
-        # hand-overs (checkpoints written before them have none of these)
+        # hand-overs; stance_before: the controller was in stance at the last step inside a
+        # contact (checkpoints written before them have none of these)
         pd.table({k: v for k, v in policy.items()
-                  if k not in ("forces", "contact_start", "y_switch", "missed_handovers", "given")}, w,
-                 keys=("late_contacts", "long_flight_step"))
+                  if k not in ("forces", "contact_start", "y_switch", "missed_handovers", "given", "stance_before")},
+                 w, keys=("late_contacts", "long_flight_step"))
         pd.integer(policy["late_contacts"], w + ".late_contacts", minimum=0)
         pd.boolean(policy["long_flight_step"], w + ".long_flight_step")
         for i, sample in enumerate(pd.array(policy.get("forces", []), w + ".forces")):
@@ -272,6 +273,8 @@ def _check_master(m, spec) -> None:
         for key in ("missed_handovers", "given"):
             if policy.get(key) is not None:
                 pd.integer(policy[key], w + "." + key, minimum=0)
+        if "stance_before" in policy:
+            pd.boolean(policy["stance_before"], w + ".stance_before")
     if "extrapolation" in state:
         w = "master.algorithm_state.extrapolation"
         ex = pd.table(state["extrapolation"], w, keys=("previous", "stamp", "step_start", "step_end"))

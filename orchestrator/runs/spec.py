@@ -32,11 +32,12 @@ Format (all values SI; every key is optional unless marked)::
     max_hops = 10                         # stop at the apex after this many liftoffs (0: no limit)
     record = ["robot.y", "terrain.F_g"]   # extra variables to record (component.variable)
     decimation = 10                       # record every n-th step
-    flight_lookahead = true               # coupling "law" with step_flight: each flight step as
-                                          #  long as the robot's own look-ahead allows (its
-                                          #  lookahead_t: until the armed law's force can reach
-                                          #  the controller's threshold); false: as long as a
-                                          #  bound on the foot's acceleration allows
+    flight_lookahead = true               # coupling "law" with step_flight: a flight step ends
+                                          #  at the last tick before, a stance step at the first
+                                          #  tick past, the force crossing the controller's
+                                          #  threshold as the robot's own look-ahead predicts it
+                                          #  (its lookahead_t); false: where a bound on the foot's
+                                          #  acceleration and the force's extrapolation allow
 
     [robot]        # robot FMU parameters by their the public interface (docs/fmus.md) names (M, m, L, ..., y0, vx0);
                    # sensor_* (robot_fmu/sensors.py): any of them makes the controller read the

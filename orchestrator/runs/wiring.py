@@ -116,13 +116,13 @@ def step_policy(spec: RunSpec):
 
 
 def flight_lookahead(spec: RunSpec, policy) -> dict:
-    """The robot parameters of its flight look-ahead (lookahead_F, lookahead_horizon) for a run
-    whose step policy takes flight steps from it (coupling "law", contact-adaptive steps,
-    `flight_lookahead` on): the controller's contact threshold and the longest flight step; {}
+    """The robot parameters of its look-ahead (lookahead_F, lookahead_horizon) for a run whose
+    step policy ends flight and stance steps where it says (coupling "law", contact-adaptive
+    steps, `flight_lookahead` on): the controller's contact threshold and the longest step; {}
     for the others (the robot then predicts nothing)."""
     if not (spec.flight_lookahead and isinstance(policy, ContactAdaptiveStep) and policy.anticipate_edge):
         return {}
-    return {"lookahead_F": policy.F_switch, "lookahead_horizon": policy.k_max * spec.step}
+    return {"lookahead_F": policy.F_switch, "lookahead_horizon": max(policy.k_max, policy.k_stance) * spec.step}
 
 
 def terrain_profile(spec: RunSpec):

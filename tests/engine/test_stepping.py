@@ -285,6 +285,68 @@ def test_long_stance_steps_grow_with_the_contact_and_stop_for_a_hand_over():
         ContactAdaptiveStep(k_max=50, k_handover=0)
 
 
+class ContactAhead(Contact):
+    """Contact, with the robot's look-ahead of the liftoff (lookahead_t): the time until the
+    force falls below 5 N, from the closed form, capped at the horizon; -1 at or below 5 N."""
+
+    def __init__(self, F_peak, D, horizon, law_ratio=1.0, h=2e-4):
+        self.horizon = horizon
+        super().__init__(F_peak, D, law_ratio=law_ratio, h=h)
+
+    def release(self):
+        """When the force falls below 5 N (s)."""
+        return self.D - self.D / math.pi * math.asin(5.0 / self.F_peak)
+
+    def update(self):
+        super().update()
+        F = self.values["terrain"]["F_g"]
+        self.values["robot"]["lookahead_t"] = min(self.release() - self.t, self.horizon) if F > 5.0 else -1.0
+
+
+@pytest.mark.parametrize("F_peak, D", [(180.0, 0.08), (200.0, 0.2), (60.0, 0.03)])
+def test_stance_steps_from_the_robots_look_ahead_end_a_tick_past_the_liftoff(F_peak, D):
+    """With the robot's lookahead_t in a contact, stance steps are up to twice as long as the
+    contact is old (up to k_stance) from the second step the controller is in stance (the first
+    after its switch, its torque not yet the robot's: as long as the contact is old), the last
+    ending at the first tick past the force falling to 5 N, where the controller sees the
+    liftoff: fewer steps than without it, and the same liftoff tick or an earlier one. The
+    k_handover cap on plastic ground stays."""
+    p = ContactAdaptiveStep(k_max=50, k_stance=100, anticipate_edge=True)
+    c = ContactAhead(F_peak, D, horizon=100 * 2e-4)
+    steps, lengths, start = 0, [], None
+    while c.values["controller"]["phase"] == 0:    # the touchdown
+        if start is None and c.values["terrain"]["F_g"] > 0.0:
+            start = c.tick
+        c.tick += p.ticks(c)
+        c.update()
+    age = c.tick - (start if start is not None else c.tick)
+    ages = []
+    while c.values["controller"]["phase"] == 1:
+        k = p.ticks(c)
+        lengths.append(k)
+        ages.append(c.tick - start)
+        c.tick += k
+        c.update()
+        steps += 1
+    assert c.release() <= c.t < c.release() + 2e-4 + 1e-12
+    assert lengths[0] <= max(1, age) < 100     # the first stance step: no longer than the contact is old
+    assert all(k <= min(100, 2 * a) for k, a in zip(lengths[1:], ages[1:]))   # then up to twice that
+    assert any(k > a for k, a in zip(lengths[1:], ages[1:])) or max(lengths) == 100
+    q, d = ContactAdaptiveStep(k_max=50, k_stance=100, anticipate_edge=True), Contact(F_peak, D)
+    old = 0
+    while d.values["controller"]["phase"] == 0:
+        d.tick += q.ticks(d)
+        d.update()
+    while d.values["controller"]["phase"] == 1:
+        d.tick += q.ticks(d)
+        d.update()
+        old += 1
+    assert steps < old and c.t <= d.t
+    plastic = ContactAhead(180.0, 0.08, horizon=100 * 2e-4, law_ratio=0.9)
+    capped = ContactAdaptiveStep(k_max=50, k_stance=100, anticipate_edge=True, k_handover=10)
+    assert max(stance_steps(plastic, capped)) == 10
+
+
 def test_edges_once_the_controller_has_seen_them():
     """With anticipate_edge, one-tick steps at a contact's edges only until the controller
     has switched: below F_edge with the controller already in stance and the force rising,

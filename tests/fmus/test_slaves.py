@@ -153,7 +153,8 @@ def test_terrain_and_robot_slaves_hand_the_law_over():
 def test_robot_slave_looks_ahead_to_the_force_the_armed_law_reaches():
     """With lookahead_F, after each step in the air with the terrain's armed law the robot
     outputs lookahead_t: stepper.time_to_force from its state, the step's inputs held; the
-    step that long ends before the force reaches lookahead_F, and a tick more passes it.
+    step that long ends before the force reaches lookahead_F, and a tick more passes it. After
+    a step into the contact: stepper.time_to_release, with the law the step leaves.
     Without it (0, the default) or on the ground: -1. A negative lookahead_F is refused by name."""
     from robot_fmu import stepper
     r = make(RobotSlave, y0=0.33, vx0=0.5, lookahead_F=5.0, lookahead_horizon=0.2)
@@ -173,6 +174,12 @@ def test_robot_slave_looks_ahead_to_the_force_the_armed_law_reaches():
     past = stepper.advance(r.state, stepper.TorqueInput(0.0), ground, ahead + 2e-4, r.params, r.max_substep,
                            r.max_substep_flight)
     assert before.F_end < 5.0 <= past.F_end
+    # a step through the touchdown: in the contact, the time until the force falls below 5 N
+    assert r.do_step(0.01, ahead + 0.004)
+    assert r.state.F_end > 5.0
+    release = stepper.time_to_release(r.state, stepper.TorqueInput(0.0), stepper.ground_after(r.state, ground), 5.0,
+                                      0.2, r.params, r.max_substep)
+    assert r.lookahead_t == release and 0.02 < release < 0.2
     bad = RobotSlave(instance_name="test", resources=".")
     bad.lookahead_F = -1.0
     assert bad.exit_initialization_mode() is False

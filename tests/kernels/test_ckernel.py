@@ -61,6 +61,37 @@ def test_the_kernel_gives_the_numbers_of_the_generic_rk4(kernel):
         assert _run(test, kernel) >= steps, test.__name__   # each step ran in the kernel
 
 
+def test_the_look_aheads_in_the_kernel_give_the_numbers_of_the_python(kernel):
+    """The robot's look-aheads (lookahead_t) run their substeps in the kernel, its stops (the
+    foot reaching the law's level in the air; the force falling below a level after the
+    substep's hand-over, undone with it) included: the same times, bit for bit, as with the
+    Python's substeps, on random armed flights and pressed feet, elastic and plastic ground."""
+    import random
+    sys.path.insert(0, __file__.rsplit("/", 1)[0])
+    from test_ground_law import pressed_foot
+
+    from robot_fmu.stepper import time_to_force, time_to_release
+    p, rng = RobotParams(), random.Random(5)
+    before, cases = kernel["n"], 0
+    for _ in range(200):
+        form, k_g = rng.choice([1, 2]), 10 ** rng.uniform(4.3, 5.7)
+        ratio = rng.choice([1.0, rng.uniform(0.2, 0.9)])
+        g = GroundInput(0.0, 0.0, 0.0, form, rng.uniform(-0.01, 0.0), k_g, 0.2 * k_g ** 0.5 if form == 1 else 50.0,
+                        1.5, k_g * rng.uniform(1.0, 3.0) if ratio < 1.0 else k_g, ratio)
+        torque = TorqueInput(rng.uniform(-2.0, 2.0), -rng.uniform(10.0, 40.0), -rng.uniform(0.5, 2.0))
+        z = rd.apex_state(0.0, p.L + rng.uniform(0.001, 0.03), rng.uniform(0.3, 1.0), rng.uniform(-0.2, 0.2), p)
+        z[3] = z[7] = -rng.uniform(0.2, 1.2)
+        air = [time_to_force(RobotState(list(z)), torque, g, 5.0, 0.05, p, 4e-4, 1e-3, compiled=c) for c in (True, False)]
+        pressed = pressed_foot(p, rng, k_g)
+        contact = GroundInput(10.0, 0.0, 0.0, form, 0.0, k_g, g.law_b_g, 1.5, g.law_stiffness_r, ratio)
+        held = [time_to_release(RobotState(list(pressed), held=True), TorqueInput(torque.tau), contact, 5.0, 0.05, p,
+                                4e-4, compiled=c) for c in (True, False)]
+        assert air[0] == air[1] and held[0] == held[1]
+        cases += air[0] is not None and air[0] < 0.05
+        cases += held[0] is not None and held[0] < 0.05
+    assert cases > 150 and kernel["n"] - before >= 400   # crossings found, and the kernel ran the substeps
+
+
 def test_the_kernel_is_used_only_when_asked(kernel):
     p = RobotParams()
     s = RobotState(list(rd.apex_state(0.0, 0.3, 1.0, 0.1, p)))

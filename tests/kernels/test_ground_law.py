@@ -21,9 +21,11 @@ from robot_fmu.stepper import (
     TorqueInput,
     advance,
     advance_generic,
+    ground_after,
     handed_over,
     law_force,
     time_to_force,
+    time_to_release,
     turn_height,
 )
 from terrain_fmu import law
@@ -540,3 +542,73 @@ def test_the_flight_look_ahead_finds_the_force_crossing_of_dop853(form):
     assert time_to_force(RobotState(list(z0)), TorqueInput(0.0), GroundInput(0.0), 5.0, 0.02, p, 4e-4, 1e-3) is None
     touching = GroundInput(3.0, 0.0, 0.0, LAW_HUNT_CROSSLEY, 0.02, 1e5, 100.0, 1.5, 1e5, 1.0)
     assert time_to_force(RobotState(list(z0)), TorqueInput(0.0), touching, 5.0, 0.02, p, 4e-4, 1e-3) is None
+
+
+def pressed_foot(p, rng, k_g):
+    """A foot held in the ground under 20 N, still moving down at 0.3 to 1 m/s, the body moving on."""
+    z = rd.apex_state(0.0, p.L, 0.0, rng.uniform(-0.2, 0.2), p)
+    dy = -(20.0 / k_g) ** (2 / 3) - z[5]
+    z[1] += dy
+    z[5] += dy
+    z[3] = z[7] = -rng.uniform(0.3, 1.0)
+    z[2], z[6] = rng.uniform(0.3, 1.0), 0.0
+    return z
+
+
+def reference_release(p, z0, tau, g, F, T):
+    """DOP853 from z0 (foot held, pressed in): the hand-over at the foot's lowest point, then the
+    force falling below F newtons, both located events; the time of the second."""
+    def rhs(level, stiffness):
+        def f(t, z):
+            return rd.derivatives(z, rd.saturate(tau, p), law_force(z[5], z[7], level, stiffness, g), True, p)
+        return f
+
+    opts = dict(method="DOP853", rtol=1e-12, atol=1e-14)
+    turn = lambda t, z: z[7]
+    turn.terminal, turn.direction = True, 1
+    down = solve_ivp(rhs(g.law_y_ref, g.law_stiffness), (0, T), z0, events=turn, **opts)
+    t_turn, z_turn = down.t_events[0][0], down.y_events[0][0]
+    level = handed_over(z_turn[5], g.law_y_ref, g)
+    if law_force(z_turn[5], z_turn[7], level, g.law_stiffness_r, g) < F:
+        return t_turn   # the hand-over itself drops the force below F (plastic ground)
+    release = lambda t, z: law_force(z[5], z[7], level, g.law_stiffness_r, g) - F
+    release.terminal, release.direction = True, -1
+    up = solve_ivp(rhs(level, g.law_stiffness_r), (t_turn, T), z_turn, events=release, **opts)
+    return up.t_events[0][0]
+
+
+@pytest.mark.parametrize("form", [LAW_HUNT_CROSSLEY, LAW_KELVIN_VOIGT])
+def test_the_stance_look_ahead_finds_the_liftoff_of_dop853_and_of_the_step(form):
+    """The robot's look-ahead in a contact (lookahead_t: how long until the law's force falls
+    below the controller's 5 N with the foot rising), from a foot pressed in soft to stiff,
+    elastic and plastic ground (the hand-over at its lowest point): within 3e-4 s of DOP853
+    with the hand-over and the release as located events (the 0.4 ms substeps place a
+    hand-over at the end of the one it falls in; 1e-5 s where there is none), and a step of
+    ceil(t / tick) ticks, integrated as the robot integrates a step, ends with the force below
+    5 N and the foot rising, one 3 ticks shorter before it. ground_after is the law a step
+    leaves: the spring after its hand-overs and those left. None without a contact pushing
+    harder than 5 N."""
+    p, h = RobotParams(), 2e-4
+    rng = random.Random(11 + form)
+    for _ in range(10):
+        k_g = 10 ** rng.uniform(4.3, 5.7)
+        ratio = rng.choice([1.0, rng.uniform(0.2, 0.9)])
+        g = GroundInput(10.0, 0.0, 0.0, form, 0.0, k_g, 0.2 * k_g ** 0.5 if form == 1 else 50.0, 1.5,
+                        k_g * rng.uniform(1.0, 3.0) if ratio < 1.0 else k_g, ratio)
+        z0, tau = pressed_foot(p, rng, k_g), rng.uniform(-3.0, 3.0)
+        s0 = RobotState(list(z0), held=True)
+        got = time_to_release(s0, TorqueInput(tau), g, 5.0, 1.0, p, 4e-4)
+        ref = reference_release(p, list(z0), tau, g, 5.0, 1.0)
+        assert abs(got - ref) < (1e-5 if ratio == 1.0 else 3e-4), (got, ref, ratio)
+        k = math.ceil(got / h * (1 - 1e-12))
+        end = advance(s0, TorqueInput(tau), g, k * h, p, 4e-4, 1e-3)
+        assert end.F_end < 5.0 and end.z[7] > 0.0
+        assert advance(s0, TorqueInput(tau), g, (k - 3) * h, p, 4e-4, 1e-3).F_end >= 5.0
+        # the law after a step through the lowest point: the handed-over spring, nothing left to hand over
+        mid = advance(s0, TorqueInput(tau), g, 0.5 * got, p, 4e-4, 1e-3)
+        after = ground_after(mid, g)
+        assert (after.law_y_ref, after.law_stiffness) == mid.spring
+        assert after.handovers() == (((mid.spring[1], 1.0),) if mid.turns else g.handovers())
+        assert time_to_release(mid, TorqueInput(tau), after, 5.0, 1.0, p, 4e-4) == pytest.approx(0.5 * got, abs=3e-4)
+    assert time_to_release(RobotState(list(z0), held=True), TorqueInput(0.0), g, 1000.0, 0.3, p, 4e-4) is None
+    assert time_to_release(s0, TorqueInput(0.0), GroundInput(10.0), 5.0, 0.3, p, 4e-4) is None
