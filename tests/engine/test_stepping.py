@@ -303,17 +303,18 @@ class ContactAhead(Contact):
         self.values["robot"]["lookahead_t"] = min(self.release() - self.t, self.horizon) if F > 5.0 else -1.0
 
 
-@pytest.mark.parametrize("F_peak, D", [(180.0, 0.08), (200.0, 0.2), (60.0, 0.03)])
+@pytest.mark.parametrize("F_peak, D", [(180.0, 0.08), (200.0, 0.2), (60.0, 0.03), (1000.0, 0.015)])
 def test_stance_steps_from_the_robots_look_ahead_end_a_tick_past_the_liftoff(F_peak, D):
     """With the robot's lookahead_t in a contact, stance steps are up to twice as long as the
     contact is old (up to k_stance) from the second step the controller is in stance (the first
     after its switch, its torque not yet the robot's: as long as the contact is old), the last
     ending at the first tick past the force falling to 5 N, where the controller sees the
-    liftoff: fewer steps than without it, and the same liftoff tick or an earlier one. The
+    liftoff: fewer steps than without it, and the same liftoff tick or an earlier one (a 15 ms
+    stiff contact too, whose liftoff twice the age without the look-ahead saw 7 ticks late). The
     k_handover cap on plastic ground stays."""
     p = ContactAdaptiveStep(k_max=50, k_stance=100, anticipate_edge=True)
     c = ContactAhead(F_peak, D, horizon=100 * 2e-4)
-    steps, lengths, start = 0, [], None
+    steps, lengths, start = 0, [], c.tick if c.values["terrain"]["F_g"] > 0.0 else None
     while c.values["controller"]["phase"] == 0:    # the touchdown
         if start is None and c.values["terrain"]["F_g"] > 0.0:
             start = c.tick

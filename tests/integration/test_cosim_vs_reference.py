@@ -106,3 +106,24 @@ def test_fig7_xmp_as_shipped_meets_the_accuracy_target(tmp_path):
     from orchestrator.runs.hops import add_residuals
     assert spec.coupling == "law" and spec.step_stance >= 1e-2
     assert max(abs(r["E_residual"]) for r in add_residuals(co.hops)) < 5e-3
+
+
+def test_the_look_ahead_scheme_meets_the_accuracy_target_in_fewer_steps(tmp_path):
+    """Fig. 7 x-MP with `flight_lookahead` (the robot's look-ahead ends the flight and stance
+    steps): every apex within 0.5 mm and 0.005 m/s of the reference engine, no late contact,
+    the energy residual within 5 mJ a hop, in at most 0.7 of the default scheme's steps."""
+    import dataclasses
+    from pathlib import Path
+
+    from orchestrator.runs.hops import add_residuals
+    from orchestrator.runs.spec import load_scenario
+    spec = next(r for r in load_scenario(str(Path(__file__).resolve().parents[2] / "scenarios" / "fig7.toml")).runs
+                if r.name == "xmp")
+    assert not spec.flight_lookahead   # off by default
+    ahead = run_cosim(dataclasses.replace(spec, flight_lookahead=True), str(tmp_path), progress=False)
+    co, ref = run_cosim(spec, str(tmp_path), progress=False), run_reference(spec, str(tmp_path), progress=False)
+    assert ahead.outcome.ok and len(ahead.hops) == len(ref.hops) > 60 and ahead.late_contacts == 0
+    assert max(abs(a["apex_height"] - b["apex_height"]) for a, b in zip(ahead.hops, ref.hops)) < 5e-4
+    assert max(abs(a["apex_vx"] - b["apex_vx"]) for a, b in zip(ahead.hops, ref.hops)) < 5e-3
+    assert max(abs(r["E_residual"]) for r in add_residuals(ahead.hops)) < 5e-3
+    assert ahead.outcome.steps < 0.7 * co.outcome.steps
