@@ -229,6 +229,11 @@ class ContactAdaptiveStep:
             clearance = r["foot_y"] - max(tr.get("surface_y", 0.0), 0.0) - self.margin
         self._y_switch = y_sw
         ahead = r.get("lookahead_t", -1.0) if y_sw is not None else -1.0
+        if r["foot_y"] < max(tr.get("surface_y", 0.0), 0.0):
+            # in a crater: the law armed belongs to where the foot is now, and a foot moving on may
+            # leave its footprint within a long step (into the hollow beside it, where the terrain
+            # would arm none): the bound's short steps let the terrain re-arm
+            ahead = -1.0
         if ahead >= 0.0:
             # the robot's look-ahead (its own integration of the coming flight with the law armed
             # and the torque law held): the step ends at the last tick before the force can reach

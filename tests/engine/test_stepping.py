@@ -455,6 +455,21 @@ class LookingAhead(Landing):
         self.values["robot"]["lookahead_t"] = ahead
 
 
+def test_in_a_crater_the_look_ahead_is_not_taken():
+    """A foot below the undeformed surface (in its crater after a liftoff on plastic ground) has
+    the crater's law armed, which holds only while the foot stays over it: the look-ahead is
+    not taken there (the bound's rule), and is again once the foot is above the surface."""
+    tr = {"F_g": 0.0, "surface_y": -0.004, "law": 1, "law_y_ref": -0.007, "law_stiffness": 1.7e5, "law_b_g": 8e4,
+          "law_n": 1.5, "law_ratio": 1.0, "law_stiffness_r": 1.7e5, "phase": -1}
+    in_crater = {"foot_y": -0.0057, "foot_vy": 0.29, "vy": 0.45, "lookahead_t": 0.02}
+    p = ContactAdaptiveStep(k_max=100, k_stance=100, anticipate_edge=True)
+    bound = ContactAdaptiveStep(k_max=100, k_stance=100, anticipate_edge=True)
+    without = dict(in_crater, lookahead_t=-1.0)
+    assert p.ticks(Values(in_crater, dict(tr), {"phase": 0})) == bound.ticks(Values(without, dict(tr), {"phase": 0})) < 100
+    above = {"foot_y": 0.001, "foot_vy": 0.29, "vy": 0.45, "lookahead_t": 0.02}
+    assert p.ticks(Values(above, dict(tr, surface_y=0.0), {"phase": 0})) == 100
+
+
 @pytest.mark.parametrize("y0, v0, a", [(0.02, -0.6, 9.81), (0.05, 0.0, 150.0), (0.004, -0.3, 9.81)])
 def test_flight_steps_from_the_robots_look_ahead_end_a_tick_before_the_threshold(y0, v0, a):
     """With the robot's lookahead_t, a flight step is as long as the look-ahead allows (at most
