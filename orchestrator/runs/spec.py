@@ -36,11 +36,11 @@ Format (all values SI; every key is optional unless marked)::
                                           #  step at the last tick before, a stance step at the
                                           #  first tick past, the force crossing the controller's
                                           #  threshold as the robot's own look-ahead predicts it
-                                          #  (its lookahead_t: 36 to 40 % fewer steps, but on soft
-                                          #  plastic ground runs at the stability map's fall band
-                                          #  change outcome against the reference engine: README,
-                                          #  Performance); false (default): where a bound on the
-                                          #  foot's acceleration and the force's extrapolation allow
+                                          #  (its lookahead_t; not while the foot is in its
+                                          #  crater): 36 to 40 % fewer steps, opt-in while its
+                                          #  map is checked (README, Performance); false
+                                          #  (default): where a bound on the foot's acceleration
+                                          #  and the force's extrapolation allow
 
     [robot]        # robot FMU parameters by their the public interface (docs/fmus.md) names (M, m, L, ..., y0, vx0);
                    # sensor_* (robot_fmu/sensors.py): any of them makes the controller read the
