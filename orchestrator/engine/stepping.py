@@ -115,7 +115,14 @@ class ContactAdaptiveStep:
       and the plastic corners of the stability map gave the same apexes (to 0.001 mm) without
       that limit as with 2 ms, in 18 to 25 % fewer steps;
       `missed_handovers` counts steps with more maximum compressions than that (it should
-      stay 0)."""
+      stay 0).
+
+    With the robot's look-ahead (its output `lookahead_t`, watched when the run sets the robot's
+    lookahead_F: run key flight_lookahead): a flight step ends at the last tick before the armed
+    law's force reaches F_switch as the robot predicts it, except while the foot is below the
+    undeformed surface (in its crater, whose law holds only over its footprint); a stance step,
+    from the second the controller is in stance, at the first tick past the force falling below
+    F_switch, and is at most `growth` (2) times as long as the contact is old."""
 
     def __init__(self, k_max: int, k_stance: int = 1, F_edge: float = 10.0, margin: float = 1e-3,
                  accel_bound: float = 200.0, g: float = 9.81, anticipate_edge: bool = False,
