@@ -37,7 +37,7 @@ Format (all values SI; every key is optional unless marked)::
                                           #  first tick past, the force crossing the controller's
                                           #  threshold as the robot's own look-ahead predicts it
                                           #  (its lookahead_t; not while the foot is in its
-                                          #  crater): 36 to 40 % fewer steps, opt-in while its
+                                          #  crater): 35 to 40 % fewer steps, opt-in while its
                                           #  map is checked (README, Performance); false
                                           #  (default): where a bound on the foot's acceleration
                                           #  and the force's extrapolation allow
