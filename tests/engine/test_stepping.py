@@ -230,6 +230,17 @@ class Contact(Values):
         self.values["controller"]["phase"] = 1 if self._seen and F > 5.0 else 0
 
 
+def steps_while(contact, policy, phase):
+    """Step `contact` with `policy` while the controller's phase is `phase` (0 flight, 1
+    stance); the number of steps taken."""
+    steps = 0
+    while contact.values["controller"]["phase"] == phase:
+        contact.tick += policy.ticks(contact)
+        contact.update()
+        steps += 1
+    return steps
+
+
 def stance_steps(contact, policy):
     """Step `contact` through with `policy`: the lengths (ticks) of the steps taken with the
     force above 10 N."""
@@ -334,15 +345,8 @@ def test_stance_steps_from_the_robots_look_ahead_end_a_tick_past_the_liftoff(F_p
     assert all(k <= min(100, 2 * a) for k, a in zip(lengths[1:], ages[1:]))   # then up to twice that
     assert any(k > a for k, a in zip(lengths[1:], ages[1:])) or max(lengths) == 100
     q, d = ContactAdaptiveStep(k_max=50, k_stance=100, anticipate_edge=True), Contact(F_peak, D)
-    old = 0
-    while d.values["controller"]["phase"] == 0:
-        d.tick += q.ticks(d)
-        d.update()
-    while d.values["controller"]["phase"] == 1:
-        d.tick += q.ticks(d)
-        d.update()
-        old += 1
-    assert steps < old and c.t <= d.t
+    steps_while(d, q, 0)
+    assert steps < steps_while(d, q, 1) and c.t <= d.t
     plastic = ContactAhead(180.0, 0.08, horizon=100 * 2e-4, law_ratio=0.9)
     capped = ContactAdaptiveStep(k_max=50, k_stance=100, anticipate_edge=True, k_handover=10)
     assert max(stance_steps(plastic, capped)) == 10
@@ -420,21 +424,12 @@ def test_an_armed_touchdown_is_seen_within_a_tick_of_the_threshold(y0, v0, a):
     c = Landing(y0, v0, a)
     p = ContactAdaptiveStep(k_max=50, k_stance=100, anticipate_edge=True)
     t_cross = next(i * 1e-7 for i in range(10 ** 6) if c.force(i * 1e-7) > 5.0)
-    steps = 0
-    while c.values["controller"]["phase"] == 0:
-        c.tick += p.ticks(c)
-        c.update()
-        steps += 1
+    steps = steps_while(c, p, 0)
     assert t_cross <= c.t < t_cross + 2e-4 + 1e-7, (c.t - t_cross) / 2e-4
     assert steps <= 16 and p.late_contacts == 0
     # the same fall without the law: one tick within the 1 mm margin, and until 5 N
     q, d = ContactAdaptiveStep(k_max=50, k_stance=100, anticipate_edge=True), Landing(y0, v0, a, law=False)
-    old = 0
-    while d.values["controller"]["phase"] == 0:
-        d.tick += q.ticks(d)
-        d.update()
-        old += 1
-    assert old > steps
+    assert steps_while(d, q, 0) > steps
 
 
 class LookingAhead(Landing):
@@ -480,21 +475,12 @@ def test_flight_steps_from_the_robots_look_ahead_end_a_tick_before_the_threshold
     p = ContactAdaptiveStep(k_max=50, k_stance=100, anticipate_edge=True)
     c = LookingAhead(y0, v0, a, horizon=50 * 2e-4)
     t_cross = next(i * 1e-7 for i in range(10 ** 6) if c.force(i * 1e-7) > 5.0)
-    steps = 0
-    while c.values["controller"]["phase"] == 0:
-        c.tick += p.ticks(c)
-        c.update()
-        steps += 1
+    steps = steps_while(c, p, 0)
     assert t_cross <= c.t < t_cross + 2e-4 + 1e-7, (c.t - t_cross) / 2e-4
     assert p.late_contacts == 0
     assert steps <= math.ceil(t_cross / (50 * 2e-4)) + 1
     q, d = ContactAdaptiveStep(k_max=50, k_stance=100, anticipate_edge=True), Landing(y0, v0, a)
-    bound = 0
-    while d.values["controller"]["phase"] == 0:
-        d.tick += q.ticks(d)
-        d.update()
-        bound += 1
-    assert bound > steps
+    assert steps_while(d, q, 0) > steps
     unknown = LookingAhead(y0, v0, a, horizon=50 * 2e-4)
     unknown.values["robot"]["lookahead_t"] = -1.0
     fresh = ContactAdaptiveStep(k_max=50, k_stance=100, anticipate_edge=True)
