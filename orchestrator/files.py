@@ -193,13 +193,9 @@ wrote it in place, caught half-way) before its folder counts as an orphan."""
 
 def claim_owner(folder: str) -> None:
     """Record this process as the owner of the temporary folder `folder`. The record appears
-    whole or not at all (written beside and renamed), so a process sweeping orphans never reads
-    it half-written and takes a live folder for a dead one's."""
-    path = os.path.join(folder, OWNER_FILE)
-    tmp = "%s.%d.tmp" % (path, os.getpid())
-    with open(tmp, "w", encoding="utf-8") as f:
-        json.dump(owner_record(), f)
-    os.replace(tmp, path)
+    whole or not at all (`write_json`: written beside and renamed), so a process sweeping
+    orphans never reads it half-written and takes a live folder for a dead one's."""
+    write_json(os.path.join(folder, OWNER_FILE), owner_record())
 
 
 def remove_orphans(parent: str, prefix: str) -> list[str]:

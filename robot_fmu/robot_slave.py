@@ -138,6 +138,11 @@ _SENSOR_PARAMS = ("sensor_seed", "sensor_period", "sensor_noise_F", "sensor_quan
 _PHYSICAL = ("M", "m", "L", "k", "b", "g", "tau_max", "F_stick", "y_fall", "gamma_fall")
 _SUBSTEPS = ("max_substep", "max_substep_flight")
 _INITIAL = vars(params_mod.InitialState())
+_REAL_PARAM_RULES = {**{n: (lambda v: True, "finite") for n in _INITIAL},
+                     **{n: (lambda v: v > 0, "positive and finite") for n in _SUBSTEPS + ("lookahead_horizon",)},
+                     "lookahead_F": (lambda v: v >= 0, ">= 0 and finite")}
+"""The Real parameters checked at initialization that the parameter classes do not check:
+name -> (rule on a finite value, the words of the rule)."""
 _REAL_OUTPUTS = tuple(v[0] for v in VARIABLES if v[1] == "output" and v[2] == "Real")
 _INPUTS = ("tau", "F_g", "dF_dy", "dF_dvy", "dtau_dgamma", "dtau_dgamma_dot")
 _LAW = ("law_y_ref", "law_stiffness", "law_b_g", "law_n", "law_stiffness_r", "law_ratio")
@@ -216,16 +221,10 @@ class RobotSlave(shell.Shell):
             self.params = params_mod.RobotParams(**{n: getattr(self, n) for n in _PHYSICAL})
         except params_mod.RobotParameterError as exc:
             return self._fail(str(exc))
-        for name in tuple(_INITIAL) + _SUBSTEPS:
+        for name, (ok, rule) in _REAL_PARAM_RULES.items():
             value = getattr(self, name)
-            if not (isinstance(value, (int, float)) and math.isfinite(value)) or (name in _SUBSTEPS and value <= 0):
-                return self._fail("robot parameter %s = %r: must be %s" % (
-                    name, value, "positive and finite" if name in _SUBSTEPS else "finite"))
-        for name, positive in (("lookahead_F", False), ("lookahead_horizon", True)):
-            value = getattr(self, name)
-            if not (isinstance(value, (int, float)) and math.isfinite(value) and (value > 0 if positive else value >= 0)):
-                return self._fail("robot parameter %s = %r: must be %s and finite" % (
-                    name, value, "positive" if positive else ">= 0"))
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and ok(value)):
+                return self._fail("robot parameter %s = %r: must be %s" % (name, value, rule))
         if self.compiled_kernel not in (0, 1) or isinstance(self.compiled_kernel, bool):
             return self._fail("robot parameter compiled_kernel = %r: must be 0 or 1" % (self.compiled_kernel,))
         self.kernel_used = 1 if self.compiled_kernel == 1 and self.kernel_problem is None else 0

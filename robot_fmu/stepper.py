@@ -338,11 +338,17 @@ def ground_after(state: RobotState, ground: GroundInput) -> GroundInput:
     spring active then (handed over at the step's maximum compressions, state.turns) and the
     hand-overs the law still carries for the maximum compressions to come (none left: the spring
     kept)."""
-    table = ground.handovers()[len(state.turns or ()):]
-    y_ref, stiffness = state.spring if state.spring is not None else (ground.law_y_ref, ground.law_stiffness)
-    first, later = table[0] if table else (stiffness, 1.0), tuple(table[1:])
-    return GroundInput(state.F_end, 0.0, 0.0, ground.law, y_ref, stiffness, ground.law_b_g, ground.law_n,
-                       first[0], first[1], later)
+    spring = state.spring if state.spring is not None else (ground.law_y_ref, ground.law_stiffness)
+    return _law_left(ground, spring, len(state.turns or ()), state.F_end)
+
+
+def _law_left(ground: GroundInput, spring: tuple, used: int, F_g: float) -> GroundInput:
+    """`ground`'s law with the spring (y_ref, stiffness) active now and the hand-overs left
+    after the first `used` (none left: the spring kept), the force now F_g."""
+    table = ground.handovers()[used:]
+    first = table[0] if table else (spring[1], 1.0)
+    return GroundInput(F_g, 0.0, 0.0, ground.law, spring[0], spring[1], ground.law_b_g, ground.law_n,
+                       first[0], first[1], tuple(table[1:]))
 
 
 def time_to_release(state: RobotState, torque, ground: GroundInput, F: float, horizon: float, p: RobotParams,
@@ -369,9 +375,7 @@ def time_to_release(state: RobotState, torque, ground: GroundInput, F: float, ho
     if done == n:
         return horizon
     F_before = law_force(z[I.YF], z[I.VYF], spring[0], spring[1], ground)
-    rest = ground.handovers()[len(turns):] or ((spring[1], 1.0),)
-    last = GroundInput(ground.F_g, 0.0, 0.0, ground.law, spring[0], spring[1], ground.law_b_g, ground.law_n,
-                       rest[0][0], rest[0][1], tuple(rest[1:]))
+    last = _law_left(ground, spring, len(turns), ground.F_g)
     z, _, _, spring, _ = _substeps(z, held, meters, law, leg0, last, dt, 1, p, compiled=compiled)
     F_after = law_force(z[I.YF], z[I.VYF], spring[0], spring[1], ground)
     frac = (F_before - F) / (F_before - F_after) if F_before > F_after else 1.0

@@ -228,15 +228,16 @@ class ContactAdaptiveStep:
             return 1
         self._forces, self._contact_start, self._stance_before = [], None, False
         y_sw = self.switch_height(tr, r["foot_vy"]) if self.anticipate_edge else None
+        ground = max(tr.get("surface_y", 0.0), 0.0)   # the undeformed surface, or a crater's floor above it
         if y_sw is not None:
             # the robot integrates a touchdown inside its step with the law the terrain armed: the
             # step need only end before the force can reach the controller's threshold
             clearance = r["foot_y"] - y_sw
         else:
-            clearance = r["foot_y"] - max(tr.get("surface_y", 0.0), 0.0) - self.margin
+            clearance = r["foot_y"] - ground - self.margin
         self._y_switch = y_sw
         ahead = r.get("lookahead_t", -1.0) if y_sw is not None else -1.0
-        if r["foot_y"] < max(tr.get("surface_y", 0.0), 0.0):
+        if r["foot_y"] < ground:
             # in a crater: the law armed belongs to where the foot is now, and a foot moving on may
             # leave its footprint within a long step (into the hollow beside it, where the terrain
             # would arm none): the bound's short steps let the terrain re-arm

@@ -276,19 +276,20 @@ def test_an_owner_record_being_written_does_not_make_its_folder_an_orphan(tmp_pa
 
 
 def test_a_sweep_while_the_owner_record_is_being_written_leaves_the_folder(tmp_path, monkeypatch):
-    """The owner's writer is held half-way through its record while another sweep runs."""
+    """The owner's writer is held while its record is written but not yet in place, and
+    another sweep runs (the writer before this fix wrote the record in place: held, it was
+    half-written where the sweep reads it)."""
     folder_ = tmp_path / "hopper_fmu_setting_up"
     folder_.mkdir()
     half_written, go_on = threading.Event(), threading.Event()
+    real_replace = os.replace
 
-    def slow_dump(record, f):
-        f.write("{")
-        f.flush()
+    def slow_replace(src, dst):
         half_written.set()
         go_on.wait(10)
-        f.write(json.dumps(record)[1:])
+        real_replace(src, dst)
 
-    monkeypatch.setattr(files.json, "dump", slow_dump)
+    monkeypatch.setattr(files.os, "replace", slow_replace)
     writer = threading.Thread(target=files.claim_owner, args=(str(folder_),))
     writer.start()
     try:
