@@ -16,7 +16,7 @@ STEM = "robot_kernel"
 """The kernel's file name, without the platform's suffix (fmu_common.native.SUFFIX)."""
 
 _fn = None
-_io = (ctypes.c_double * 16)()
+_io = (ctypes.c_double * 17)()
 _par = (ctypes.c_double * 25)()
 _table = (ctypes.c_double * 64)()
 _turns = (ctypes.c_double * TURNS)()
@@ -54,7 +54,8 @@ def substeps(z, held, meters, law, leg0, ground, dt, n_sub, p, stop_below, turns
     io = _io
     io[0:8] = z
     io[8] = 1.0 if held else 0.0
-    io[9:14] = meters
+    io[9:14] = meters[:5]
+    io[16] = meters[5]
     io[14], io[15] = ground.law_y_ref, ground.law_stiffness
     if leg0 is not None:
         torque = (1.0, law.tau, law.dtau_dgamma, law.dtau_dgamma_dot, leg0[0], leg0[1])
@@ -77,4 +78,4 @@ def substeps(z, held, meters, law, leg0, ground, dt, n_sub, p, stop_below, turns
             return None
         turns.extend(_turns[:n])
     out = io[:]
-    return out[0:8], out[8] != 0.0, tuple(out[9:14]), None if kind == 0 else (out[14], out[15]), done
+    return out[0:8], out[8] != 0.0, (*out[9:14], out[16]), None if kind == 0 else (out[14], out[15]), done

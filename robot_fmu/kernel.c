@@ -6,7 +6,7 @@
  * in Python, which raises where Python arithmetic raises (division by zero, overflow).
  *
  * io (in and out): x, y, vx, vy, xf, yf, vxf, vyf, held, E_impact, E_damp, E_act, W_ground, L2,
- *   y_ref, K (the spring active at the end with the terrain's law)
+ *   y_ref, K (the spring active at the end with the terrain's law), E_law (the law's damping)
  * par: M, m, L, k, b, g, tau_max, F_stick, F0, dF_dy, dF_dvy, yf0, vyf0, kind, B, n_law,
  *   linear, tau (held, or tau0 of the linear law), dtau_dgamma, dtau_dgamma_dot, gamma0,
  *   gamma_dot0, stop (1: stop before the substep that ends with the foot below stop_below; 2:
@@ -27,6 +27,23 @@ typedef struct {
     int kind, linear, held;
 } consts;
 
+static double law_dissipation(double yf, double vyf, double y_ref, double K, const consts *c)
+{
+    /* stepper.law_dissipation */
+    double d = y_ref - yf, dn;
+    if (!(d > 0.0))
+        return 0.0;
+    dn = pow(d, c->n_law);
+    if (c->kind == 2) {
+        if (K * dn - c->B * vyf <= 0.0)
+            return K * dn * vyf;
+        return c->B * vyf * vyf;
+    }
+    if (K - c->B * vyf <= 0.0)
+        return K * dn * vyf;
+    return c->B * vyf * vyf * dn;
+}
+
 static void rates(double x, double y, double vx, double vy, double xf, double yf, double vxf, double vyf,
                   const consts *c, double *r)
 {
@@ -36,7 +53,7 @@ static void rates(double x, double y, double vx, double vy, double xf, double yf
     double s = dx / l, co = -dy / l;
     double l_dot = (dx * dvx + dy * dvy) / l;
     double gamma_dot = (-dy * dvx + dx * dvy) / l2;
-    double tau, F, F_s, t_l, fx, fy, dxf, axf;
+    double tau, F, D, F_s, t_l, fx, fy, dxf, axf;
     if (c->linear) {
         tau = c->tau0 + c->dtau_dgamma * (atan2(dx, -dy) - c->gamma0) + c->dtau_dgamma_dot * (gamma_dot - c->gamma_dot0);
         if (tau < -c->tau_max)
@@ -64,6 +81,10 @@ static void rates(double x, double y, double vx, double vy, double xf, double yf
     }
     if (!(F > 0.0))
         F = 0.0;
+    if (c->kind == 0)
+        D = 0.0;
+    else
+        D = law_dissipation(yf, vyf, c->y_ref, c->K, c);
     if (c->held) {
         dxf = 0.0;
         axf = 0.0;
@@ -83,6 +104,7 @@ static void rates(double x, double y, double vx, double vy, double xf, double yf
     r[9] = tau * gamma_dot;
     r[10] = F * vyf;
     r[11] = l_dot * l_dot;
+    r[12] = D;
 }
 
 static double law_force(double yf, double vyf, const consts *c)
@@ -123,9 +145,9 @@ int robot_substeps(double *io, const double *par, const double *table, int n_tab
 {
     consts c;
     double x = io[0], y = io[1], vx = io[2], vy = io[3], xf = io[4], yf = io[5], vxf = io[6], vyf = io[7];
-    double E_impact = io[9], E_damp = io[10], E_act = io[11], W_ground = io[12], L2 = io[13];
+    double E_impact = io[9], E_damp = io[10], E_act = io[11], W_ground = io[12], L2 = io[13], E_law = io[16];
     double F_stick = par[7], h2 = 0.5 * dt, w = dt / 6.0, stop_below = par[23];
-    double a[12], b[12], cc[12], d[12];
+    double a[13], b[13], cc[13], d[13];
     int stop = (int)par[22], has_turns = par[24] != 0.0, n_turns = *n_turns_io, done = n_sub, i;
     c.M = par[0]; c.m = par[1]; c.L = par[2]; c.k = par[3]; c.b = par[4]; c.g = par[5]; c.tau_max = par[6];
     c.F0 = par[8]; c.dF_dy = par[9]; c.dF_dvy = par[10]; c.yf0 = par[11]; c.vyf0 = par[12];
@@ -135,7 +157,7 @@ int robot_substeps(double *io, const double *par, const double *table, int n_tab
     c.held = io[8] != 0.0; c.y_ref = io[14]; c.K = io[15];
     for (i = 0; i < n_sub; i++) {
         double bx = x, by = y, bvx = vx, bvy = vy, bxf = xf, byf = yf, bvxf = vxf, bvyf = vyf;
-        double bEi = E_impact, bEd = E_damp, bEa = E_act, bW = W_ground, bL2 = L2;
+        double bEi = E_impact, bEd = E_damp, bEa = E_act, bW = W_ground, bL2 = L2, bEl = E_law;
         int bheld = c.held, bn_turns = n_turns;
         double by_ref = c.y_ref, bK = c.K;
         double F, yf_s, vyf_s;
@@ -173,6 +195,7 @@ int robot_substeps(double *io, const double *par, const double *table, int n_tab
         E_act += w * (a[9] + 2.0 * (b[9] + cc[9]) + d[9]);
         W_ground += w * (a[10] + 2.0 * (b[10] + cc[10]) + d[10]);
         L2 += w * (a[11] + 2.0 * (b[11] + cc[11]) + d[11]);
+        E_law += w * (a[12] + 2.0 * (b[12] + cc[12]) + d[12]);
         if (c.kind != 0 && vyf > 0.0 && 0.0 >= vyf_s && yf_s < c.y_ref) {   /* maximum compression: hand over */
             double y_turn = turn_height(yf_s, vyf_s, yf, vyf, dt);
             if (n_turns < n_table) {
@@ -190,7 +213,7 @@ int robot_substeps(double *io, const double *par, const double *table, int n_tab
             /* the foot reaches the ground in this substep, or the force (after the substep's
              * hand-over) falls below the level: undo it, its hand-over too */
             x = bx; y = by; vx = bvx; vy = bvy; xf = bxf; yf = byf; vxf = bvxf; vyf = bvyf;
-            E_impact = bEi; E_damp = bEd; E_act = bEa; W_ground = bW; L2 = bL2; c.held = bheld;
+            E_impact = bEi; E_damp = bEd; E_act = bEa; W_ground = bW; L2 = bL2; E_law = bEl; c.held = bheld;
             c.y_ref = by_ref; c.K = bK; n_turns = bn_turns;
             done = i;
             break;
@@ -198,9 +221,9 @@ int robot_substeps(double *io, const double *par, const double *table, int n_tab
     }
     io[0] = x; io[1] = y; io[2] = vx; io[3] = vy; io[4] = xf; io[5] = yf; io[6] = vxf; io[7] = vyf;
     io[8] = c.held; io[9] = E_impact; io[10] = E_damp; io[11] = E_act; io[12] = W_ground; io[13] = L2;
-    io[14] = c.y_ref; io[15] = c.K;
+    io[14] = c.y_ref; io[15] = c.K; io[16] = E_law;
     *n_turns_io = n_turns;
-    for (i = 0; i < 16; i++)
+    for (i = 0; i < 17; i++)
         if (!isfinite(io[i]))
             return -1;
     return done;

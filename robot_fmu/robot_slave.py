@@ -85,6 +85,9 @@ VARIABLES = (
      "turn_y1, turn_y2, ... (the first %d)" % HANDOVERS, None),
 ) + tuple(("turn_y%d" % j, "output", "Real", "m", "foot height at maximum compression %d of the last step (0 if fewer)" % j,
            None) for j in range(1, HANDOVERS + 1)) + (
+    ("law_damping", "output", "Real", "J", "with the terrain's law: the energy the law dissipated in the terrain's damping "
+     "over the last step, integrated along the robot's substeps, for the terrain's input of that name; -1 after a step "
+     "without the law", None),
     ("F_g_sensor", "output", "Real", "N", "foot force sensor reading: the ground force at the end of the step (the "
                                          "force input through the terrain Jacobian), with sensor noise and resolution", None),
     ("gamma_sensor", "output", "Real", "rad", "hip encoder reading of gamma, with sensor noise and resolution", None),
@@ -179,6 +182,7 @@ class RobotSlave(shell.Shell):
         self.turns = 0
         for j in range(1, HANDOVERS + 1):
             setattr(self, "turn_y%d" % j, 0.0)
+        self.law_damping = -1.0
         for name in ("x", "y", "vx", "vy", "foot_x", "foot_y", "foot_vx", "foot_vy", "gamma", "gamma_dot",
                      "l", "l_dot", "F_friction", "E_damp", "E_mech", "E_act", "E_impact", "W_ground", "tau_applied", "L2"):
             setattr(self, name, 0.0)
@@ -287,6 +291,7 @@ class RobotSlave(shell.Shell):
                                               "be finite, >= 0, and in [0, 1]" % (j, stiffness, j, ratio, current_time))
             ground = stepper.GroundInput(max(self.F_g, 0.0), self.dF_dy, self.dF_dvy, self.law, *law, later)
         torque = stepper.TorqueInput(self.tau, self.dtau_dgamma, self.dtau_dgamma_dot)
+        damped = self.state.E_law_damping
         try:
             self.state = stepper.advance(self.state, torque, ground, step_size, self.params, self.max_substep,
                                          self.max_substep_flight, compiled=self.kernel_used == 1)
@@ -294,6 +299,7 @@ class RobotSlave(shell.Shell):
             return self._fail("robot step from t = %r failed with %s: %s (inputs %s)"
                               % (current_time, type(exc).__name__, exc, self._inputs_text()))
         self.tau_applied = dyn.saturate(self.tau, self.params)
+        self.law_damping = self.state.E_law_damping - damped if self.law != 0 else -1.0
         self._t_now = current_time + step_size
         if self.lookahead_F > 0.0:
             try:
@@ -367,7 +373,8 @@ class RobotSlave(shell.Shell):
         s = self.state
         return {"_robot": None if s is None else {
             "z": [float(v) for v in s.z], "held": s.held, "E_damp": s.E_damp, "E_act": s.E_act,
-            "E_impact": s.E_impact, "W_ground": s.W_ground, "fallen": s.fallen, "L2": s.L2}}
+            "E_impact": s.E_impact, "W_ground": s.W_ground, "fallen": s.fallen, "L2": s.L2,
+            "E_law_damping": s.E_law_damping}}
 
     def _restore_private(self, private):
         robot = private["_robot"]
@@ -381,4 +388,5 @@ class RobotSlave(shell.Shell):
             raise ValueError("robot state z has %d entries, expected 8" % len(z))
         self.state = stepper.RobotState(z, bool(robot["held"]), float(robot["E_damp"]), float(robot["E_act"]),
                                         float(robot["E_impact"]), float(robot["W_ground"]), robot["fallen"],
-                                        float(robot.get("L2", 0.0)))
+                                        float(robot.get("L2", 0.0)),
+                                        E_law_damping=float(robot.get("E_law_damping", 0.0)))

@@ -125,10 +125,13 @@ class RobotState:
     spring: tuple | None = None
     """With the terrain's law: (y_ref, stiffness) of the spring active at the end of the last
     step (after its hand-overs); not part of the FMU state."""
+    E_law_damping: float = 0.0
+    """J, cumulative: the energy the terrain's law dissipates in its damping (law_dissipation)
+    along the substeps integrated with it; it does not move in steps without the law."""
 
     def copy(self) -> RobotState:
         return RobotState(list(self.z), self.held, self.E_damp, self.E_act, self.E_impact,
-                          self.W_ground, self.fallen, self.L2, self.F_end)
+                          self.W_ground, self.fallen, self.L2, self.F_end, E_law_damping=self.E_law_damping)
 
 
 def linear_force(yf: float, vyf: float, yf0: float, vyf0: float, g: GroundInput) -> float:
@@ -151,6 +154,25 @@ def law_force(yf: float, vyf: float, y_ref: float, stiffness: float, g: GroundIn
         bracket = stiffness - g.law_b_g * vyf
         F = bracket * d ** g.law_n if bracket > 0.0 else 0.0
     return F if F > 0.0 else 0.0
+
+
+def law_dissipation(yf: float, vyf: float, y_ref: float, stiffness: float, g: GroundInput) -> float:
+    """The power the terrain's law dissipates in its damping, W, never negative (the terrain's
+    law.dissipation_rate in foot coordinates: depth y_ref - yf, rate -vyf): b_g vyf^2 d^n
+    (Hunt-Crossley; b_g vyf^2 Kelvin-Voigt) where the force is positive; where the law is
+    clamped (a restitution faster than the material) the elastic power stiffness d^n vyf the
+    spring gives up against its own damper; zero above y_ref."""
+    d = y_ref - yf
+    if not d > 0.0:
+        return 0.0
+    dn = d ** g.law_n
+    if g.law == LAW_KELVIN_VOIGT:
+        if stiffness * dn - g.law_b_g * vyf <= 0.0:
+            return stiffness * dn * vyf
+        return g.law_b_g * vyf * vyf
+    if stiffness - g.law_b_g * vyf <= 0.0:
+        return stiffness * dn * vyf
+    return g.law_b_g * vyf * vyf * dn
 
 
 def turn_height(yf0: float, vyf0: float, yf1: float, vyf1: float, dt: float) -> float:
@@ -183,7 +205,8 @@ def linear_torque(gamma: float, gamma_dot: float, gamma0: float, gamma_dot0: flo
 
 def _rates(z, torque, leg0, yf0, vyf0, ground, held, p, spring=None):
     """dz/dt of eqs. (11)-(15) on plain floats, plus the rates of the meters: leg damping
-    b l_dot^2, actuator tau gamma_dot, ground work F vy_ft, l_dot^2. `torque` is a number (held)
+    b l_dot^2, actuator tau gamma_dot, ground work F vy_ft, l_dot^2, the law's damping
+    (law_dissipation; zero without the law). `torque` is a number (held)
     or a TorqueInput linearised about leg0 = (gamma0, gamma_dot0); `spring` (y_ref, stiffness)
     with the terrain's law, else the force is linearised about (yf0, vyf0)."""
     x, y, vx, vy, xf, yf, vxf, vyf = z
@@ -205,7 +228,8 @@ def _rates(z, torque, leg0, yf0, vyf0, ground, held, p, spring=None):
     else:
         dxf, axf = vxf, fx / p.m
     rates = (vx, vy, -fx / p.M, -fy / p.M - p.g, dxf, vyf, axf, (fy + F) / p.m - p.g)
-    return rates, p.b * l_dot * l_dot, tau * gamma_dot, F * vyf, l_dot * l_dot
+    D = 0.0 if spring is None else law_dissipation(yf, vyf, *spring, ground)
+    return rates, p.b * l_dot * l_dot, tau * gamma_dot, F * vyf, l_dot * l_dot, D
 
 
 def _axpy(z, a, k):
@@ -268,7 +292,7 @@ def advance(state: RobotState, torque, ground: GroundInput, h: float,
         return s
     z, law, leg0, n_sub = _step_setup(s, torque, ground, h, p, max_substep, max_substep_flight)
     yf0, vyf0 = z[5], z[7]
-    held, meters, rest = s.held, (s.E_impact, s.E_damp, s.E_act, s.W_ground, s.L2), h
+    held, meters, rest = s.held, (s.E_impact, s.E_damp, s.E_act, s.W_ground, s.L2, s.E_law_damping), h
     n_flight = _flight_first(z, ground, h, max_substep, max_substep_flight)
     if n_flight:   # airborne substeps until the foot would reach the ground, the rest in contact-sized ones
         z, held, meters, spring, done = _substeps(z, held, meters, law, leg0, ground, h / n_flight, n_flight, p,
@@ -279,7 +303,7 @@ def advance(state: RobotState, torque, ground: GroundInput, h: float,
     if n_sub:
         z, held, meters, spring, _ = _substeps(z, held, meters, law, leg0, ground, rest / n_sub, n_sub, p,
                                                turns=s.turns, compiled=compiled)
-    s.E_impact, s.E_damp, s.E_act, s.W_ground, s.L2 = meters
+    s.E_impact, s.E_damp, s.E_act, s.W_ground, s.L2, s.E_law_damping = meters
     s.leg = rd.leg(z) if all(map(math.isfinite, z)) and z[1] >= p.y_fall else None
     s.fallen = rd.fall_reason(z, p, lg=s.leg)
     s.z, s.held, s.spring = z, held, spring     # a list of floats: no numpy in the per-step path
@@ -306,7 +330,8 @@ def time_to_force(state: RobotState, torque, ground: GroundInput, F: float, hori
     if state.fallen or not armed(state.z, ground) or not (F > 0.0 and horizon > 0.0):
         return None
     z, law, leg0, _ = _step_setup(state, torque, ground, horizon, p, max_substep, max_substep_flight)
-    held, meters = state.held, (state.E_impact, state.E_damp, state.E_act, state.W_ground, state.L2)
+    held, meters = state.held, (state.E_impact, state.E_damp, state.E_act, state.W_ground, state.L2,
+                      state.E_law_damping)
     dt = max_substep_flight if max_substep_flight is not None and max_substep_flight > max_substep else max_substep
     n = max(1, int(math.ceil(horizon / dt - 1e-9)))
     dt = horizon / n
@@ -366,7 +391,8 @@ def time_to_release(state: RobotState, torque, ground: GroundInput, F: float, ho
     if not law_force(z[I.YF], z[I.VYF], ground.law_y_ref, ground.law_stiffness, ground) > F:
         return None
     _, law, leg0, _ = _step_setup(state, torque, ground, horizon, p, max_substep, None)
-    held, meters = state.held, (state.E_impact, state.E_damp, state.E_act, state.W_ground, state.L2)
+    held, meters = state.held, (state.E_impact, state.E_damp, state.E_act, state.W_ground, state.L2,
+                      state.E_law_damping)
     n = max(1, int(math.ceil(horizon / max_substep - 1e-9)))
     dt = horizon / n
     turns = []
@@ -385,7 +411,7 @@ def time_to_release(state: RobotState, torque, ground: GroundInput, F: float, ho
 def _substeps(z, held, meters, law, leg0, ground, dt, n_sub, p, stop_below=None, turns=None, compiled=True,
               stop_force=None):
     """n_sub RK4 substeps of dt from z: (state, held, meters, spring, done), the meters
-    (E_impact, E_damp, E_act, W_ground, L2) cumulative, each substep added to them as in
+    (E_impact, E_damp, E_act, W_ground, L2, E_law_damping) cumulative, each substep added to them as in
     advance_generic; spring is None, or with the terrain's law the (y_ref, stiffness) active at
     the end. With `stop_below` (m), the substeps stop before the first one that ends with the
     foot below that height (it is undone): `done` substeps were taken (n_sub if none did); with
@@ -447,14 +473,18 @@ def _substeps(z, held, meters, law, leg0, ground, dt, n_sub, p, stop_below=None,
             F = 0.0
         if not F > 0.0:
             F = 0.0
+        if kind == 0:
+            D = 0.0
+        else:
+            D = law_dissipation(yf, vyf, y_ref, K, ground)
         if held:
             dxf, axf = 0.0, 0.0
         else:
             dxf, axf = vxf, fx / m
         return (vx, vy, -fx / M, -fy / M - g, dxf, vyf, axf, (fy + F) / m - g,
-                b * l_dot * l_dot, tau * gamma_dot, F * vyf, l_dot * l_dot)
+                b * l_dot * l_dot, tau * gamma_dot, F * vyf, l_dot * l_dot, D)
 
-    E_impact, E_damp, E_act, W_ground, L2 = meters
+    E_impact, E_damp, E_act, W_ground, L2, E_law = meters
     x, y, vx, vy, xf, yf, vxf, vyf = z
     h2 = 0.5 * dt
     w = dt / 6.0
@@ -462,7 +492,8 @@ def _substeps(z, held, meters, law, leg0, ground, dt, n_sub, p, stop_below=None,
     done = n_sub
     for i in range(n_sub):
         if stop:
-            before = (x, y, vx, vy, xf, yf, vxf, vyf, held, E_impact, E_damp, E_act, W_ground, L2, y_ref, K, n_turns)
+            before = (x, y, vx, vy, xf, yf, vxf, vyf, held, E_impact, E_damp, E_act, W_ground, L2, E_law, y_ref, K,
+                      n_turns)
         if kind == 0:
             F = F0 + dF_dy * (yf - yf0) + dF_dvy * (vyf - vyf0)     # rd.update_hold with linear_force
         else:
@@ -476,14 +507,14 @@ def _substeps(z, held, meters, law, leg0, ground, dt, n_sub, p, stop_below=None,
         else:
             held = held and F >= F_stick
         yf_s, vyf_s = yf, vyf
-        a0, a1, a2, a3, a4, a5, a6, a7, a8, a9, a10, a11 = rates(x, y, vx, vy, xf, yf, vxf, vyf)
-        b0, b1, b2, b3, b4, b5, b6, b7, b8, b9, b10, b11 = rates(
+        a0, a1, a2, a3, a4, a5, a6, a7, a8, a9, a10, a11, a12 = rates(x, y, vx, vy, xf, yf, vxf, vyf)
+        b0, b1, b2, b3, b4, b5, b6, b7, b8, b9, b10, b11, b12 = rates(
             x + h2 * a0, y + h2 * a1, vx + h2 * a2, vy + h2 * a3, xf + h2 * a4, yf + h2 * a5, vxf + h2 * a6,
             vyf + h2 * a7)
-        c0, c1, c2, c3, c4, c5, c6, c7, c8, c9, c10, c11 = rates(
+        c0, c1, c2, c3, c4, c5, c6, c7, c8, c9, c10, c11, c12 = rates(
             x + h2 * b0, y + h2 * b1, vx + h2 * b2, vy + h2 * b3, xf + h2 * b4, yf + h2 * b5, vxf + h2 * b6,
             vyf + h2 * b7)
-        d0, d1, d2, d3, d4, d5, d6, d7, d8, d9, d10, d11 = rates(
+        d0, d1, d2, d3, d4, d5, d6, d7, d8, d9, d10, d11, d12 = rates(
             x + dt * c0, y + dt * c1, vx + dt * c2, vy + dt * c3, xf + dt * c4, yf + dt * c5, vxf + dt * c6,
             vyf + dt * c7)
         x += w * (a0 + 2.0 * (b0 + c0) + d0)
@@ -498,6 +529,7 @@ def _substeps(z, held, meters, law, leg0, ground, dt, n_sub, p, stop_below=None,
         E_act += w * (a9 + 2.0 * (b9 + c9) + d9)
         W_ground += w * (a10 + 2.0 * (b10 + c10) + d10)
         L2 += w * (a11 + 2.0 * (b11 + c11) + d11)
+        E_law += w * (a12 + 2.0 * (b12 + c12) + d12)
         if table and vyf > 0.0 >= vyf_s and yf_s < y_ref:   # maximum compression in this substep: the hand-over
             y_turn = turn_height(yf_s, vyf_s, yf, vyf, dt)
             if n_turns < len(table):
@@ -512,13 +544,14 @@ def _substeps(z, held, meters, law, leg0, ground, dt, n_sub, p, stop_below=None,
             # the foot reaches the ground in this substep (no turn can precede that: the foot was
             # above stop_below), or the force, after the substep's hand-over, falls below
             # stop_force: undo it, its hand-over too
-            x, y, vx, vy, xf, yf, vxf, vyf, held, E_impact, E_damp, E_act, W_ground, L2, y_ref, K, n_turns = before
+            (x, y, vx, vy, xf, yf, vxf, vyf, held, E_impact, E_damp, E_act, W_ground, L2, E_law, y_ref, K,
+             n_turns) = before
             if turns is not None:
                 del turns[n_turns:]
             done = i
             break
     spring = None if kind == 0 else (y_ref, K)
-    return [x, y, vx, vy, xf, yf, vxf, vyf], held, (E_impact, E_damp, E_act, W_ground, L2), spring, done
+    return [x, y, vx, vy, xf, yf, vxf, vyf], held, (E_impact, E_damp, E_act, W_ground, L2, E_law), spring, done
 
 
 def advance_generic(state: RobotState, torque, ground: GroundInput, h: float,
@@ -551,22 +584,23 @@ def advance_generic(state: RobotState, torque, ground: GroundInput, h: float,
         """n RK4 substeps of dt; with stop_below, undo the first that ends with the foot below it."""
         nonlocal spring
         for i in range(n):
-            meters = (s.E_impact, s.E_damp, s.E_act, s.W_ground, s.L2)
+            meters = (s.E_impact, s.E_damp, s.E_act, s.W_ground, s.L2, s.E_law_damping)
             z_before, held_before = z, held
             z, held, lost = rd.update_hold(z, held, force(z), p)
             s.E_impact += lost
-            k1, d1, a1, w1, q1 = _rates(z, law, leg0, yf0, vyf0, ground, held, p, spring)
-            k2, d2, a2, w2, q2 = _rates(_axpy(z, 0.5 * dt, k1), law, leg0, yf0, vyf0, ground, held, p, spring)
-            k3, d3, a3, w3, q3 = _rates(_axpy(z, 0.5 * dt, k2), law, leg0, yf0, vyf0, ground, held, p, spring)
-            k4, d4, a4, w4, q4 = _rates(_axpy(z, dt, k3), law, leg0, yf0, vyf0, ground, held, p, spring)
+            k1, d1, a1, w1, q1, e1 = _rates(z, law, leg0, yf0, vyf0, ground, held, p, spring)
+            k2, d2, a2, w2, q2, e2 = _rates(_axpy(z, 0.5 * dt, k1), law, leg0, yf0, vyf0, ground, held, p, spring)
+            k3, d3, a3, w3, q3, e3 = _rates(_axpy(z, 0.5 * dt, k2), law, leg0, yf0, vyf0, ground, held, p, spring)
+            k4, d4, a4, w4, q4, e4 = _rates(_axpy(z, dt, k3), law, leg0, yf0, vyf0, ground, held, p, spring)
             w = dt / 6.0
             z_start, z = z, [zi + w * (a + 2.0 * (b + c) + d) for zi, a, b, c, d in zip(z, k1, k2, k3, k4)]
             s.E_damp += w * (d1 + 2.0 * (d2 + d3) + d4)
             s.E_act += w * (a1 + 2.0 * (a2 + a3) + a4)
             s.W_ground += w * (w1 + 2.0 * (w2 + w3) + w4)
             s.L2 += w * (q1 + 2.0 * (q2 + q3) + q4)
+            s.E_law_damping += w * (e1 + 2.0 * (e2 + e3) + e4)
             if stop_below is not None and z[I.YF] < stop_below:   # the foot reaches the ground: undo
-                s.E_impact, s.E_damp, s.E_act, s.W_ground, s.L2 = meters
+                s.E_impact, s.E_damp, s.E_act, s.W_ground, s.L2, s.E_law_damping = meters
                 return z_before, held_before, i
             if table and z[I.VYF] > 0.0 >= z_start[I.VYF] and z_start[I.YF] < spring[0]:
                 # maximum compression in this substep: the next hand-over, while there is one

@@ -271,7 +271,8 @@ class Terrain:
         self.E_plastic = 0.0
         self.n_instances = 0
 
-    def sample(self, t: float, foot_x: float, foot_y: float, foot_vy: float, turns=None) -> ContactResult:
+    def sample(self, t: float, foot_x: float, foot_y: float, foot_vy: float, turns=None,
+               damping: float | None = None) -> ContactResult:
         """Advance the contact state to time t (s) with the foot at (foot_x, foot_y) m moving
         vertically at foot_vy m/s; return the ground force and what goes with it.
 
@@ -281,7 +282,12 @@ class Terrain:
         compression (after a recompression, or the touchdown the law was handed for, where the
         instance open is in restitution or none is), so that its instances are those the robot
         integrated, however many the foot went through in the step. Without them a maximum
-        compression is located on the Hermite curve between samples (one per sample interval)."""
+        compression is located on the Hermite curve between samples (one per sample interval).
+
+        `damping`: None, or the energy (J) this terrain's law dissipated in its damping since the
+        last sample as that robot integrated it along its substeps: added to E_damping as it
+        is. Without it the loss is integrated along the Hermite curve between the samples
+        (damping_between), which is only as good as that curve over a long step."""
         y, y_dot = -foot_y, -foot_vy
         prev = self.prev
         before, self._ended = self.instance, None
@@ -306,7 +312,9 @@ class Terrain:
             stored = law.stored_energy(y, s)
             dissipation = law.dissipation_rate(y, y_dot, s)
             phase, surface, index = inst.phase, inst.y_ref, inst.i
-        if prev is not None and t > prev[0]:
+        if damping is not None:
+            self.E_damping += damping
+        elif prev is not None and t > prev[0]:
             first = before or inst or self._ended
             if first is not None:
                 last = inst or self._ended or before

@@ -46,6 +46,9 @@ VARIABLES = (
      "samples, one a step" % contact_mod.HANDOVERS, None),
 ) + tuple(("turn_y%d" % j, "input", "Real", "m", "foot height at the robot's maximum compression %d of the step" % j, None)
           for j in range(1, contact_mod.HANDOVERS + 1)) + (
+    ("law_damping", "input", "Real", "J", "from a robot that integrated the law over the step: the energy the law "
+     "dissipated in the terrain's damping over it, added to E_damping; negative (default -1, not connected): the terrain "
+     "integrates the loss itself along a cubic curve through its samples", None),
     ("F_g", "output", "Real", "N", "vertical ground force on the foot, >= 0", None),
     ("depth", "output", "Real", "m", "penetration below the undeformed surface, max(0, -foot_y)", None),
     ("surface_y", "output", "Real", "m", "surface height at the foot now (-y_e of the contact point)", None),
@@ -132,6 +135,7 @@ class TerrainSlave(shell.Shell):
         self.turns = -1
         for j in range(1, contact_mod.HANDOVERS + 1):
             setattr(self, "turn_y%d" % j, 0.0)
+        self.law_damping = -1.0
         self.k_g = _DEFAULTS.k_g
         self.c_a = _DEFAULTS.c_a
         self.n = _DEFAULTS.n
@@ -193,6 +197,10 @@ class TerrainSlave(shell.Shell):
             problem = self._turns_problem(current_time)
             if problem:
                 return self._fail(problem)
+        damping = self.law_damping
+        if not (isinstance(damping, (int, float)) and not isinstance(damping, bool) and math.isfinite(damping)):
+            return self._fail("terrain input law_damping = %r at t = %r: must be finite (negative: not given)"
+                              % (damping, current_time))
         if not (math.isfinite(step_size) and step_size > 0):
             return self._fail("terrain doStep step_size = %r: must be positive and finite" % (step_size,))
         if self._check_step("terrain", current_time, step_size) is not None:
@@ -223,7 +231,9 @@ class TerrainSlave(shell.Shell):
         is not finite (inputs of ~1e300 overflow the force law)."""
         n = self.turns
         turns = None if n < 0 else _TURN_HEIGHTS(self)[:n]
-        r = self.terrain.sample(t, self.foot_x, self.foot_y, self.foot_vy, turns)
+        damping = self.law_damping
+        r = self.terrain.sample(t, self.foot_x, self.foot_y, self.foot_vy, turns,
+                                damping if damping >= 0.0 else None)
         w = r.law
         if not all(map(math.isfinite, (r.F, r.depth, r.surface_y, r.E_damping, r.E_plastic, r.E_stored,
                                        r.dF_dy, r.dF_dvy, w.y_ref, w.stiffness, w.b_g, w.stiffness_r, w.ratio))):

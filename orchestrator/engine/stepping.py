@@ -122,14 +122,15 @@ class ContactAdaptiveStep:
     law's force reaches F_switch as the robot predicts it, except while the foot is below the
     undeformed surface (in its crater, whose law holds only over its footprint); a stance step,
     from the second the controller is in stance, at the first tick past the force falling below
-    F_switch, and is at most `growth` (2) times as long as the contact is old."""
+    F_switch, however long the contact has lasted (the robot integrates the force and hands the
+    terrain the damping loss it integrated, law_damping, so a long step books it exactly)."""
 
     def __init__(self, k_max: int, k_stance: int = 1, F_edge: float = 10.0, margin: float = 1e-3,
                  accel_bound: float = 200.0, g: float = 9.81, anticipate_edge: bool = False,
                  edge_safety: float = 1.25, k_handover: int | None = None, F_switch: float = 5.0,
-                 k_land: int = 3, k_rise: int | None = None, growth: int = 2):
+                 k_land: int = 3, k_rise: int | None = None):
         for name, k in (("k_max", k_max), ("k_stance", k_stance), ("k_handover", 1 if k_handover is None else k_handover),
-                        ("k_land", k_land), ("k_rise", 1 if k_rise is None else k_rise), ("growth", growth)):
+                        ("k_land", k_land), ("k_rise", 1 if k_rise is None else k_rise)):
             if not (isinstance(k, int) and k >= 1):
                 raise ValueError("%s = %r: must be an integer >= 1" % (name, k))
         self.k_handover, self.k_rise = k_handover, k_rise
@@ -137,7 +138,7 @@ class ContactAdaptiveStep:
             raise ValueError("edge_safety = %r: must be >= 1" % (edge_safety,))
         if not 0.0 < F_switch <= F_edge:
             raise ValueError("F_switch = %r: must be in (0, F_edge = %r] N" % (F_switch, F_edge))
-        self.k_max, self.k_stance, self.F_edge, self.growth = k_max, k_stance, F_edge, growth
+        self.k_max, self.k_stance, self.F_edge = k_max, k_stance, F_edge
         self.margin, self.accel_bound, self.g = margin, accel_bound, g
         self.anticipate_edge, self.edge_safety = bool(anticipate_edge), float(edge_safety)
         self.F_switch, self.k_land = float(F_switch), k_land
@@ -192,14 +193,11 @@ class ContactAdaptiveStep:
                 # inside the contact, or the controller has seen the touchdown: no longer than the
                 # contact has lasted, so that a short contact is not stepped over before its force
                 # is seen turning. With the robot's look-ahead of the liftoff (its last step already
-                # ran with the stance torque): twice that (the look-ahead sees the contact end; the
-                # limit keeps the terrain's bookkeeping of its damping, on a cubic through each
-                # step, within 2 mJ a hop), the last step ending at the first tick past the force
-                # falling to F_switch
+                # ran with the stance torque): up to the first tick past the force falling to
+                # F_switch, the look-ahead seeing the contact's end
                 ahead = r.get("lookahead_t", -1.0) if stance and self._stance_before else -1.0
                 self._stance_before = stance
-                age = max(1, master.tick - self._contact_start)
-                k = min(self.k_stance, self.growth * age if ahead >= 0.0 else age)
+                k = self.k_stance if ahead >= 0.0 else min(self.k_stance, max(1, master.tick - self._contact_start))
                 if self.k_handover is not None and _hands_over(tr):
                     # k_handover ticks for each maximum compression the robot can hand over at in one
                     # step; with k_rise, at most that once the body rises (where the paper's

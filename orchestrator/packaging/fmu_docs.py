@@ -401,9 +401,10 @@ from fmpy import simulate_fmu
 t = np.linspace(0.0, 0.12, 121)
 foot_y = 0.001 - 0.1 * np.minimum(t, 0.12 - t)      # m, 1 mm above the surface at both ends
 foot_vy = np.where(t < 0.06, -0.1, 0.1)             # m/s
-# turns, turn_y1, ...: a robot's maximum compressions; -1: none reported, the terrain finds them
+# turns, turn_y1, ..., law_damping: what a robot integrating the terrain's law reports over
+# its step (maximum compressions, damping loss); -1: none reported, the terrain finds them
 inputs = {"foot_x": 0.0 * t, "foot_y": foot_y, "foot_vy": foot_vy, "turns": -1 + 0 * t,
-          **{"turn_y%d" % j: 0.0 * t for j in range(1, 7)}}
+          **{"turn_y%d" % j: 0.0 * t for j in range(1, 7)}, "law_damping": -1 + 0 * t}
 signals = np.array(list(zip(t, *inputs.values())), dtype=[("time", float)] + [
     (name, int if name == "turns" else float) for name in inputs])
 result = simulate_fmu("terrain.fmu", stop_time=0.12, output_interval=1e-3, input=signals,

@@ -39,8 +39,9 @@ HANDOVERS = 6
 LAW = ("law", "law_y_ref", "law_stiffness", "law_b_g", "law_n", "law_stiffness_r", "law_ratio", "law_handovers") + \
     tuple("law_%s%d" % (v, j) for j in range(2, HANDOVERS + 1) for v in ("stiffness_r", "ratio"))
 """The terrain's force law for the step (coupling "law"): the robot integrates it itself."""
-TURNS = ("turns",) + tuple("turn_y%d" % j for j in range(1, HANDOVERS + 1))
-"""The robot's maximum compressions of the step (coupling "law"): the terrain takes them."""
+TURNS = ("turns",) + tuple("turn_y%d" % j for j in range(1, HANDOVERS + 1)) + ("law_damping",)
+"""The robot's maximum compressions of the step and the law's damping loss over it (coupling
+"law"): the terrain takes them."""
 METERS = ("E_act", "W_ground", "L2", "E_impact")
 """The robot's energy meters the controller reads (its gait integrals, exact at any step)."""
 

@@ -316,13 +316,13 @@ class ContactAhead(Contact):
 
 @pytest.mark.parametrize("F_peak, D", [(180.0, 0.08), (200.0, 0.2), (60.0, 0.03), (1000.0, 0.015)])
 def test_stance_steps_from_the_robots_look_ahead_end_a_tick_past_the_liftoff(F_peak, D):
-    """With the robot's lookahead_t in a contact, stance steps are up to twice as long as the
-    contact is old (up to k_stance) from the second step the controller is in stance (the first
-    after its switch, its torque not yet the robot's: as long as the contact is old), the last
-    ending at the first tick past the force falling to 5 N, where the controller sees the
-    liftoff: fewer steps than without it, and the same liftoff tick or an earlier one (a 15 ms
-    stiff contact too, whose liftoff twice the age without the look-ahead saw 7 ticks late). The
-    k_handover cap on plastic ground stays."""
+    """With the robot's lookahead_t in a contact, stance steps are k_stance long from the second
+    step the controller is in stance (the first after its switch, its torque not yet the
+    robot's: as long as the contact is old), however young the contact, the last ending at the
+    first tick past the force falling to 5 N, where the controller sees the liftoff: fewer
+    steps than without it, and the same liftoff tick or an earlier one (a 15 ms stiff contact
+    too, whose liftoff twice the age without the look-ahead saw 7 ticks late). The k_handover
+    cap on plastic ground stays."""
     p = ContactAdaptiveStep(k_max=50, k_stance=100, anticipate_edge=True)
     c = ContactAhead(F_peak, D, horizon=100 * 2e-4)
     steps, lengths, start = 0, [], c.tick if c.values["terrain"]["F_g"] > 0.0 else None
@@ -342,8 +342,8 @@ def test_stance_steps_from_the_robots_look_ahead_end_a_tick_past_the_liftoff(F_p
         steps += 1
     assert c.release() <= c.t < c.release() + 2e-4 + 1e-12
     assert lengths[0] <= max(1, age) < 100     # the first stance step: no longer than the contact is old
-    assert all(k <= min(100, 2 * a) for k, a in zip(lengths[1:], ages[1:]))   # then up to twice that
-    assert any(k > a for k, a in zip(lengths[1:], ages[1:])) or max(lengths) == 100
+    assert all(k == 100 for k in lengths[1:-1]) and lengths[-1] <= 100   # then k_stance, the last to the liftoff
+    assert any(k > 2 * a for k, a in zip(lengths[1:], ages[1:])) or len(lengths) <= 2
     q, d = ContactAdaptiveStep(k_max=50, k_stance=100, anticipate_edge=True), Contact(F_peak, D)
     steps_while(d, q, 0)
     assert steps < steps_while(d, q, 1) and c.t <= d.t

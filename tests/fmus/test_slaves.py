@@ -191,7 +191,8 @@ def test_slaves_wired_as_the_master_wires_them_agree_through_long_steps_on_plast
     hand-over table one way, the robot's maximum compressions the other) through 20 ms steps on
     stiff plastic ground, the foot bouncing several times a step: after every step the terrain's
     force is the force the robot ended the step with (the terrain's instances are the robot's),
-    and the hand-overs never ran out."""
+    and the hand-overs never ran out; the terrain's damping loss is the sum of the robot's
+    law_damping over the steps (-1 before the terrain hands a law)."""
     from orchestrator.runs.wiring import HANDOVERS, LAW, TURNS
     from robot_fmu.stepper import HANDOVERS as ROBOT_HANDOVERS
     from terrain_fmu.contact import HANDOVERS as TERRAIN_HANDOVERS
@@ -199,11 +200,13 @@ def test_slaves_wired_as_the_master_wires_them_agree_through_long_steps_on_plast
     t = make(TerrainSlave, k_g=1e6, a=3.0)
     r = make(RobotSlave, y0=0.305, vx0=0.0, sensor_noise_F=0.0)
     r.tau = 0.0
-    time, h, most = 0.0, 1e-3, 0
+    time, h, most, damped = 0.0, 1e-3, 0, 0.0
     for _ in range(60):
         for name in LAW + ("F_g",):
             setattr(r, name, getattr(t, name))
         assert r.do_step(time, h)
+        assert (r.law_damping >= 0.0) == (r.law != 0)
+        damped += max(r.law_damping, 0.0)
         for name in ("foot_x", "foot_y", "foot_vy") + TURNS:
             setattr(t, name, getattr(r, name))
         assert t.do_step(time, h)
@@ -215,6 +218,7 @@ def test_slaves_wired_as_the_master_wires_them_agree_through_long_steps_on_plast
         if t.phase >= 0:
             h = 2e-2
     assert most >= 2 and t.impact_index > 2
+    assert damped > 5e-3 and t.E_damping == pytest.approx(damped, rel=1e-12)   # 8.1e-3 J
 
 
 @pytest.mark.parametrize("values, says", [
@@ -236,8 +240,9 @@ def test_robot_slave_names_a_bad_hand_over_table_input(values, says):
 
 
 @pytest.mark.parametrize("values, says", [({"turns": -2}, "turns = -2 at t = 0.0: must be an integer >= -1"),
-                                          ({"turns": 2, "turn_y2": math.inf}, "turn_y2 = inf at t = 0.0: must be finite")])
-def test_terrain_slave_names_a_bad_turns_input(values, says):
+                                          ({"turns": 2, "turn_y2": math.inf}, "turn_y2 = inf at t = 0.0: must be finite"),
+                                          ({"law_damping": math.nan}, "law_damping = nan at t = 0.0: must be finite")])
+def test_terrain_slave_names_a_bad_turns_or_damping_input(values, says):
     t = make(TerrainSlave)
     t.foot_y = 0.01
     for name, value in values.items():

@@ -101,17 +101,22 @@ def test_fig7_xmp_as_shipped_meets_the_accuracy_target(tmp_path):
     assert max(abs(a["apex_height"] - b["apex_height"]) for a, b in zip(co.hops, ref.hops)) < 5e-4
     assert max(abs(a["apex_vx"] - b["apex_vx"]) for a, b in zip(co.hops, ref.hops)) < 5e-3
     # the energy bookkeeping closes hop by hop with stance steps of up to 2e-2 s: the terrain
-    # integrates its damping along the foot's path between samples (2.05e-3 J measured; the
-    # trapezoidal rule on the samples gave 2.2e-2 J at these steps, 1.4e-3 J at 2e-3 s steps)
+    # takes its damping loss as the robot integrated it along its substeps (law_damping;
+    # 3e-5 J measured, and 0.39 mJ a hop from the reference engine's loss). Integrated by the
+    # terrain along a cubic through its samples it was 3.7e-3 J; by the trapezoidal rule on
+    # the samples 2.2e-2 J.
     from orchestrator.runs.hops import add_residuals
     assert spec.coupling == "law" and spec.step_stance >= 1e-2
-    assert max(abs(r["E_residual"]) for r in add_residuals(co.hops)) < 5e-3
+    assert max(abs(r["E_residual"]) for r in add_residuals(co.hops)) < 3e-4
+    per_hop = lambda rows: [b["E_terrain_damping"] - a["E_terrain_damping"] for a, b in zip(rows, rows[1:])]
+    assert max(abs(a - b) for a, b in zip(per_hop(co.hops), per_hop(ref.hops))) < 1e-3
 
 
 def test_the_look_ahead_scheme_meets_the_accuracy_target_in_fewer_steps(tmp_path):
     """Fig. 7 x-MP with `flight_lookahead` (the robot's look-ahead ends the flight and stance
     steps): every apex within 0.5 mm and 0.005 m/s of the reference engine, no late contact,
-    the energy residual within 5 mJ a hop, in at most 0.7 of the default scheme's steps."""
+    the energy residual within 0.3 mJ a hop (3e-5 J measured), in at most 0.7 of the default
+    scheme's steps."""
     import dataclasses
     from pathlib import Path
 
@@ -125,5 +130,5 @@ def test_the_look_ahead_scheme_meets_the_accuracy_target_in_fewer_steps(tmp_path
     assert ahead.outcome.ok and len(ahead.hops) == len(ref.hops) > 60 and ahead.late_contacts == 0
     assert max(abs(a["apex_height"] - b["apex_height"]) for a, b in zip(ahead.hops, ref.hops)) < 5e-4
     assert max(abs(a["apex_vx"] - b["apex_vx"]) for a, b in zip(ahead.hops, ref.hops)) < 5e-3
-    assert max(abs(r["E_residual"]) for r in add_residuals(ahead.hops)) < 5e-3
+    assert max(abs(r["E_residual"]) for r in add_residuals(ahead.hops)) < 3e-4
     assert ahead.outcome.steps < 0.7 * co.outcome.steps

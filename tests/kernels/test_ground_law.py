@@ -23,6 +23,7 @@ from robot_fmu.stepper import (
     advance_generic,
     ground_after,
     handed_over,
+    law_dissipation,
     law_force,
     time_to_force,
     time_to_release,
@@ -63,6 +64,26 @@ def test_the_robots_law_force_is_the_terrains_force_law(model):
         assert law_force(-y, -y_dot, w.y_ref, w.stiffness, ground_of(w)) == pytest.approx(expected, rel=1e-12, abs=1e-12)
         clamped += expected == 0.0
     assert clamped > 20
+
+
+@pytest.mark.parametrize("model", [0, 1, 2])
+def test_the_robots_law_dissipation_is_the_terrains_dissipation_rate(model):
+    """law_dissipation (the robot, foot frame) equals law.dissipation_rate (the terrain, depth
+    frame) for the spring the terrain hands over, at random depths and rates: where the force
+    is positive, where the law is clamped (the spring's elastic power) and off the ground."""
+    rng = random.Random(10 + model)
+    n = 1.0 if model == 2 else 1.5
+    p = TerrainParams(k_g=rng.uniform(5e4, 1e6), c_a=0.2, n=n, a=0.0 if model else 1.5, model=model)
+    inst = start_instance(1, rng.uniform(0, 0.01), 1.0, p)
+    w = instance_law(inst, 0.0)
+    kinds = set()
+    for _ in range(400):
+        y, y_dot = rng.uniform(-0.005, 0.03), rng.uniform(-8, 3)
+        expected = law.dissipation_rate(y, y_dot, inst.spring)
+        got = law_dissipation(-y, -y_dot, w.y_ref, w.stiffness, ground_of(w))
+        assert got == pytest.approx(expected, rel=1e-12, abs=1e-12)
+        kinds.add("off" if y <= inst.spring.y_ref else "clamped" if law.force(y, y_dot, inst.spring) == 0.0 else "on")
+    assert kinds == {"off", "clamped", "on"}
 
 
 @pytest.mark.parametrize("rule", [YE_RULE_EXACT, YE_RULE_PAPER])
@@ -179,10 +200,56 @@ def test_the_written_out_law_substeps_give_the_numbers_of_the_generic_rk4():
         h = rng.choice([2e-4, 2e-3, 1e-2, 3.7e-3])
         a, b = advance(s, tau, g, h, p, 4e-4, 1e-3), advance_generic(s, tau, g, h, p, 4e-4, 1e-3)
         assert list(a.z) == list(b.z)
-        assert (a.held, a.E_damp, a.E_act, a.E_impact, a.W_ground, a.L2, a.F_end) == \
-            (b.held, b.E_damp, b.E_act, b.E_impact, b.W_ground, b.L2, b.F_end)
+        assert (a.held, a.E_damp, a.E_act, a.E_impact, a.W_ground, a.L2, a.F_end, a.E_law_damping) == \
+            (b.held, b.E_damp, b.E_act, b.E_impact, b.W_ground, b.L2, b.F_end, b.E_law_damping)
         turned += g.hands_over and z[7] <= 0.0 < a.z[7]
     assert turned > 30
+
+
+@pytest.mark.parametrize("a", [0.0, 1.5])
+def test_the_laws_damping_over_a_whole_contact_follows_dop853(a):
+    """The terrain's damping loss the robot integrates along its substeps (E_law_damping) over
+    a 90 ms step through a whole contact (the hand-over at the lowest point, the bounce on the
+    restitution spring, liftoff) against scipy's DOP853 with the loss as a quadrature state and
+    the hand-over as a located event: within 5e-4 relative at 4e-4 s substeps, converging with
+    finer ones. On elastic ground (a = 0, no hand-over, the spring unloaded at the end) it is
+    also the energy balance: the work the ground took from the foot (-W_ground) plus what the
+    spring held at the start, to RK4 accuracy."""
+    p = RobotParams()
+    inst = start_instance(1, 0.0, 1.0, TerrainParams(k_g=4e5, c_a=0.2, a=a))
+    z0 = vertical_drop(p)
+    w = instance_law(inst, 0.0)
+    g = ground_of(w, law.force(-z0[5], -z0[7], inst.spring))
+    T = 0.09
+
+    def rhs(level, stiffness):
+        def f(t, z):
+            F = law_force(z[5], z[7], level, stiffness, g)
+            return list(rd.derivatives(z[:8], 0.0, F, F >= p.F_stick, p)) + [
+                law_dissipation(z[5], z[7], level, stiffness, g)]
+        return f
+
+    turn = lambda t, z: z[7]
+    turn.terminal, turn.direction = True, 1
+    opts = dict(method="DOP853", rtol=1e-12, atol=1e-14)
+    first = solve_ivp(rhs(w.y_ref, w.stiffness), (0, T), list(z0) + [0.0], events=turn, **opts)
+    t_turn, z_turn = first.t_events[0][0], first.y_events[0][0]
+    second = solve_ivp(rhs(handed_over(z_turn[5], w.y_ref, g), w.stiffness_r), (t_turn, T), z_turn, **opts)
+    exact = second.y[8, -1]
+    assert exact > 0.05     # J (of about 0.4 J the foot brings in)
+
+    def run(sub):
+        return advance(RobotState(list(z0), held=True), TorqueInput(0.0), g, T, p, sub, sub)
+
+    coarse, fine = run(4e-4), run(5e-5)
+    # 1.6e-5 and 3.8e-4 measured (the hand-over is taken at the end of the substep it falls in)
+    assert coarse.E_law_damping == pytest.approx(exact, rel=5e-4)
+    assert abs(fine.E_law_damping - exact) < abs(coarse.E_law_damping - exact) / 8
+    held_at_start = law.stored_energy(-z0[5], inst.spring)     # the foot starts 0.5 mm in
+    if a == 0.0:
+        assert held_at_start - coarse.W_ground == pytest.approx(coarse.E_law_damping, rel=1e-4)
+    else:   # the permanent deformation took the rest
+        assert held_at_start - coarse.W_ground > 1.2 * coarse.E_law_damping
 
 
 def test_energy_closes_over_a_contact_integrated_with_the_law():
@@ -321,8 +388,8 @@ def test_the_written_out_armed_substeps_give_the_numbers_of_the_generic_rk4():
         h = rng.choice([2e-4, 2e-3, 1e-2, 2e-2, 3.7e-3])
         a, b = advance(s, tau, g, h, p, 4e-4, 1e-3), advance_generic(s, tau, g, h, p, 4e-4, 1e-3)
         assert list(a.z) == list(b.z)
-        assert (a.held, a.E_damp, a.E_act, a.E_impact, a.W_ground, a.L2, a.F_end) == \
-            (b.held, b.E_damp, b.E_act, b.E_impact, b.W_ground, b.L2, b.F_end)
+        assert (a.held, a.E_damp, a.E_act, a.E_impact, a.W_ground, a.L2, a.F_end, a.E_law_damping) == \
+            (b.held, b.E_damp, b.E_act, b.E_impact, b.W_ground, b.L2, b.F_end, b.E_law_damping)
         touched += a.z[5] < g.law_y_ref
     assert touched > 50
 
@@ -491,8 +558,8 @@ def test_the_written_out_hand_over_tables_give_the_numbers_of_the_generic_rk4():
         s, tau, h = RobotState(z, True), TorqueInput(rng.uniform(-3, 3)), rng.choice([4e-3, 1.2e-2, 2e-2])
         a, b = advance(s, tau, g, h, p, 4e-4, 1e-3), advance_generic(s, tau, g, h, p, 4e-4, 1e-3)
         assert list(a.z) == list(b.z) and a.turns == b.turns
-        assert (a.held, a.E_damp, a.E_act, a.E_impact, a.W_ground, a.L2, a.F_end) == \
-            (b.held, b.E_damp, b.E_act, b.E_impact, b.W_ground, b.L2, b.F_end)
+        assert (a.held, a.E_damp, a.E_act, a.E_impact, a.W_ground, a.L2, a.F_end, a.E_law_damping) == \
+            (b.held, b.E_damp, b.E_act, b.E_impact, b.W_ground, b.L2, b.F_end, b.E_law_damping)
         several += len(a.turns) > 1 + len(later)
     assert several > 10
 

@@ -170,8 +170,8 @@ def test_the_written_out_substeps_give_the_numbers_of_the_generic_rk4():
         h = rng.choice([2e-4, 2e-3, 1e-2, 3.7e-3])
         a, b = advance(s, tau, ground, h, p, 4e-4, 5e-4), advance_generic(s, tau, ground, h, p, 4e-4, 5e-4)
         assert list(a.z) == list(b.z)
-        assert (a.held, a.E_damp, a.E_act, a.E_impact, a.W_ground, a.L2, a.fallen) == \
-            (b.held, b.E_damp, b.E_act, b.E_impact, b.W_ground, b.L2, b.fallen)
+        assert (a.held, a.E_damp, a.E_act, a.E_impact, a.W_ground, a.L2, a.fallen, a.E_law_damping) == \
+            (b.held, b.E_damp, b.E_act, b.E_impact, b.W_ground, b.L2, b.fallen, b.E_law_damping)
         seen["hold starts"] += b.held and not held
         seen["hold ends"] += held and not b.held
         seen["saturated"] += abs(getattr(tau, "tau", tau)) > p.tau_max
