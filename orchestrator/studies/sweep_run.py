@@ -353,12 +353,26 @@ def _execute(sweep, todo, out_dir, scheduler, workers, progress, client, n_done,
 
 def _close(client, cluster) -> None:
     """Close what this sweep opened; a second Ctrl-C or SIGTERM meanwhile waits (the worker
-    processes must not be left behind)."""
+    processes must not be left behind). The workers of our own cluster are told first to keep
+    quiet about the scheduler going away: a worker's heartbeat can fall in the moment the
+    scheduler has closed and the worker not yet, and it logs that as an error with a traceback
+    (dask/distributed#7105; one in a 10,000-run sweep here)."""
     with interrupt.deferred(then=False):
+        if client is not None and cluster is not None:
+            try:
+                client.run(_quiet_at_close, on_error="ignore")
+            except Exception:   # a worker already gone: nothing to quiet
+                pass
         if client is not None:
             client.close()
         if cluster is not None:
             cluster.close()
+
+
+def _quiet_at_close() -> None:
+    """In a worker of our own cluster, as it closes: its lost-scheduler messages off."""
+    for name in ("distributed.worker", "distributed.core", "distributed.comm"):
+        logging.getLogger(name).setLevel(logging.CRITICAL)
 
 
 def client_fmus(client) -> str:

@@ -412,3 +412,40 @@ def test_a_sweep_run_records_one_column_and_gives_the_row_of_the_full_record(tmp
             row.pop("wall")
         assert rows[0] == rows[1]
         assert lean.hops == full.hops
+
+
+def test_our_own_clusters_workers_are_quieted_before_it_closes():
+    """A worker's heartbeat can fall in the moment the scheduler of our own LocalCluster has
+    closed (dask/distributed#7105: an ERROR with a traceback on stderr at the end of a good
+    sweep); `_close` first has every worker raise its distributed loggers to CRITICAL, then
+    closes the client and the cluster. A user's scheduler (no cluster of ours) is left as it
+    is."""
+    import logging
+
+    from orchestrator.studies import sweep_run
+    cluster = LocalCluster(n_workers=1, threads_per_worker=1, processes=True, dashboard_address=None,
+                           silence_logs=logging.ERROR)
+    client = __import__("distributed").Client(cluster)
+    try:
+        levels = client.run(lambda: logging.getLogger("distributed.worker").getEffectiveLevel())
+        assert all(level < logging.CRITICAL for level in levels.values())
+        calls = []
+        real_run = client.run
+
+        def watched(fn, *a, **k):
+            calls.append(fn)
+            out = real_run(fn, *a, **k)
+            calls.append(real_run(lambda: logging.getLogger("distributed.worker").level))
+            return out
+
+        client.run = watched
+        sweep_run._close(client, cluster)
+        assert calls[0] is sweep_run._quiet_at_close
+        assert all(level == logging.CRITICAL for level in calls[1].values())
+    finally:
+        client.close()
+        cluster.close()
+    user = mock.Mock()
+    sweep_run._close(user, None)
+    user.run.assert_not_called()
+    user.close.assert_called_once()
