@@ -119,8 +119,9 @@ class ContactAdaptiveStep:
 
     With the robot's look-ahead (its output `lookahead_t`, watched when the run sets the robot's
     lookahead_F: run key flight_lookahead): a flight step ends at the last tick before the armed
-    law's force reaches F_switch as the robot predicts it, except while the foot is below the
-    undeformed surface (in its crater, whose law holds only over its footprint); a stance step,
+    law's force reaches F_switch as the robot predicts it, once the body descends (the apex is
+    located between the samples around it) and except while the foot is below the undeformed
+    surface (in its crater, whose law holds only over its footprint); a stance step,
     from the second the controller is in stance, at the first tick past the force falling below
     F_switch, however long the contact has lasted (the robot integrates the force and hands the
     terrain the damping loss it integrated, law_damping, so a long step books it exactly)."""
@@ -239,6 +240,13 @@ class ContactAdaptiveStep:
             # in a crater: the law armed belongs to where the foot is now, and a foot moving on may
             # leave its footprint within a long step (into the hollow beside it, where the terrain
             # would arm none): the bound's short steps let the terrain re-arm
+            ahead = -1.0
+        elif r["vy"] > 0.0:
+            # the body still rising: the apex is located between the samples around it, its speed
+            # on the line between them, and after a liftoff the flight servo swings the leg hard
+            # (the body's vx moves by 0.1 m/s in 20 ms): a 20 ms step across the apex put it
+            # 0.011 m/s off the reference engine, and the x-MP aims its next liftoff by it; the
+            # bound's steps, as before, until the body descends
             ahead = -1.0
         if ahead >= 0.0:
             # the robot's look-ahead (its own integration of the coming flight with the law armed

@@ -461,8 +461,24 @@ def test_in_a_crater_the_look_ahead_is_not_taken():
     bound = ContactAdaptiveStep(k_max=100, k_stance=100, anticipate_edge=True)
     without = dict(in_crater, lookahead_t=-1.0)
     assert p.ticks(Values(in_crater, dict(tr), {"phase": 0})) == bound.ticks(Values(without, dict(tr), {"phase": 0})) < 100
-    above = {"foot_y": 0.001, "foot_vy": 0.29, "vy": 0.45, "lookahead_t": 0.02}
+    above = {"foot_y": 0.001, "foot_vy": 0.29, "vy": -0.05, "lookahead_t": 0.02}
     assert p.ticks(Values(above, dict(tr, surface_y=0.0), {"phase": 0})) == 100
+
+
+def test_the_look_ahead_is_taken_once_the_body_descends():
+    """While the body still rises, the bound's steps (the apex is located between the samples
+    around it, and a 20 ms step across it while the flight servo swings the leg put its speed
+    0.011 m/s off); the robot's look-ahead once the body descends."""
+    tr = {"F_g": 0.0, "surface_y": 0.0, "law": 1, "law_y_ref": 0.0, "law_stiffness": 1.7e5, "law_b_g": 8e4,
+          "law_n": 1.5, "law_ratio": 1.0, "law_stiffness_r": 1.7e5, "phase": -1}
+    rising = {"foot_y": 0.03, "foot_vy": 0.2, "vy": 0.2, "lookahead_t": 0.02}
+    p = ContactAdaptiveStep(k_max=100, k_stance=100, anticipate_edge=True)
+    bound = ContactAdaptiveStep(k_max=100, k_stance=100, anticipate_edge=True)
+    k_bound = bound.ticks(Values(dict(rising, lookahead_t=-1.0), dict(tr), {"phase": 0}))
+    assert p.ticks(Values(rising, dict(tr), {"phase": 0})) == k_bound < 100
+    falling = dict(rising, foot_vy=-0.2, vy=-0.2)
+    assert bound.ticks(Values(dict(falling, lookahead_t=-1.0), dict(tr), {"phase": 0})) < 100
+    assert p.ticks(Values(falling, dict(tr), {"phase": 0})) == 100
 
 
 @pytest.mark.parametrize("y0, v0, a", [(0.02, -0.6, 9.81), (0.05, 0.0, 150.0), (0.004, -0.3, 9.81)])
