@@ -32,15 +32,14 @@ Format (all values SI; every key is optional unless marked)::
     max_hops = 10                         # stop at the apex after this many liftoffs (0: no limit)
     record = ["robot.y", "terrain.F_g"]   # extra variables to record (component.variable)
     decimation = 10                       # record every n-th step
-    flight_lookahead = false              # coupling "law" with step_flight: true ends a flight
-                                          #  step at the last tick before, a stance step at the
-                                          #  first tick past, the force crossing the controller's
-                                          #  threshold as the robot's own look-ahead predicts it
-                                          #  (its lookahead_t; not while the foot is in its
-                                          #  crater): 35 to 40 % fewer steps, opt-in while its
-                                          #  map is checked (README, Performance); false
-                                          #  (default): where a bound on the foot's acceleration
-                                          #  and the force's extrapolation allow
+    flight_lookahead = true               # coupling "law" with step_flight: true (default) ends
+                                          #  a flight step at the last tick before, a stance step
+                                          #  at the first tick past, the force crossing the
+                                          #  controller's threshold as the robot's own look-ahead
+                                          #  predicts it (its lookahead_t; not while the foot is
+                                          #  in its crater): 33 to 39 % fewer steps (README,
+                                          #  Performance); false: where a bound on the foot's
+                                          #  acceleration and the force's extrapolation allow
 
     [robot]        # robot FMU parameters by their the public interface (docs/fmus.md) names (M, m, L, ..., y0, vx0);
                    # sensor_* (robot_fmu/sensors.py): any of them makes the controller read the
@@ -145,7 +144,7 @@ class RunSpec:
     max_hops: int = 0
     record: list = field(default_factory=list)
     decimation: int = 10
-    flight_lookahead: bool = False
+    flight_lookahead: bool = True
 
     # the components' frozen parameter classes, defaults from the kernels (never literals here);
     # the dicts above hold what the scenario gave, which is what the FMUs are told

@@ -86,7 +86,7 @@ def test_energy_residual_monitors_the_coupling_error(tmp_path):
 
 
 def test_fig7_xmp_as_shipped_meets_the_accuracy_target(tmp_path):
-    """The shipped Fig. 7 x-MP run (default scheme) against the reference engine at rtol 1e-10:
+    """The shipped Fig. 7 x-MP run (default scheme: the robot's look-ahead) against the reference engine at rtol 1e-10:
     every apex within 0.5 mm in height and 0.005 m/s in speed, the same number of hops, and
     no long flight step that ended in a contact."""
     from pathlib import Path
@@ -112,11 +112,11 @@ def test_fig7_xmp_as_shipped_meets_the_accuracy_target(tmp_path):
     assert max(abs(a - b) for a, b in zip(per_hop(co.hops), per_hop(ref.hops))) < 1e-3
 
 
-def test_the_look_ahead_scheme_meets_the_accuracy_target_in_fewer_steps(tmp_path):
-    """Fig. 7 x-MP with `flight_lookahead` (the robot's look-ahead ends the flight and stance
-    steps): every apex within 0.5 mm and 0.005 m/s of the reference engine, no late contact,
-    the energy residual within 0.3 mJ a hop (3e-5 J measured), in at most 0.7 of the default
-    scheme's steps."""
+def test_the_bounds_meet_the_accuracy_target_in_more_steps(tmp_path):
+    """Fig. 7 x-MP with `flight_lookahead = false` (the bounds end the flight and stance steps,
+    the default before session 8): every apex within 0.5 mm and 0.005 m/s of the reference
+    engine, no late contact, the energy residual within 0.3 mJ a hop (3e-5 J measured); the
+    default, the robot's look-ahead, takes at most 0.7 of its steps (0.63 measured)."""
     import dataclasses
     from pathlib import Path
 
@@ -124,11 +124,11 @@ def test_the_look_ahead_scheme_meets_the_accuracy_target_in_fewer_steps(tmp_path
     from orchestrator.runs.spec import load_scenario
     spec = next(r for r in load_scenario(str(Path(__file__).resolve().parents[2] / "scenarios" / "fig7.toml")).runs
                 if r.name == "xmp")
-    assert not spec.flight_lookahead   # off by default
-    ahead = run_cosim(dataclasses.replace(spec, flight_lookahead=True), str(tmp_path), progress=False)
+    assert spec.flight_lookahead   # on by default
+    bounds = run_cosim(dataclasses.replace(spec, flight_lookahead=False), str(tmp_path), progress=False)
     co, ref = run_cosim(spec, str(tmp_path), progress=False), run_reference(spec, str(tmp_path), progress=False)
-    assert ahead.outcome.ok and len(ahead.hops) == len(ref.hops) > 60 and ahead.late_contacts == 0
-    assert max(abs(a["apex_height"] - b["apex_height"]) for a, b in zip(ahead.hops, ref.hops)) < 5e-4
-    assert max(abs(a["apex_vx"] - b["apex_vx"]) for a, b in zip(ahead.hops, ref.hops)) < 5e-3
-    assert max(abs(r["E_residual"]) for r in add_residuals(ahead.hops)) < 3e-4
-    assert ahead.outcome.steps < 0.7 * co.outcome.steps
+    assert bounds.outcome.ok and len(bounds.hops) == len(ref.hops) > 60 and bounds.late_contacts == 0
+    assert max(abs(a["apex_height"] - b["apex_height"]) for a, b in zip(bounds.hops, ref.hops)) < 5e-4
+    assert max(abs(a["apex_vx"] - b["apex_vx"]) for a, b in zip(bounds.hops, ref.hops)) < 5e-3
+    assert max(abs(r["E_residual"]) for r in add_residuals(bounds.hops)) < 3e-4
+    assert co.outcome.steps < 0.7 * bounds.outcome.steps
