@@ -134,6 +134,15 @@ class RobotState:
                           self.W_ground, self.fallen, self.L2, self.F_end, E_law_damping=self.E_law_damping)
 
 
+def _meters(s: RobotState) -> tuple:
+    """The state's cumulative meters in the order _substeps carries them."""
+    return s.E_impact, s.E_damp, s.E_act, s.W_ground, s.L2, s.E_law_damping
+
+
+def _set_meters(s: RobotState, meters: tuple) -> None:
+    s.E_impact, s.E_damp, s.E_act, s.W_ground, s.L2, s.E_law_damping = meters
+
+
 def linear_force(yf: float, vyf: float, yf0: float, vyf0: float, g: GroundInput) -> float:
     """The ground force model over the step at foot height yf and velocity vyf, N, clamped at
     zero; (yf0, vyf0) is the foot state the terrain's outputs belong to."""
@@ -206,9 +215,9 @@ def linear_torque(gamma: float, gamma_dot: float, gamma0: float, gamma_dot0: flo
 def _rates(z, torque, leg0, yf0, vyf0, ground, held, p, spring=None):
     """dz/dt of eqs. (11)-(15) on plain floats, plus the rates of the meters: leg damping
     b l_dot^2, actuator tau gamma_dot, ground work F vy_ft, l_dot^2, the law's damping
-    (law_dissipation; zero without the law). `torque` is a number (held)
-    or a TorqueInput linearised about leg0 = (gamma0, gamma_dot0); `spring` (y_ref, stiffness)
-    with the terrain's law, else the force is linearised about (yf0, vyf0)."""
+    (law_dissipation; zero without the law). `torque` is a number (held) or a TorqueInput
+    linearised about leg0 = (gamma0, gamma_dot0); `spring` (y_ref, stiffness) with the
+    terrain's law, else the force is linearised about (yf0, vyf0)."""
     x, y, vx, vy, xf, yf, vxf, vyf = z
     dx, dy, dvx, dvy = xf - x, yf - y, vxf - vx, vyf - vy
     l2 = dx * dx + dy * dy
@@ -292,7 +301,7 @@ def advance(state: RobotState, torque, ground: GroundInput, h: float,
         return s
     z, law, leg0, n_sub = _step_setup(s, torque, ground, h, p, max_substep, max_substep_flight)
     yf0, vyf0 = z[5], z[7]
-    held, meters, rest = s.held, (s.E_impact, s.E_damp, s.E_act, s.W_ground, s.L2, s.E_law_damping), h
+    held, meters, rest = s.held, _meters(s), h
     n_flight = _flight_first(z, ground, h, max_substep, max_substep_flight)
     if n_flight:   # airborne substeps until the foot would reach the ground, the rest in contact-sized ones
         z, held, meters, spring, done = _substeps(z, held, meters, law, leg0, ground, h / n_flight, n_flight, p,
@@ -303,7 +312,7 @@ def advance(state: RobotState, torque, ground: GroundInput, h: float,
     if n_sub:
         z, held, meters, spring, _ = _substeps(z, held, meters, law, leg0, ground, rest / n_sub, n_sub, p,
                                                turns=s.turns, compiled=compiled)
-    s.E_impact, s.E_damp, s.E_act, s.W_ground, s.L2, s.E_law_damping = meters
+    _set_meters(s, meters)
     s.leg = rd.leg(z) if all(map(math.isfinite, z)) and z[1] >= p.y_fall else None
     s.fallen = rd.fall_reason(z, p, lg=s.leg)
     s.z, s.held, s.spring = z, held, spring     # a list of floats: no numpy in the per-step path
@@ -330,8 +339,7 @@ def time_to_force(state: RobotState, torque, ground: GroundInput, F: float, hori
     if state.fallen or not armed(state.z, ground) or not (F > 0.0 and horizon > 0.0):
         return None
     z, law, leg0, _ = _step_setup(state, torque, ground, horizon, p, max_substep, max_substep_flight)
-    held, meters = state.held, (state.E_impact, state.E_damp, state.E_act, state.W_ground, state.L2,
-                      state.E_law_damping)
+    held, meters = state.held, _meters(state)
     dt = max_substep_flight if max_substep_flight is not None and max_substep_flight > max_substep else max_substep
     n = max(1, int(math.ceil(horizon / dt - 1e-9)))
     dt = horizon / n
@@ -391,8 +399,7 @@ def time_to_release(state: RobotState, torque, ground: GroundInput, F: float, ho
     if not law_force(z[I.YF], z[I.VYF], ground.law_y_ref, ground.law_stiffness, ground) > F:
         return None
     _, law, leg0, _ = _step_setup(state, torque, ground, horizon, p, max_substep, None)
-    held, meters = state.held, (state.E_impact, state.E_damp, state.E_act, state.W_ground, state.L2,
-                      state.E_law_damping)
+    held, meters = state.held, _meters(state)
     n = max(1, int(math.ceil(horizon / max_substep - 1e-9)))
     dt = horizon / n
     turns = []
@@ -584,7 +591,7 @@ def advance_generic(state: RobotState, torque, ground: GroundInput, h: float,
         """n RK4 substeps of dt; with stop_below, undo the first that ends with the foot below it."""
         nonlocal spring
         for i in range(n):
-            meters = (s.E_impact, s.E_damp, s.E_act, s.W_ground, s.L2, s.E_law_damping)
+            meters = _meters(s)
             z_before, held_before = z, held
             z, held, lost = rd.update_hold(z, held, force(z), p)
             s.E_impact += lost
@@ -600,7 +607,7 @@ def advance_generic(state: RobotState, torque, ground: GroundInput, h: float,
             s.L2 += w * (q1 + 2.0 * (q2 + q3) + q4)
             s.E_law_damping += w * (e1 + 2.0 * (e2 + e3) + e4)
             if stop_below is not None and z[I.YF] < stop_below:   # the foot reaches the ground: undo
-                s.E_impact, s.E_damp, s.E_act, s.W_ground, s.L2, s.E_law_damping = meters
+                _set_meters(s, meters)
                 return z_before, held_before, i
             if table and z[I.VYF] > 0.0 >= z_start[I.VYF] and z_start[I.YF] < spring[0]:
                 # maximum compression in this substep: the next hand-over, while there is one
