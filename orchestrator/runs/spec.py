@@ -36,10 +36,11 @@ Format (all values SI; every key is optional unless marked)::
                                           #  a flight step at the last tick before, a stance step
                                           #  at the first tick past, the force crossing the
                                           #  controller's threshold as the robot's own look-ahead
-                                          #  predicts it (its lookahead_t; not while the foot is
-                                          #  in its crater): 33 to 39 % fewer steps (README,
-                                          #  Performance); false: where a bound on the foot's
-                                          #  acceleration and the force's extrapolation allow
+                                          #  predicts it (its lookahead_t; not while the body
+                                          #  rises or the foot is in its crater): 33 to 39 %
+                                          #  fewer steps (README, Performance); false: where a
+                                          #  bound on the foot's acceleration and the force's
+                                          #  extrapolation allow
 
     [robot]        # robot FMU parameters by their the public interface (docs/fmus.md) names (M, m, L, ..., y0, vx0);
                    # sensor_* (robot_fmu/sensors.py): any of them makes the controller read the
