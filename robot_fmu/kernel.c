@@ -27,23 +27,6 @@ typedef struct {
     int kind, linear, held;
 } consts;
 
-static double law_dissipation(double yf, double vyf, double y_ref, double K, const consts *c)
-{
-    /* stepper.law_dissipation */
-    double d = y_ref - yf, dn;
-    if (!(d > 0.0))
-        return 0.0;
-    dn = pow(d, c->n_law);
-    if (c->kind == 2) {
-        if (K * dn - c->B * vyf <= 0.0)
-            return K * dn * vyf;
-        return c->B * vyf * vyf;
-    }
-    if (K - c->B * vyf <= 0.0)
-        return K * dn * vyf;
-    return c->B * vyf * vyf * dn;
-}
-
 static void rates(double x, double y, double vx, double vy, double xf, double yf, double vxf, double vyf,
                   const consts *c, double *r)
 {
@@ -67,24 +50,24 @@ static void rates(double x, double y, double vx, double vy, double xf, double yf
     t_l = tau / l;
     fx = F_s * s + t_l * co;
     fy = -F_s * co + t_l * s;
+    D = 0.0;   /* the law's damping power: stepper.law_dissipation, on the same d^n as the force */
     if (c->kind == 0) {
         F = c->F0 + c->dF_dy * (yf - c->yf0) + c->dF_dvy * (vyf - c->vyf0);
     } else if (yf < c->y_ref) {
+        double dn = pow(c->y_ref - yf, c->n_law);
         if (c->kind == 2) {
-            F = c->K * pow(c->y_ref - yf, c->n_law) - c->B * vyf;
+            F = c->K * dn - c->B * vyf;
+            D = F <= 0.0 ? c->K * dn * vyf : c->B * vyf * vyf;
         } else {
-            F = c->K - c->B * vyf;
-            F = F > 0.0 ? F * pow(c->y_ref - yf, c->n_law) : 0.0;
+            double bracket = c->K - c->B * vyf;
+            F = bracket > 0.0 ? bracket * dn : 0.0;
+            D = bracket <= 0.0 ? c->K * dn * vyf : c->B * vyf * vyf * dn;
         }
     } else {
         F = 0.0;
     }
     if (!(F > 0.0))
         F = 0.0;
-    if (c->kind == 0)
-        D = 0.0;
-    else
-        D = law_dissipation(yf, vyf, c->y_ref, c->K, c);
     if (c->held) {
         dxf = 0.0;
         axf = 0.0;

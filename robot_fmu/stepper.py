@@ -468,22 +468,22 @@ def _substeps(z, held, meters, law, leg0, ground, dt, n_sub, p, stop_below=None,
         t_l = tau / l
         fx = F_s * s + t_l * c
         fy = -F_s * c + t_l * s
+        D = 0.0
         if kind == 0:
             F = F0 + dF_dy * (yf - yf0) + dF_dvy * (vyf - vyf0)
-        elif yf < y_ref:    # law_force, written out
+        elif yf < y_ref:    # law_force and law_dissipation, written out on one d^n
+            dn = (y_ref - yf) ** n_law
             if kind == 2:
-                F = K * (y_ref - yf) ** n_law - B * vyf
+                F = K * dn - B * vyf
+                D = K * dn * vyf if F <= 0.0 else B * vyf * vyf
             else:
-                F = K - B * vyf
-                F = F * (y_ref - yf) ** n_law if F > 0.0 else 0.0
+                bracket = K - B * vyf
+                F = bracket * dn if bracket > 0.0 else 0.0
+                D = K * dn * vyf if bracket <= 0.0 else B * vyf * vyf * dn
         else:
             F = 0.0
         if not F > 0.0:
             F = 0.0
-        if kind == 0:
-            D = 0.0
-        else:
-            D = law_dissipation(yf, vyf, y_ref, K, ground)
         if held:
             dxf, axf = 0.0, 0.0
         else:
