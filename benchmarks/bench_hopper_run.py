@@ -18,7 +18,7 @@ import time
 from orchestrator.packaging import build
 
 PHASES = r'''
-import os, sys, time
+import gc, os, sys, time
 T0 = float(sys.argv[1])
 def stamp(what):
     print("%.3f %d %s" % (time.time() - T0, os.getpid(), what), file=sys.stderr, flush=True)
@@ -39,6 +39,7 @@ def wrapped(owner, name):
 for owner, name in ((execute, "run_tasks"), (cli, "_import_plots"), (cli, "_finish"), (master.Master, "run")):
     wrapped(owner, name)
 code = cli.main(["run", "--quiet", "--out", sys.argv[2]])
+gc.freeze()   # as the hopper command does (cli.console)
 stamp("main returned")
 sys.exit(code)
 '''

@@ -454,5 +454,17 @@ def main(argv=None) -> int:
             return 2
 
 
+def console() -> int:
+    """The `hopper` command: main(), then gc.freeze() before the interpreter exits. Its exit
+    otherwise runs garbage collections over every object the plotting library made, 0.12 s
+    of `hopper run`'s 2 s (benchmarks/bench_hopper_run.py --phases); frozen, they are left to
+    the process's end. Not in main(), which tests call again and again in one process."""
+    import gc
+
+    code = main()
+    gc.freeze()
+    return code
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(console())

@@ -74,3 +74,14 @@ def test_a_fresh_venv_installs_the_wheel_and_runs_hopper_from_another_folder(whe
     written = sorted(os.listdir(work / "out"))
     assert "hops.csv" in written and "fig5.csv" in written and "fig5.outcome.txt" in written, written
     assert not (work / "fmus").exists(), "the FMUs go to the user's cache, not the working folder"
+
+
+def test_the_hopper_command_freezes_the_heap_before_the_interpreter_exits(tmp_path):
+    import tomllib
+
+    with open(ROOT / "pyproject.toml", "rb") as f:
+        assert tomllib.load(f)["project"]["scripts"]["hopper"] == "orchestrator.app.cli:console"
+    code = ("import gc, sys; from orchestrator.app import cli; sys.argv = ['hopper', 'run', 'no_such_scenario']; "
+            "c = cli.console(); print(c, gc.get_freeze_count() > 1000)")
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=tmp_path)
+    assert res.stdout.split() == ["2", "True"], res.stderr   # main()'s exit code, and the heap frozen

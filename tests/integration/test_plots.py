@@ -63,3 +63,27 @@ def test_meanwhile_runs_while_the_workers_run(monkeypatch, tmp_path):
     flag.unlink()   # one process: before the run
     out = execute.run_tasks([("a", flag)], jobs=1, meanwhile=flag.touch)
     assert out[0].saw
+
+
+def test_a_figure_after_tight_layout_is_drawn_once_with_the_same_pixels(tmp_path, monkeypatch):
+    def figure():
+        fig, (ax, bx) = plt.subplots(2, 1, figsize=(4, 3), dpi=50)
+        ax.plot([0, 1, 2], [3, 1, 2], label="a")
+        bx.set_ylabel("speed at apex [m/s]")
+        ax.legend()
+        fig.tight_layout()
+        return fig
+
+    draws = []
+    inner = matplotlib.figure.Figure.draw
+    monkeypatch.setattr(matplotlib.figure.Figure, "draw", lambda self, r: (draws.append(1), inner(self, r))[1])
+    fig = figure()
+    fig.savefig(tmp_path / "plain.png", dpi=50)   # what savefig does after tight_layout: a dry draw first
+    assert len(draws) == 2
+    plt.close(fig)
+    draws.clear()
+    fig = figure()
+    plots.save(fig, tmp_path / "once.png", dpi=50)
+    assert len(draws) == 1
+    plt.close(fig)
+    assert (tmp_path / "once.png").read_bytes() == (tmp_path / "plain.png").read_bytes()
