@@ -16,8 +16,8 @@ STEM = "robot_kernel"
 """The kernel's file name, without the platform's suffix (fmu_common.native.SUFFIX)."""
 
 _fn = None
-_io = (ctypes.c_double * 17)()
-_par = (ctypes.c_double * 25)()
+_io = (ctypes.c_double * 20)()
+_par = (ctypes.c_double * 26)()
 _table = (ctypes.c_double * 64)()
 _turns = (ctypes.c_double * TURNS)()
 _n_turns = ctypes.c_int(0)
@@ -43,7 +43,7 @@ def loaded() -> bool:
     return _fn is not None
 
 
-def substeps(z, held, meters, law, leg0, ground, dt, n_sub, p, stop_below, turns, stop_force=None):
+def substeps(z, held, meters, law, leg0, ground, dt, n_sub, p, stop_below, turns, stop_force=None, apex=None):
     """stepper._substeps in the kernel: the same result, or None where the Python must run it."""
     if _fn is None:
         return None
@@ -65,7 +65,7 @@ def substeps(z, held, meters, law, leg0, ground, dt, n_sub, p, stop_below, turns
                z[5], z[7], float(kind), ground.law_b_g, ground.law_n) + torque + (
         2.0 if stop_force is not None else 0.0 if stop_below is None else 1.0,
         stop_force if stop_force is not None else 0.0 if stop_below is None else stop_below,
-        0.0 if turns is None else 1.0)
+        0.0 if turns is None else 1.0, 0.0 if apex is None else 1.0)
     if table:
         _table[0:2 * len(table)] = [v for pair in table for v in pair]
     _n_turns.value = 0
@@ -78,4 +78,6 @@ def substeps(z, held, meters, law, leg0, ground, dt, n_sub, p, stop_below, turns
             return None
         turns.extend(_turns[:n])
     out = io[:]
+    if apex is not None and out[17] >= 0.0:
+        apex.append((int(out[17]), out[18], out[19]))
     return out[0:8], out[8] != 0.0, (*out[9:14], out[16]), None if kind == 0 else (out[14], out[15]), done

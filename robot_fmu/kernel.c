@@ -11,9 +11,11 @@
  *   linear, tau (held, or tau0 of the linear law), dtau_dgamma, dtau_dgamma_dot, gamma0,
  *   gamma_dot0, stop (1: stop before the substep that ends with the foot below stop_below; 2:
  *   before the one that ends with the foot rising and the law's force below stop_below, N), stop_below,
- *   has_turns (1: record turns)
+ *   has_turns (1: record turns), mark (1: mark the body's apex)
  * table: n_table pairs (stiffness_r, ratio); turns: room for max_turns heights, *n_turns in and
  *   out (the turns recorded before and after).
+ * With mark, io[17..19] out: the index of the first substep (kept) that ends with the body's vy
+ *   at or below 0 from above it (-1: none), vy before and after it.
  * Returns the substeps done (n_sub unless a stop stopped them), or -1 when a number of io
  * is not finite at the end (the Python then runs the step: where it raises, this cannot).
  */
@@ -132,6 +134,8 @@ int robot_substeps(double *io, const double *par, const double *table, int n_tab
     double F_stick = par[7], h2 = 0.5 * dt, w = dt / 6.0, stop_below = par[23];
     double a[13], b[13], cc[13], d[13];
     int stop = (int)par[22], has_turns = par[24] != 0.0, n_turns = *n_turns_io, done = n_sub, i;
+    int mark = par[25] != 0.0, mark_i = -1;
+    double mark_before = 0.0, mark_after = 0.0;
     c.M = par[0]; c.m = par[1]; c.L = par[2]; c.k = par[3]; c.b = par[4]; c.g = par[5]; c.tau_max = par[6];
     c.F0 = par[8]; c.dF_dy = par[9]; c.dF_dvy = par[10]; c.yf0 = par[11]; c.vyf0 = par[12];
     c.kind = (int)par[13]; c.B = par[14]; c.n_law = par[15]; c.linear = par[16] != 0.0;
@@ -192,12 +196,19 @@ int robot_substeps(double *io, const double *par, const double *table, int n_tab
                 turns[n_turns] = y_turn;
             n_turns += 1;
         }
+        if (mark && mark_i < 0 && vy <= 0.0 && bvy > 0.0) {   /* the body's apex in this substep */
+            mark_i = i;
+            mark_before = bvy;
+            mark_after = vy;
+        }
         if ((stop == 1 && yf < stop_below) || (stop == 2 && vyf > 0.0 && law_force(yf, vyf, &c) < stop_below)) {
             /* the foot reaches the ground in this substep, or the force (after the substep's
              * hand-over) falls below the level: undo it, its hand-over too */
             x = bx; y = by; vx = bvx; vy = bvy; xf = bxf; yf = byf; vxf = bvxf; vyf = bvyf;
             E_impact = bEi; E_damp = bEd; E_act = bEa; W_ground = bW; L2 = bL2; E_law = bEl; c.held = bheld;
             c.y_ref = by_ref; c.K = bK; n_turns = bn_turns;
+            if (mark_i == i)
+                mark_i = -1;
             done = i;
             break;
         }
@@ -205,6 +216,9 @@ int robot_substeps(double *io, const double *par, const double *table, int n_tab
     io[0] = x; io[1] = y; io[2] = vx; io[3] = vy; io[4] = xf; io[5] = yf; io[6] = vxf; io[7] = vyf;
     io[8] = c.held; io[9] = E_impact; io[10] = E_damp; io[11] = E_act; io[12] = W_ground; io[13] = L2;
     io[14] = c.y_ref; io[15] = c.K; io[16] = E_law;
+    if (mark) {
+        io[17] = mark_i; io[18] = mark_before; io[19] = mark_after;
+    }
     *n_turns_io = n_turns;
     for (i = 0; i < 17; i++)
         if (!isfinite(io[i]))

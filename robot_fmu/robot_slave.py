@@ -124,6 +124,10 @@ VARIABLES = (
      "held: in the air with the law armed, the time until its force on the foot reaches lookahead_F; in a contact "
      "pushing harder than that, the time until the force falls below it with the foot rising; lookahead_horizon if "
      "not within it; -1 when there is nothing to predict (no law, lookahead_F = 0)", None),
+    ("lookahead_apex", "output", "Real", "s", "with lookahead_F, from the end of the last step with that step's "
+     "inputs held: in the air with the law armed and the body rising, the time until the body's vertical velocity "
+     "falls to zero (its apex); lookahead_horizon if not within it; -1 otherwise (the body not rising, no law "
+     "armed, the touchdown predicted first, lookahead_F = 0)", None),
     ("sensor_seed", "parameter", "Integer", "", "seed of the sensor noise (the *_sensor outputs)", (0, None)),
     ("sensor_period", "parameter", "Real", "s", "sensor sample period: each noise draw is held over one period",
      (0.0, None)),
@@ -205,7 +209,7 @@ class RobotSlave(shell.Shell):
         self.params = None
         self.compiled_kernel = 1
         self.kernel_used = 0
-        self.lookahead_F, self.lookahead_horizon, self.lookahead_t = 0.0, 0.02, -1.0
+        self.lookahead_F, self.lookahead_horizon, self.lookahead_t, self.lookahead_apex = 0.0, 0.02, -1.0, -1.0
         self.register(VARIABLES)
         self._write_outputs_from(dyn.apex_state(self.x0, self.y0, self.vx0, self.gamma0, _P), _P)
         self.kernel_problem = self._load_kernel()
@@ -302,17 +306,19 @@ class RobotSlave(shell.Shell):
         self.law_damping = self.state.E_law_damping - damped if self.law != 0 else -1.0
         self._t_now = current_time + step_size
         if self.lookahead_F > 0.0:
+            apex = []
             try:
                 ahead = stepper.time_to_force(self.state, torque, ground, self.lookahead_F, self.lookahead_horizon,
                                               self.params, self.max_substep, self.max_substep_flight,
-                                              compiled=self.kernel_used == 1)
+                                              compiled=self.kernel_used == 1, apex=apex)
                 if ahead is None and self.law != 0 and not self.state.fallen:
                     ahead = stepper.time_to_release(self.state, torque, stepper.ground_after(self.state, ground),
                                                     self.lookahead_F, self.lookahead_horizon, self.params,
                                                     self.max_substep, compiled=self.kernel_used == 1)
             except ArithmeticError:   # a state the step survived but its look-ahead overflows: no prediction
-                ahead = None
+                ahead, apex = None, []
             self.lookahead_t = -1.0 if ahead is None else ahead
+            self.lookahead_apex = apex[0] if apex and math.isfinite(apex[0]) else -1.0
         self._F_end = self.state.F_end
         self._write_outputs()
         bad = [] if _all_finite(_READ_OUTPUTS(self)) else [n for n in _REAL_OUTPUTS

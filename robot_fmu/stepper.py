@@ -323,12 +323,17 @@ def advance(state: RobotState, torque, ground: GroundInput, h: float,
 
 def time_to_force(state: RobotState, torque, ground: GroundInput, F: float, horizon: float, p: RobotParams,
                   max_substep: float = 2e-5, max_substep_flight: float | None = None,
-                  compiled: bool = True) -> float | None:
+                  compiled: bool = True, apex: list | None = None) -> float | None:
     """How long (s) from `state`, with the step's inputs held (the torque law, the law the
     terrain armed), until the armed law's force on the foot first reaches F newtons: the time a
     step may last before the touchdown it integrates is strong enough to be seen (the
     controller's contact threshold); `horizon` if not within it; None when no law is armed (the
     foot on the ground, or no law handed over) or the robot has fallen.
+
+    With `apex` (a list) and the body rising, the same airborne substeps look for the body's
+    apex (its vy falling to zero, placed linearly between the two substeps around it): its time
+    is appended, or `horizon` if it lies beyond; nothing when the foot reaches the law's level
+    before it (the touchdown comes first) or nothing is predicted.
 
     The look-ahead is the step's own integration: airborne substeps (max_substep_flight, if
     larger) until the one that would end with the foot below the law's unloaded level (undone),
@@ -343,9 +348,15 @@ def time_to_force(state: RobotState, torque, ground: GroundInput, F: float, hori
     dt = max_substep_flight if max_substep_flight is not None and max_substep_flight > max_substep else max_substep
     n = max(1, int(math.ceil(horizon / dt - 1e-9)))
     dt = horizon / n
+    marks = [] if apex is not None and z[I.VY] > 0.0 else None
     z, held, meters, spring, done = _substeps(z, held, meters, law, leg0, ground, dt, n, p,
-                                              stop_below=ground.law_y_ref, compiled=compiled)
+                                              stop_below=ground.law_y_ref, compiled=compiled, apex=marks)
     t = done * dt
+    if marks:
+        i, vy_before, vy_after = marks[0]
+        apex.append(min((i + vy_before / (vy_before - vy_after)) * dt, horizon))
+    elif marks is not None and done == n:
+        apex.append(horizon)    # still rising at the horizon
     if done == n:
         return horizon          # the foot stays above the unloaded level over the whole horizon
     y_ref, stiffness = ground.law_y_ref, ground.law_stiffness
@@ -416,7 +427,7 @@ def time_to_release(state: RobotState, torque, ground: GroundInput, F: float, ho
 
 
 def _substeps(z, held, meters, law, leg0, ground, dt, n_sub, p, stop_below=None, turns=None, compiled=True,
-              stop_force=None):
+              stop_force=None, apex=None):
     """n_sub RK4 substeps of dt from z: (state, held, meters, spring, done), the meters
     (E_impact, E_damp, E_act, W_ground, L2, E_law_damping) cumulative, each substep added to them as in
     advance_generic; spring is None, or with the terrain's law the (y_ref, stiffness) active at
@@ -424,13 +435,16 @@ def _substeps(z, held, meters, law, leg0, ground, dt, n_sub, p, stop_below=None,
     foot below that height (it is undone): `done` substeps were taken (n_sub if none did); with
     `stop_force` (N, the terrain's law), before the first that ends with the foot rising and the
     law's force below it (after that substep's hand-over, undone with it), likewise.
+    With `apex` (a list), the first substep kept that ends with the body's vy at or below 0
+    from above is appended to it as (its index, vy before, vy after): the body's apex.
     With the law, each maximum compression (the foot turning from moving down to moving up
     below the unloaded level) takes the next of ground.handovers() and its height is appended
     to `turns` (a list, if given; the hand-overs run out after the last: the spring is kept).
     With `compiled` and the compiled kernel loaded (ckernel), it runs these substeps, with the
     same result."""
     if compiled and ckernel._fn is not None:
-        done = ckernel.substeps(z, held, meters, law, leg0, ground, dt, n_sub, p, stop_below, turns, stop_force)
+        done = ckernel.substeps(z, held, meters, law, leg0, ground, dt, n_sub, p, stop_below, turns, stop_force,
+                                apex)
         if done is not None:
             return done
     M, m, L, k, b, g, tau_max, F_stick = p.M, p.m, p.L, p.k, p.b, p.g, p.tau_max, p.F_stick
@@ -496,6 +510,7 @@ def _substeps(z, held, meters, law, leg0, ground, dt, n_sub, p, stop_below=None,
     h2 = 0.5 * dt
     w = dt / 6.0
     stop = stop_below is not None or stop_force is not None
+    mark = apex is not None
     done = n_sub
     for i in range(n_sub):
         if stop:
@@ -513,7 +528,7 @@ def _substeps(z, held, meters, law, leg0, ground, dt, n_sub, p, stop_below=None,
             held = True
         else:
             held = held and F >= F_stick
-        yf_s, vyf_s = yf, vyf
+        yf_s, vyf_s, vy_s = yf, vyf, vy
         a0, a1, a2, a3, a4, a5, a6, a7, a8, a9, a10, a11, a12 = rates(x, y, vx, vy, xf, yf, vxf, vyf)
         b0, b1, b2, b3, b4, b5, b6, b7, b8, b9, b10, b11, b12 = rates(
             x + h2 * a0, y + h2 * a1, vx + h2 * a2, vy + h2 * a3, xf + h2 * a4, yf + h2 * a5, vxf + h2 * a6,
@@ -546,6 +561,8 @@ def _substeps(z, held, meters, law, leg0, ground, dt, n_sub, p, stop_below=None,
             n_turns += 1
             if turns is not None:
                 turns.append(y_turn)
+        if mark and vy <= 0.0 < vy_s and not apex:   # the body's apex in this substep
+            apex.append((i, vy_s, vy))
         if stop and ((yf < stop_below) if stop_force is None else
                      (vyf > 0.0 and law_force(yf, vyf, y_ref, K, ground) < stop_force)):
             # the foot reaches the ground in this substep (no turn can precede that: the foot was
@@ -555,6 +572,8 @@ def _substeps(z, held, meters, law, leg0, ground, dt, n_sub, p, stop_below=None,
              n_turns) = before
             if turns is not None:
                 del turns[n_turns:]
+            if mark and apex and apex[-1][0] == i:
+                apex.pop()
             done = i
             break
     spring = None if kind == 0 else (y_ref, K)

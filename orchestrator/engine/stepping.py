@@ -119,9 +119,10 @@ class ContactAdaptiveStep:
 
     With the robot's look-ahead (its output `lookahead_t`, watched when the run sets the robot's
     lookahead_F: run key flight_lookahead): a flight step ends at the last tick before the armed
-    law's force reaches F_switch as the robot predicts it, once the body descends (the apex is
-    located between the samples around it) and except while the foot is below the undeformed
-    surface (in its crater, whose law holds only over its footprint); a stance step,
+    law's force reaches F_switch as the robot predicts it, and while the body rises at the first
+    tick past its apex if that comes sooner (the robot's `lookahead_apex`: the apex is located
+    between the samples around it), except while the foot is below the undeformed surface (in
+    its crater, whose law holds only over its footprint); a stance step,
     from the second the controller is in stance, at the first tick past the force falling below
     F_switch, however long the contact has lasted (the robot integrates the force and hands the
     terrain the damping loss it integrated, law_damping, so a long step books it exactly)."""
@@ -236,24 +237,30 @@ class ContactAdaptiveStep:
             clearance = r["foot_y"] - ground - self.margin
         self._y_switch = y_sw
         ahead = r.get("lookahead_t", -1.0) if y_sw is not None else -1.0
+        apex = -1.0
         if r["foot_y"] < ground:
             # in a crater: the law armed belongs to where the foot is now, and a foot moving on may
             # leave its footprint within a long step (into the hollow beside it, where the terrain
             # would arm none): the bound's short steps let the terrain re-arm
             ahead = -1.0
         elif r["vy"] > 0.0:
-            # the body still rising: the apex is located between the samples around it, its speed
-            # on the line between them, and after a liftoff the flight servo swings the leg hard
-            # (the body's vx moves by 0.1 m/s in 20 ms): a 20 ms step across the apex put it
-            # 0.011 m/s off the reference engine, and the x-MP aims its next liftoff by it; the
-            # bound's steps, as before, until the body descends
-            ahead = -1.0
+            # the body still rising: the apex is located between the samples around it, and after
+            # a liftoff the flight servo swings the leg hard (the body's vx moves by 0.1 m/s in
+            # 20 ms): a 20 ms step across the apex put its speed 0.011 m/s off the reference
+            # engine, and the x-MP aims its next liftoff by it. So the step ends at the first tick
+            # past the apex as the robot predicts it (lookahead_apex), where the later sample then
+            # lies; without that prediction, the bound's steps until the body descends
+            apex = r.get("lookahead_apex", -1.0) if r["foot_y"] >= ground + self.margin else -1.0
+            if apex < 0.0:
+                ahead = -1.0
         if ahead >= 0.0:
             # the robot's look-ahead (its own integration of the coming flight with the law armed
             # and the torque law held): the step ends at the last tick before the force can reach
             # the controller's threshold, so that the next step, a tick, is the one the controller
             # sees the touchdown at
             k = self.k_max if ahead >= self.k_max * h else max(1, int(math.floor(ahead / h * (1 - 1e-12))))
+            if apex >= 0.0 and apex < k * h:
+                k = max(1, int(math.ceil(apex / h * (1 - 1e-12))))
         else:
             k = clear_ticks(clearance, -r["foot_vy"], h, self.k_max, self.accel_bound)
             if r["foot_vy"] > 0.0 and (r["foot_y"] >= tr.get("surface_y", 0.0) or self._no_contact(master)):

@@ -210,7 +210,8 @@ def run_cosim(spec: RunSpec, work_dir: str, fmu_dir=None, progress=True, fmus=No
         wires = connections(spec.coupling, sensors=uses_sensor_model(spec))
         policy = step_policy(spec)
         lookahead = flight_lookahead(spec, policy)
-        watch = {**WATCH, "robot": {**WATCH["robot"], "lookahead_t": "Real"}} if lookahead else WATCH
+        watch = {**WATCH, "robot": {**WATCH["robot"], "lookahead_t": "Real", "lookahead_apex": "Real"}} \
+            if lookahead else WATCH
         master = Master(slaves, wires, ORDER, spec.algorithm, outputs=outputs,
                         external_inputs={"controller": setpoints_at(spec, 0, 0.0)}, watch=watch,
                         extrapolate=spec.coupling == "extrapolation", terminal={"robot": ("fallen", "fall")})

@@ -465,20 +465,34 @@ def test_in_a_crater_the_look_ahead_is_not_taken():
     assert p.ticks(Values(above, dict(tr, surface_y=0.0), {"phase": 0})) == 100
 
 
-def test_the_look_ahead_is_taken_once_the_body_descends():
-    """While the body still rises, the bound's steps (the apex is located between the samples
-    around it, and a 20 ms step across it while the flight servo swings the leg put its speed
-    0.011 m/s off); the robot's look-ahead once the body descends."""
+def test_while_the_body_rises_a_flight_step_ends_at_the_first_tick_past_its_apex():
+    """While the body rises, a look-ahead flight step ends at the first tick past the apex the
+    robot predicts (lookahead_apex), where the later of the two samples the apex is located
+    between then lies; at the touchdown look-ahead's tick if that comes first. Without that
+    prediction, or with the foot less than the margin above the undeformed surface (just out of
+    its crater: swinging forward, it may graze the ground beside it within a long step), the
+    bound's steps; the look-ahead alone once the body descends."""
     tr = {"F_g": 0.0, "surface_y": 0.0, "law": 1, "law_y_ref": 0.0, "law_stiffness": 1.7e5, "law_b_g": 8e4,
           "law_n": 1.5, "law_ratio": 1.0, "law_stiffness_r": 1.7e5, "phase": -1}
-    rising = {"foot_y": 0.03, "foot_vy": 0.2, "vy": 0.2, "lookahead_t": 0.02}
-    p = ContactAdaptiveStep(k_max=100, k_stance=100, anticipate_edge=True)
-    bound = ContactAdaptiveStep(k_max=100, k_stance=100, anticipate_edge=True)
-    k_bound = bound.ticks(Values(dict(rising, lookahead_t=-1.0), dict(tr), {"phase": 0}))
-    assert p.ticks(Values(rising, dict(tr), {"phase": 0})) == k_bound < 100
-    falling = dict(rising, foot_vy=-0.2, vy=-0.2)
-    assert bound.ticks(Values(dict(falling, lookahead_t=-1.0), dict(tr), {"phase": 0})) < 100
-    assert p.ticks(Values(falling, dict(tr), {"phase": 0})) == 100
+    rising = {"foot_y": 0.03, "foot_vy": 0.2, "vy": 0.2, "lookahead_t": 0.02, "lookahead_apex": 0.00509}
+
+    def ticks(robot):
+        return ContactAdaptiveStep(k_max=100, k_stance=100, anticipate_edge=True).ticks(
+            Values(robot, dict(tr), {"phase": 0}))
+
+    k_bound = ticks(dict(rising, lookahead_t=-1.0, lookahead_apex=-1.0))
+    assert k_bound > 26   # a foot 30 mm up: the bound alone would step over the apex
+    assert ticks(rising) == 26                                   # 25.45 ticks to the apex: the tick past it
+    assert ticks(dict(rising, lookahead_apex=0.004)) == 20       # on a tick: that one
+    assert ticks(dict(rising, lookahead_apex=1e-5)) == 1
+    assert ticks(dict(rising, lookahead_apex=0.03)) == 100       # beyond the longest step (k_max)
+    assert ticks(dict(rising, lookahead_t=0.0031)) == 15       # the touchdown look-ahead first
+    assert ticks(dict(rising, lookahead_apex=-1.0)) == k_bound   # nothing predicted
+    low = dict(rising, foot_y=0.0009)                            # within the 1 mm margin of the surface
+    assert ticks(low) == ticks(dict(low, lookahead_t=-1.0, lookahead_apex=-1.0)) != 26
+    falling = dict(rising, foot_vy=-0.2, vy=-0.2, lookahead_apex=-1.0)
+    assert ticks(dict(falling, lookahead_t=-1.0)) < 100
+    assert ticks(falling) == 100
 
 
 @pytest.mark.parametrize("y0, v0, a", [(0.02, -0.6, 9.81), (0.05, 0.0, 150.0), (0.004, -0.3, 9.81)])

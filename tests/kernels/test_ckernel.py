@@ -64,8 +64,9 @@ def test_the_kernel_gives_the_numbers_of_the_generic_rk4(kernel):
 def test_the_look_aheads_in_the_kernel_give_the_numbers_of_the_python(kernel):
     """The robot's look-aheads (lookahead_t) run their substeps in the kernel, its stops (the
     foot reaching the law's level in the air; the force falling below a level after the
-    substep's hand-over, undone with it) included: the same times, bit for bit, as with the
-    Python's substeps, on random armed flights and pressed feet, elastic and plastic ground."""
+    substep's hand-over, undone with it; the body's vy falling to zero: lookahead_apex)
+    included: the same times, bit for bit, as with the Python's substeps, on random armed
+    flights, rising bodies and pressed feet, elastic and plastic ground."""
     import random
     sys.path.insert(0, __file__.rsplit("/", 1)[0])
     from test_ground_law import pressed_foot
@@ -86,10 +87,16 @@ def test_the_look_aheads_in_the_kernel_give_the_numbers_of_the_python(kernel):
         contact = GroundInput(10.0, 0.0, 0.0, form, 0.0, k_g, g.law_b_g, 1.5, g.law_stiffness_r, ratio)
         held = [time_to_release(RobotState(list(pressed), held=True), TorqueInput(torque.tau), contact, 5.0, 0.05, p,
                                 4e-4, compiled=c) for c in (True, False)]
-        assert air[0] == air[1] and held[0] == held[1]
+        rising, apex = list(z), ([], [])
+        rising[3] = rng.uniform(0.05, 0.5)
+        rising[7] = rng.uniform(-1.0, 0.5)
+        rose = [time_to_force(RobotState(list(rising)), torque, g, 5.0, 0.05, p, 4e-4, 1e-3, compiled=c, apex=a)
+                for c, a in zip((True, False), apex)]
+        assert air[0] == air[1] and held[0] == held[1] and rose[0] == rose[1] and apex[0] == apex[1]
+        cases += len(apex[0]) == 1 and apex[0][0] < 0.05
         cases += air[0] is not None and air[0] < 0.05
         cases += held[0] is not None and held[0] < 0.05
-    assert cases > 150 and kernel["n"] - before >= 400   # crossings found, and the kernel ran the substeps
+    assert cases > 250 and kernel["n"] - before >= 600   # crossings found, and the kernel ran the substeps
 
 
 def test_the_kernel_is_used_only_when_asked(kernel):

@@ -611,6 +611,61 @@ def test_the_flight_look_ahead_finds_the_force_crossing_of_dop853(form):
     assert time_to_force(RobotState(list(z0)), TorqueInput(0.0), touching, 5.0, 0.02, p, 4e-4, 1e-3) is None
 
 
+def reference_time_to_apex(p, z0, torque, T):
+    """DOP853 from z0 (foot in the air, no ground force) with the torque law applied
+    continuously: the time the body's vertical velocity first falls to zero (a located
+    event), or None."""
+    lg0 = rd.leg(z0)
+
+    def f(t, z):
+        lg = rd.leg(z)
+        tau = torque.tau + torque.dtau_dgamma * (lg.gamma - lg0.gamma) + \
+            torque.dtau_dgamma_dot * (lg.gamma_dot - lg0.gamma_dot)
+        return rd.derivatives(z, rd.saturate(tau, p), 0.0, False, p)
+
+    apex = lambda t, z: z[3]
+    apex.terminal, apex.direction = True, -1
+    sol = solve_ivp(f, (0, T), z0, events=apex, method="DOP853", rtol=1e-12, atol=1e-14)
+    return sol.t_events[0][0] if len(sol.t_events[0]) else None
+
+
+def test_the_flight_look_ahead_finds_the_apex_of_dop853():
+    """The robot's look-ahead of the body's apex (lookahead_apex: in the touchdown look-ahead's
+    airborne substeps, how long until the body's vy falls to zero), from bodies rising at 0.05
+    to 1.2 m/s with the flight servo swinging the leg hard (saturating at tau_max), against
+    DOP853 with the apex as a located event: within 1e-5 s, a twentieth of a 0.2 ms tick (the
+    zero placed linearly inside a 1 ms substep; without that, up to 1 ms); the horizon when the
+    apex lies beyond it; nothing
+    for a body not rising, with no law armed, or with the touchdown first."""
+    p = RobotParams()
+    rng = random.Random(11)
+    far = GroundInput(0.0, 0.0, 0.0, LAW_HUNT_CROSSLEY, -1.0, 1e5, 100.0, 1.5, 1e5, 1.0)   # armed, never reached
+
+    def apex_of(z, torque, ground, horizon):
+        found = []
+        time_to_force(RobotState(list(z)), torque, ground, 5.0, horizon, p, 4e-4, 1e-3, apex=found)
+        return found
+
+    for _ in range(12):
+        z0 = rd.apex_state(0.0, p.L + rng.uniform(0.005, 0.05), rng.uniform(0.3, 1.2), rng.uniform(-0.25, 0.25), p)
+        z0[3] = z0[7] = rng.uniform(0.05, 1.2)
+        z0[6] += rng.uniform(-1.0, 1.0)          # the foot swinging relative to the body
+        torque = TorqueInput(rng.uniform(-12.0, 12.0), -rng.uniform(10.0, 80.0), -rng.uniform(0.5, 2.0))
+        ref = reference_time_to_apex(p, list(z0), torque, 0.2)
+        assert ref is not None and ref > 0.0
+        got, = apex_of(z0, torque, far, 0.2)
+        assert abs(got - ref) < 1e-5, (got, ref)
+        assert apex_of(z0, torque, far, 0.5 * ref) == [0.5 * ref]
+    z0 = rd.apex_state(0.0, p.L + 0.01, 0.5, 0.0, p)
+    z0[3] = z0[7] = -0.1
+    assert apex_of(z0, TorqueInput(0.0), far, 0.2) == []                       # falling
+    z0[3] = z0[7] = 0.5
+    assert apex_of(z0, TorqueInput(0.0), GroundInput(0.0), 0.2) == []          # no law armed
+    near = GroundInput(0.0, 0.0, 0.0, LAW_HUNT_CROSSLEY, z0[5] - 0.001, 1e5, 100.0, 1.5, 1e5, 1.0)
+    z0[7] = -1.0                                                                # the foot 1 mm above, falling fast
+    assert apex_of(z0, TorqueInput(0.0), near, 0.2) == []
+
+
 def pressed_foot(p, rng, k_g):
     """A foot held in the ground under 20 N, still moving down at 0.3 to 1 m/s, the body moving on."""
     z = rd.apex_state(0.0, p.L, 0.0, rng.uniform(-0.2, 0.2), p)
