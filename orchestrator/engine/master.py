@@ -107,7 +107,10 @@ def _reader(slave, vtype, vrs):
 
 def _writer(slave, vrs, types=None):
     """A function setting the inputs `vrs` from a list (one batched FMI set per type): Real,
-    or Integer where `types` says so."""
+    or Integer where `types` says so. The Integer ones are set only when one changed (an input
+    holds its value in the FMU until set again; the terrain's law switches a few times a hop):
+    two FMI calls a step fewer; its `forget()` makes the next call set them all (after the
+    FMU's state was set from elsewhere)."""
     if not types or all(t == "Real" for t in types):
         if hasattr(slave, "real_writer"):
             return slave.real_writer(vrs)
@@ -121,10 +124,16 @@ def _writer(slave, vrs, types=None):
     set_ints = slave.integer_writer(int_vrs) if hasattr(slave, "integer_writer") else \
         (lambda values: slave.set_integer(int_vrs, [int(v) for v in values]))
 
+    last = []   # the Integer values last set
+
     def write(values):
         if set_reals is not None:
             set_reals([values[i] for i in reals])
-        set_ints([values[i] for i in ints])
+        now = [values[i] for i in ints]
+        if now != last:
+            set_ints(now)
+            last[:] = now
+    write.forget = last.clear
     return write
 
 
@@ -317,9 +326,13 @@ class Master:
         return out
 
     def restore_slave_states(self, blobs: dict) -> None:
-        """Set every slave to its serialized FMU state (bytes, by name)."""
+        """Set every slave to its serialized FMU state (bytes, by name), inputs included: the
+        next step sets every input again."""
         for name in self.order:
             slave = self.slaves[name]
+            forget = getattr(self.ports[name].setter, "forget", None)
+            if forget is not None:
+                forget()
             state = slave.deserialize(blobs[name])
             try:
                 slave.set_state(state)

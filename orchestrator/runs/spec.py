@@ -36,9 +36,11 @@ Format (all values SI; every key is optional unless marked)::
                                           #  a flight step at the last tick before, a stance step
                                           #  at the first tick past, the force crossing the
                                           #  controller's threshold as the robot's own look-ahead
-                                          #  predicts it (its lookahead_t; not while the body
-                                          #  rises or the foot is in its crater): 33 to 39 %
-                                          #  fewer steps (README, Performance); false: where a
+                                          #  predicts it (its lookahead_t), while the body rises
+                                          #  at the first tick past the apex it predicts if sooner
+                                          #  (lookahead_apex; not with the foot in its crater or
+                                          #  within 1 mm above it): 40 to 45 % fewer steps
+                                          #  (README, Performance); false: where a
                                           #  bound on the foot's acceleration and the force's
                                           #  extrapolation allow
 

@@ -50,7 +50,7 @@ WATCH = {"robot": {"x": "Real", "y": "Real", "vx": "Real", "vy": "Real", "foot_x
          "terrain": {"F_g": "Real", "surface_y": "Real"},
          "controller": {"phase": "Integer", "hop": "Integer"}}
 """Outputs read after every step: what the set-point events, the hops observer, the step
-policy and the progress line look at (the rest of the record is read when recorded)."""
+policy and the progress line look at (run_cosim reads the recorded outputs with them)."""
 
 DEFAULT_RECORD = {
     "robot": {"x": "Real", "y": "Real", "vx": "Real", "vy": "Real", "foot_x": "Real", "foot_y": "Real",
@@ -212,6 +212,10 @@ def run_cosim(spec: RunSpec, work_dir: str, fmu_dir=None, progress=True, fmus=No
         lookahead = flight_lookahead(spec, policy)
         watch = {**WATCH, "robot": {**WATCH["robot"], "lookahead_t": "Real", "lookahead_apex": "Real"}} \
             if lookahead else WATCH
+        # every recorded output read with the watched ones after each step (one FMI call per slave
+        # and type): a run records at nearly every step (decimation 5 ticks, steps of 13 ms on
+        # average), and a second call for the records took 4 FMI calls a step more
+        watch = {c: {**outputs[c], **watch.get(c, {})} for c in ORDER}
         master = Master(slaves, wires, ORDER, spec.algorithm, outputs=outputs,
                         external_inputs={"controller": setpoints_at(spec, 0, 0.0)}, watch=watch,
                         extrapolate=spec.coupling == "extrapolation", terminal={"robot": ("fallen", "fall")})

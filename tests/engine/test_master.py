@@ -164,3 +164,50 @@ def test_integer_connections_go_through_integer_calls():
     assert [x for _, x in seen] == pytest.approx([0.1, 0.2, 0.3, 0.4])
     assert src.int_reads and all(len(r) == 1 for r in src.int_reads)
     assert ("set_integer", (2,)) in dst.calls
+
+
+class IntegerMock(MockSlave):
+    """A MockSlave whose variables named in `integers` are of type Integer."""
+
+    def __init__(self, name, variables, integers, law=None):
+        super().__init__(name, variables, law)
+        self.integers = set(integers)
+
+    def type_of(self, name):
+        return "Integer" if name in self.integers else "Real"
+
+    def set_integer(self, vrs, values):
+        self.calls.append(("set_integer", tuple(values)))
+        for vr, v in zip(vrs, values):
+            self.values[self.names[vr]] = v
+
+    get_state = serialize = free_state = lambda self, *a: b""
+    deserialize = lambda self, data: data
+    set_state = lambda self, state: self.calls.append(("set_state",))
+
+
+def switch_law(s, t, h):   # the law's form switches at steps 3 and 6; y moves every step
+    s.values["y"] = t
+    s.values["form"] = 1 if t >= 3.0 else 0
+    s.values["form"] = 2 if t >= 6.0 else s.values["form"]
+
+
+def test_integer_inputs_are_set_when_they_change_and_again_after_a_state_is_set():
+    """An FMU's input holds its value until set again: the master sets an Integer input only
+    when it changed (the terrain's law switches a few times a hop; two FMI calls a step
+    fewer), the Real ones every step, and all of them after the slaves' states were set from
+    elsewhere (a checkpoint's)."""
+    src = IntegerMock("src", {"y": 0.0, "form": 0}, {"form"}, switch_law)
+    dst = IntegerMock("dst", {"u": 0.0, "law": 0}, {"law"}, lambda s, t, h: None)
+    m = Master({"src": src, "dst": dst}, [Connection("src", "y", "dst", "u"), Connection("src", "form", "dst", "law")],
+               ["src", "dst"])
+    m.run({}, 0.0, 1.0, 9)
+    sets = [c for c in dst.calls if c[0] in ("set", "set_integer")]
+    # initialization, the seeding, then only the two switches
+    assert [c[1] for c in sets if c[0] == "set_integer"] == [(0,), (0,), (1,), (2,)]
+    assert len([c for c in sets if c[0] == "set"]) == 2 + 9     # the Real one every step
+    assert dst.values["law"] == 2
+    dst.calls.clear()
+    m.restore_slave_states({"src": b"", "dst": b""})
+    m._push("dst", m.values)
+    assert ("set_integer", (2,)) in dst.calls                  # set again though unchanged

@@ -132,3 +132,36 @@ def test_the_bounds_meet_the_accuracy_target_in_more_steps(tmp_path):
     assert max(abs(a["apex_vx"] - b["apex_vx"]) for a, b in zip(bounds.hops, ref.hops)) < 5e-3
     assert max(abs(r["E_residual"]) for r in add_residuals(bounds.hops)) < 3e-4
     assert co.outcome.steps < 0.7 * bounds.outcome.steps
+
+
+def test_a_run_reads_each_slave_once_a_step_for_each_type(tmp_path, monkeypatch):
+    """The recorded outputs are read with the watched ones (a run records at nearly every
+    step): one FMI get per slave and variable type a step (7: robot Real, Integer, Boolean;
+    terrain Real, Integer; controller Real, Integer), and the Integer inputs set only when they
+    change (the terrain's law: a few times a hop), so fewer than 5 FMI sets a step."""
+    import dataclasses
+
+    from orchestrator.engine import fmu
+    from orchestrator.runs.spec import load_scenario
+
+    counts = {"get": 0, "set": 0}
+    reader, writer = fmu.FmuSlave.reader, fmu.FmuSlave._writer
+
+    def counted(kind, make):
+        def build(*a, **k):
+            inner = make(*a, **k)
+
+            def call(*args):
+                counts[kind] += 1
+                return inner(*args)
+            return call
+        return build
+
+    monkeypatch.setattr(fmu.FmuSlave, "reader", counted("get", reader))
+    monkeypatch.setattr(fmu.FmuSlave, "_writer", counted("set", writer))
+    spec = dataclasses.replace(load_scenario("scenarios/fig7.toml").runs[1], t_end=2.0)
+    res = run_cosim(spec, str(tmp_path), progress=False)
+    steps = res.outcome.steps
+    assert res.outcome.reason == "t_end" and steps > 100
+    assert 7 * steps <= counts["get"] <= 7 * steps + 30   # (+ initialization and one-off reads)
+    assert 3 * steps <= counts["set"] < 3.3 * steps       # the 3 Real sets, and the law's switches
