@@ -214,8 +214,9 @@ def run_cosim(spec: RunSpec, work_dir: str, fmu_dir=None, progress=True, fmus=No
             if lookahead else WATCH
         # every recorded output read with the watched ones after each step (one FMI call per slave
         # and type): a run records at nearly every step (decimation 5 ticks, steps of 13 ms on
-        # average), and a second call for the records took 4 FMI calls a step more
-        watch = {c: {**outputs[c], **watch.get(c, {})} for c in ORDER}
+        # average), and a second call for the records took 4 FMI calls a step more; what the hops
+        # table reads only at an apex stays apart
+        watch = {c: {**record[c], **watch.get(c, {})} for c in ORDER}
         master = Master(slaves, wires, ORDER, spec.algorithm, outputs=outputs,
                         external_inputs={"controller": setpoints_at(spec, 0, 0.0)}, watch=watch,
                         extrapolate=spec.coupling == "extrapolation", terminal={"robot": ("fallen", "fall")})
