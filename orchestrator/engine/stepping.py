@@ -122,7 +122,8 @@ class ContactAdaptiveStep:
     law's force reaches F_switch as the robot predicts it, and while the body rises at the first
     tick past its apex if that comes sooner (the robot's `lookahead_apex`: the apex is located
     between the samples around it), except while the foot is below the undeformed surface (in
-    its crater, whose law holds only over its footprint); a stance step,
+    its crater, whose law holds only over its footprint) or, the body rising, less than
+    `margin` above it (where it may graze the ground beside its crater); a stance step,
     from the second the controller is in stance, at the first tick past the force falling below
     F_switch, however long the contact has lasted (the robot integrates the force and hands the
     terrain the damping loss it integrated, law_damping, so a long step books it exactly)."""
@@ -244,12 +245,14 @@ class ContactAdaptiveStep:
             # would arm none): the bound's short steps let the terrain re-arm
             ahead = -1.0
         elif r["vy"] > 0.0:
-            # the body still rising: the apex is located between the samples around it, and after
-            # a liftoff the flight servo swings the leg hard (the body's vx moves by 0.1 m/s in
-            # 20 ms): a 20 ms step across the apex put its speed 0.011 m/s off the reference
-            # engine, and the x-MP aims its next liftoff by it. So the step ends at the first tick
-            # past the apex as the robot predicts it (lookahead_apex), where the later sample then
-            # lies; without that prediction, the bound's steps until the body descends
+            # the body still rising: the apex is located between the samples around it, so the step
+            # ends at the first tick past the apex as the robot predicts it (lookahead_apex), and
+            # the later sample lies within a tick of it. Not with the foot within the margin of the
+            # surface, just out of its crater: the flight servo swings the leg forward hard after
+            # a liftoff, and the foot may graze the ground beside its crater (0.9 mm deep, three
+            # ticks, 8 ms after a foot 0.0 mm up in a stability-map run; a 20 ms step passed over
+            # it, the first apex came out 0.011 m/s off the reference engine, and the x-MP aims
+            # its next liftoff by it): the bound's steps there, and without a prediction
             apex = r.get("lookahead_apex", -1.0) if r["foot_y"] >= ground + self.margin else -1.0
             if apex < 0.0:
                 ahead = -1.0
