@@ -18,7 +18,7 @@ import time
 from orchestrator.packaging import build
 
 PHASES = r'''
-import gc, os, sys, time
+import os, sys, time
 T0 = float(sys.argv[1])
 def stamp(what):
     print("%.3f %d %s" % (time.time() - T0, os.getpid(), what), file=sys.stderr, flush=True)
@@ -38,8 +38,8 @@ def wrapped(owner, name):
     setattr(owner, name, outer)
 for owner, name in ((execute, "run_tasks"), (cli, "_import_plots"), (cli, "_finish"), (master.Master, "run")):
     wrapped(owner, name)
-code = cli.main(["run", "--quiet", "--out", sys.argv[2]])
-gc.freeze()   # as the hopper command does (cli.console)
+sys.argv = ["hopper", "run", "--quiet", "--out", sys.argv[2]]
+code = cli.console()   # the hopper command's own entry point
 stamp("main returned")
 sys.exit(code)
 '''

@@ -14,6 +14,18 @@ from __future__ import annotations
 import math
 
 
+def ticks_reaching(T: float, h: float) -> int:
+    """The fewest whole ticks of h (s) that reach T s: the first tick at or past T (T on a tick
+    itself, to 1e-12 of a tick, counts as reached); at least 1."""
+    return max(1, int(math.ceil(T / h * (1 - 1e-12))))
+
+
+def ticks_before(T: float, h: float) -> int:
+    """The most whole ticks of h (s) that end before T s (T on a tick, to 1e-12 of a tick, is
+    not before it); at least 1."""
+    return max(1, int(math.floor(T / h * (1 - 1e-12))))
+
+
 def rising_ticks(rise_speed: float, h: float, k_max: int, accel_bound: float) -> int:
     """The largest k <= k_max such that a foot rising at `rise_speed` m/s, with at most
     `accel_bound` m/s^2 of downward acceleration, is still rising at the end of k h seconds
@@ -21,7 +33,7 @@ def rising_ticks(rise_speed: float, h: float, k_max: int, accel_bound: float) ->
     surface downward in it, whatever the ground around; at least 1."""
     if not (rise_speed > 0.0 and accel_bound > 0.0):
         return 1
-    return max(1, min(k_max, int(math.floor(rise_speed / accel_bound / h * (1 - 1e-12)))))
+    return min(k_max, ticks_before(rise_speed / accel_bound, h))
 
 
 def clear_ticks(clearance: float, descent_speed: float, h: float, k_max: int, accel_bound: float) -> int:
@@ -33,7 +45,7 @@ def clear_ticks(clearance: float, descent_speed: float, h: float, k_max: int, ac
     v, a = max(descent_speed, 0.0), accel_bound
     # the largest T with a T^2 / 2 + v T = clearance
     T = 2.0 * clearance / (v + math.sqrt(v * v + 2.0 * a * clearance)) if a > 0 or v > 0 else math.inf
-    return max(1, min(k_max, int(math.floor(T / h * (1 - 1e-12)))))
+    return min(k_max, ticks_before(T, h))
 
 
 def time_to_level(history, level: float) -> float:
@@ -209,14 +221,14 @@ class ContactAdaptiveStep:
                             self.k_rise is None else self.k_rise)
                 if ahead >= 0.0:
                     if ahead < k * h:
-                        k = max(1, int(math.ceil(ahead / h * (1 - 1e-12))))
+                        k = ticks_reaching(ahead, h)
                 elif len(history) >= 2 and F > self.F_switch:
                     T = time_to_level(history, self.F_switch)
                     if stance and falling and T <= self.k_land * h:
                         # the liftoff is near: end the step just past it, where the controller sees it
-                        k = min(k, max(1, int(math.ceil(T / h * (1 - 1e-12)))))
+                        k = min(k, ticks_reaching(T, h))
                     elif T / self.edge_safety < k * h:
-                        k = max(1, int(math.floor(T / self.edge_safety / h * (1 - 1e-12))))
+                        k = ticks_before(T / self.edge_safety, h)
                 return k
             self._stance_before = stance
             if not stance and falling and r["foot_vy"] > 0.0:   # the controller has seen the liftoff
@@ -261,9 +273,9 @@ class ContactAdaptiveStep:
             # and the torque law held): the step ends at the last tick before the force can reach
             # the controller's threshold, so that the next step, a tick, is the one the controller
             # sees the touchdown at
-            k = self.k_max if ahead >= self.k_max * h else max(1, int(math.floor(ahead / h * (1 - 1e-12))))
+            k = self.k_max if ahead >= self.k_max * h else ticks_before(ahead, h)
             if apex >= 0.0 and apex < k * h:
-                k = max(1, int(math.ceil(apex / h * (1 - 1e-12))))
+                k = ticks_reaching(apex, h)
         else:
             k = clear_ticks(clearance, -r["foot_vy"], h, self.k_max, self.accel_bound)
             if r["foot_vy"] > 0.0 and (r["foot_y"] >= tr.get("surface_y", 0.0) or self._no_contact(master)):
