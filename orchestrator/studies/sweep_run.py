@@ -1,4 +1,4 @@
-"""Running a sweep on Dask distributed: one task per run, results on disk as they arrive.
+"""Running a sweep on Dask distributed: runs in tasks of up to eight, results on disk as they arrive.
 
 - Cluster: without a scheduler address a LocalCluster with one single-threaded worker process
   per core (or `workers`); with one, the tasks go to that cluster. Workers need this project
@@ -11,8 +11,12 @@
   every parameter at its default) and goes back to the pool for the next run, instead of being
   freed: 0.3 ms instead of 12 to 23 ms of instantiation per FMU. An instance that cannot be
   reset (after fmi2Fatal) is freed, and the next run instantiates a new one.
+- Tasks: neighbouring runs of the sweep go in one task (batch_size: up to MAX_BATCH, while
+  every worker still gets 20 tasks), which runs them in turn; a task costs some 12 ms of
+  scheduler, client and worker time besides its runs, a tenth of a 25-hop run.
 - Isolation: a task never raises; a run that falls, meets an FMU error or raises becomes a row
-  with its outcome and reason. A task lost with its worker becomes an "exception" row too.
+  with its outcome and reason. A task lost with its worker becomes an "exception" row for each
+  of its runs.
 - On disk, in DIR: runs/<run_id>.json, written atomically by the client as each run ends;
   runs.parquet, rebuilt from them (this sweep's runs, in sweep order) at the end or on Ctrl-C;
   sweep.json, what the sweep was (name, axes, run ids). Resume: a run whose JSON exists is
@@ -161,6 +165,29 @@ def run_task(spec, engine: str, key: str | None = None) -> dict:
         row["wall"] = time.perf_counter() - t0
     row["cpu"] = time.thread_time() - cpu0
     return row
+
+
+def run_batch(specs, key: str | None = None) -> list:
+    """Several runs in one task, in turn, each on its spec's engine: their rows (run_task). A run that was interrupted
+    ends the batch there (the runs after it are not started, and are redone on resume)."""
+    rows = []
+    for spec in specs:
+        rows.append(run_task(spec, spec.engine, key))
+        if rows[-1]["outcome"] == "interrupted":
+            break
+    return rows
+
+
+MAX_BATCH = 8
+"""The most runs one Dask task carries (batch_size)."""
+
+
+def batch_size(runs: int, workers: int) -> int:
+    """Runs per task: up to MAX_BATCH, so long as every worker still gets 20 tasks or more (the
+    last tasks then leave a worker idle for less than a twentieth of the sweep). A task costs
+    the scheduler, the client and the worker about 12 ms besides its run (measured on 200 runs
+    of the fine map, README Performance), a tenth of a 25-hop run."""
+    return max(1, min(MAX_BATCH, runs // (20 * max(1, workers))))
 
 
 # --- results on disk -----------------------------------------------------------------------------
@@ -325,21 +352,25 @@ def _execute(sweep, todo, out_dir, scheduler, workers, progress, client, n_done,
         if any(s.engine != "reference" for _, s in todo):
             key = client_fmus(client)
         batch = uuid.uuid4().hex[:8]   # a fresh task key per submission: a redo computes again
-        for i, spec in todo:
-            f = client.submit(run_task, spec, spec.engine, key, key="hopper-run-%s-%s" % (spec.name, batch))
-            futures[f] = (i, spec)
+        size = batch_size(len(todo), _worker_count(client))
+        for j in range(0, len(todo), size):
+            part = todo[j:j + size]   # neighbouring points of the sweep, so runs of similar length
+            f = client.submit(run_batch, [s for _, s in part], key,
+                              key="hopper-runs-%s-%d-%s" % (part[0][1].name, len(part), batch))
+            futures[f] = part
         for f in as_completed(futures):   # as each finishes (a `wait` on all that remain, per
-            i, spec = futures[f]             # completion, costs the client O(runs) each time)
+            part = futures[f]                # completion, costs the client O(runs) each time)
             try:
-                row = f.result()
+                rows = f.result()
             except Exception as exc:   # the task was lost (a worker died) or could not run
-                row = failure_row("exception", "%s: %s" % (type(exc).__name__, exc))
-            if row["outcome"] != "interrupted":
-                full = {"run_id": spec.name, "index": i}
-                full.update(inputs_of(spec, sweep.axes))
-                full.update({k: row.get(k) for k in RESULT_COLUMNS})
-                write_json_atomic(run_file(out_dir, spec.name), full)
-            bar.add(row["outcome"])
+                rows = [failure_row("exception", "%s: %s" % (type(exc).__name__, exc))] * len(part)
+            for (i, spec), row in zip(part, rows):
+                if row["outcome"] != "interrupted":
+                    full = {"run_id": spec.name, "index": i}
+                    full.update(inputs_of(spec, sweep.axes))
+                    full.update({k: row.get(k) for k in RESULT_COLUMNS})
+                    write_json_atomic(run_file(out_dir, spec.name), full)
+                bar.add(row["outcome"])
         bar.finish()
         return False
     except KeyboardInterrupt:
@@ -349,6 +380,14 @@ def _execute(sweep, todo, out_dir, scheduler, workers, progress, client, n_done,
         return True
     finally:
         _close(client if own_client else None, own_cluster)
+
+
+def _worker_count(client) -> int:
+    """The workers the client's scheduler has now (at least 1)."""
+    try:
+        return max(1, len(client.scheduler_info().get("workers", {})))
+    except Exception:   # a scheduler that cannot say: count one
+        return 1
 
 
 def _close(client, cluster) -> None:

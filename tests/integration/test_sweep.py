@@ -16,8 +16,9 @@ from orchestrator.engine.fmu import Fmu
 from orchestrator.engine.master import Outcome
 from orchestrator.runs.spec import parse_scenario
 from orchestrator.runs.wiring import ORDER, run_cosim
-from orchestrator.studies.sweep import RESULT_COLUMNS, STANDARD_INPUTS, SweepError, parse_sweep, run_id, run_row
-from orchestrator.studies.sweep_run import _WORKER_FMUS, FmuPlugin, ReusedFmu, run_sweep, run_task
+from orchestrator.studies import sweep_run
+from orchestrator.studies.sweep import RESULT_COLUMNS, STANDARD_INPUTS, SweepError, failure_row, parse_sweep, run_id, run_row
+from orchestrator.studies.sweep_run import _WORKER_FMUS, FmuPlugin, ReusedFmu, batch_size, run_batch, run_sweep, run_task
 
 BASE = {"run": {"step": 2e-4, "t_end": 3.0, "max_hops": 3, "decimation": 5},
         "robot": {"max_substep": 4e-5, "y0": 0.33, "vx0": 1.0},
@@ -295,7 +296,10 @@ def direct_expectation(spec, tmp_path):
     return exp
 
 
-def test_a_four_run_sweep_on_a_local_cluster_writes_the_table_and_resumes(tmp_path, capsys):
+def test_a_four_run_sweep_on_a_local_cluster_writes_the_table_and_resumes(tmp_path, capsys, monkeypatch):
+    # three runs to a task (the first task carries runs 0 to 2, the second run 3; the resume's
+    # one run is a task of one): the rows are those of direct runs all the same
+    monkeypatch.setattr(sweep_run, "batch_size", lambda runs, workers: 3)
     path = tmp_path / "tiny.toml"
     path.write_text(TINY)
     out = tmp_path / "out"
@@ -346,6 +350,56 @@ def test_a_four_run_sweep_on_a_local_cluster_writes_the_table_and_resumes(tmp_pa
     assert cli.main(["plot-sweep", str(out), "-o", str(tmp_path / "map.png")]) == 0
     assert (tmp_path / "map.png").stat().st_size > 10_000
     assert cli.main(["plot-sweep", str(out), "--x", "terrain.nope"]) == 2
+
+
+@pytest.mark.parametrize("runs, workers, size", [
+    (4, 2, 1), (48, 2, 1), (79, 2, 1), (80, 2, 2), (200, 2, 5), (10_000, 2, 8), (10_000, 64, 7), (0, 0, 1)])
+def test_a_task_carries_up_to_eight_runs_while_every_worker_gets_twenty_tasks(runs, workers, size):
+    assert batch_size(runs, workers) == size
+
+
+def test_a_batch_stops_at_an_interrupted_run_and_runs_each_on_its_own_engine(monkeypatch):
+    seen = []
+
+    def fake(spec, engine, key=None):
+        seen.append((spec, engine, key))
+        return {"outcome": "interrupted" if spec == "b" else "settled"}
+    monkeypatch.setattr(sweep_run, "run_task", fake)
+    specs = [mock.Mock(engine="cosim"), mock.Mock(engine="reference")]
+    assert run_batch(specs, "k") == [{"outcome": "settled"}] * 2
+    assert seen == [(specs[0], "cosim", "k"), (specs[1], "reference", "k")]
+    seen.clear()
+    b = mock.Mock(engine="cosim")
+    b.__eq__ = lambda self, other: other == "b"
+    assert [r["outcome"] for r in run_batch([specs[0], b, specs[1]], "k")] == ["settled", "interrupted"]
+    assert len(seen) == 2   # the run after the interrupted one did not start
+
+
+def test_a_lost_task_makes_a_row_of_each_of_its_runs(tmp_path, monkeypatch):
+    """A task that raises (as when its worker dies) gives every run it carried an "exception"
+    row with the reason; the other tasks' rows are kept (threads in this process, so that the
+    patch reaches the worker)."""
+    from distributed import Client
+
+    from orchestrator.studies.sweep import load_sweep
+    path = tmp_path / "tiny.toml"
+    path.write_text(TINY)
+    sweep = load_sweep(str(path))
+    lost_ids = {s.name for s in sweep.specs[2:]}
+
+    def batch(specs, key=None):
+        if {s.name for s in specs} & lost_ids:
+            raise RuntimeError("worker gone")
+        return [dict(failure_row("fall", "y_fall"), outcome="fell") for _ in specs]
+    monkeypatch.setattr(sweep_run, "run_batch", batch)
+    monkeypatch.setattr(sweep_run, "batch_size", lambda runs, workers: 2)
+    with LocalCluster(n_workers=1, threads_per_worker=1, processes=False, dashboard_address=None) as cluster, \
+            Client(cluster) as client:
+        rep = run_sweep(sweep, str(tmp_path / "out"), client=client, progress=False)
+    rows = rep.rows
+    assert [r["run_id"] for r in rows] == [s.name for s in sweep.specs]
+    assert [r["outcome"] for r in rows] == ["fell", "fell", "exception", "exception"]
+    assert all(r["reason"] == "RuntimeError: worker gone" for r in rows[2:])
 
 
 def test_ctrl_c_stops_the_sweep_and_keeps_what_was_written(tmp_path):
