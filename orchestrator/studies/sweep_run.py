@@ -335,9 +335,11 @@ def _execute(sweep, todo, out_dir, scheduler, workers, progress, client, n_done,
             if scheduler:
                 client = Client(scheduler)
             else:
+                import dask
                 from distributed import LocalCluster
-                own_cluster = LocalCluster(n_workers=workers or os.cpu_count() or 1, threads_per_worker=1,
-                                           processes=True, dashboard_address=None, silence_logs=logging.ERROR)
+                with dask.config.set(OWN_CLUSTER_CONFIG):   # the workers take it with them
+                    own_cluster = LocalCluster(n_workers=workers or os.cpu_count() or 1, threads_per_worker=1,
+                                               processes=True, dashboard_address=None, silence_logs=logging.ERROR)
                 client = Client(own_cluster)
     except KeyboardInterrupt:
         _close(client if own_client else None, own_cluster)
@@ -380,6 +382,20 @@ def _execute(sweep, todo, out_dir, scheduler, workers, progress, client, n_done,
         return True
     finally:
         _close(client if own_client else None, own_cluster)
+
+
+OWN_CLUSTER_CONFIG = {
+    "distributed.worker.profile.enabled": False,
+    "distributed.admin.tick.interval": "1s",
+    "distributed.admin.system-monitor.interval": "5s",
+    "distributed.worker.memory.monitor-interval": "1s",
+}
+"""Dask settings of the LocalCluster a sweep starts itself (a cluster at --scheduler keeps its
+own). Its dashboard is off, so what feeds it only costs: the workers' statistical profiler (it
+stops the thread running the co-simulation every 10 ms to walk its stack: 0.90 of the runs'
+own CPU without it, 200 fine-map runs), the event-loop tick every 20 ms, the system monitor
+every 0.5 s and the nannies' memory checks every 0.1 s. Idle, the client process took 38 ms
+of CPU a second and each worker 30; with these 8 and 25 (README, Performance)."""
 
 
 def _worker_count(client) -> int:

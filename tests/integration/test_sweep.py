@@ -375,6 +375,29 @@ def test_a_batch_stops_at_an_interrupted_run_and_runs_each_on_its_own_engine(mon
     assert len(seen) == 2   # the run after the interrupted one did not start
 
 
+def test_our_own_cluster_starts_without_the_dashboards_feeds(tmp_path, monkeypatch):
+    """The LocalCluster a sweep starts is made under OWN_CLUSTER_CONFIG (its workers take the
+    settings with them), and every key of it is one Dask knows (a misspelt key is ignored)."""
+    import dask
+    import distributed
+
+    for key in sweep_run.OWN_CLUSTER_CONFIG:
+        assert dask.config.get(key) is not None, key
+    seen = {}
+
+    class Cluster:   # records the settings it was made under, then stops the sweep as a Ctrl-C would
+        def __init__(self, **kw):
+            seen.update({key: dask.config.get(key) for key in sweep_run.OWN_CLUSTER_CONFIG})
+            raise KeyboardInterrupt
+    monkeypatch.setattr(distributed, "LocalCluster", Cluster)
+    path = tmp_path / "tiny.toml"
+    path.write_text(TINY)
+    from orchestrator.studies.sweep import load_sweep
+    rep = run_sweep(load_sweep(str(path)), str(tmp_path / "out"), progress=False)
+    assert rep.interrupted and seen == sweep_run.OWN_CLUSTER_CONFIG
+    assert dask.config.get("distributed.worker.profile.enabled") is True   # only while the cluster is made
+
+
 def test_a_lost_task_makes_a_row_of_each_of_its_runs(tmp_path, monkeypatch):
     """A task that raises (as when its worker dies) gives every run it carried an "exception"
     row with the reason; the other tasks' rows are kept (threads in this process, so that the
