@@ -119,13 +119,11 @@ class ContactAdaptiveStep:
       controller sees the liftoff); and while the terrain's law changes at the next maximum
       compression (on plastic ground the foot turns inside a stance every few milliseconds, each
       turn a new impact instance), it is at most `k_handover` ticks for each maximum compression
-      the law's hand-overs cover (law_handovers), and with `k_rise` at most that many ticks once
-      the body rises: the paper's identification (the controller's ident = 1) takes k' from the
-      stance time, and on a foot bouncing in its crater as the body rises a long step there
-      moved the Fig. 8 x-MP as published 0.40 mm and 0.0072 m/s off the reference engine at 4 ms
-      (0.104 mm and 0.0016 m/s at 2 ms); with the default identification the shipped Fig. 8 run
-      and the plastic corners of the stability map gave the same apexes (to 0.001 mm) without
-      that limit as with 2 ms, in 18 to 25 % fewer steps;
+      the law's hand-overs cover (law_handovers), and with `k_rise` (optional; no shipped run
+      sets it since session 10) at most that many ticks once the body rises: before the robot
+      handed the terrain its damping and before the look-ahead, a long step there on a foot
+      bouncing in its crater moved the Fig. 8 x-MP as published (ident = 1) 0.40 mm off the
+      reference engine at 4 ms; now its apexes are the same without the limit (to 1e-9 m);
       `missed_handovers` counts steps with more maximum compressions than that (it should
       stay 0).
 

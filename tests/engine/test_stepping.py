@@ -561,14 +561,14 @@ def test_a_stance_step_on_plastic_ground_covers_the_hand_overs_the_law_carries()
     assert p.missed_handovers == 1
 
 
-def test_the_rising_limit_is_set_for_the_papers_identification_only():
-    """The shipped Fig. 8 runs: the x-MP as published (ident = 1) keeps 2 ms stance steps on
-    plastic ground while the body rises; the default identification does not need them."""
+def test_no_shipped_run_limits_a_rising_stance():
+    """The Fig. 8 runs, the x-MP as published (ident = 1) included, take no k_rise: without it
+    the paper's identification gives the same apexes (tests/integration/test_paper_switches_cosim)."""
     from orchestrator import paths
     from orchestrator.runs.spec import load_scenario
     from orchestrator.runs.wiring import step_policy
     paper = load_scenario(str(paths.SCENARIOS / "fig8_paper.toml")).runs[0]
     ours = load_scenario(str(paths.SCENARIOS / "fig8.toml")).runs[0]
     assert paper.controller_params.ident == 1 and ours.controller_params.ident == 0
-    assert step_policy(paper).k_rise == step_policy(paper).k_handover == 10
-    assert step_policy(ours).k_rise is None
+    assert step_policy(paper).k_rise is None and step_policy(ours).k_rise is None
+    assert step_policy(paper).k_handover == 10

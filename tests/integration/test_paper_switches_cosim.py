@@ -46,15 +46,33 @@ def test_fig7_paper_xmp_settles_off_target_in_both_engines(tmp_path):
     assert abs(st["dh"]) < 5e-4 and abs(st["dv"]) < 5e-3
 
 
-def test_fig8_paper_runs_onto_deforming_ground_in_both_engines(tmp_path):
+def test_fig8_paper_runs_onto_deforming_ground_in_both_engines(tmp_path, monkeypatch):
     """25 hops: the stiff region and the first of the soft ground with max lambda 2, where the
-    paper's eq. (10) (ye_rule = 1) is in force; the engines agree hop by hop."""
+    paper's eq. (10) (ye_rule = 1) is in force; the engines agree hop by hop, within the
+    accuracy target (0.112 mm, 0.0018 m/s measured). The paper's identification needs no 2 ms
+    stance steps while the body rises (the k_rise limit the policy once had for it): with the
+    limit, the same apexes to 1e-7 m (1.3e-10 m, 2.2e-9 m/s measured) in a quarter more steps."""
+    from orchestrator.runs import wiring
+
     paper = spec_of("fig8_paper", "xmp", max_hops=25, t_end=6.0)
     co, ref = run_cosim(paper, str(tmp_path), progress=False), run_reference(paper, str(tmp_path), progress=False)
     assert co.outcome.ok and ref.outcome.ok
     assert any(h["a"] == 1.0 for h in co.hops[1:]), "reached the deforming ground"
     dh, dv = worst(co, ref)
-    assert dh < 1e-3 and dv < 1e-2
+    assert dh < 5e-4 and dv < 5e-3
+
+    shipped = wiring.step_policy
+
+    def limited(spec):   # the old limit: k_handover ticks at most once the body rises
+        policy = shipped(spec)
+        policy.k_rise = policy.k_handover
+        return policy
+    monkeypatch.setattr(wiring, "step_policy", limited)
+    old = run_cosim(paper, str(tmp_path), progress=False)
+    assert old.outcome.ok and len(old.hops) == len(co.hops)
+    dh, dv = worst(co, old)
+    assert dh < 1e-7 and dv < 1e-6
+    assert co.outcome.steps < 0.85 * old.outcome.steps, (co.outcome.steps, old.outcome.steps)   # 451 and 560
 
 
 def test_sampled_integrals_agree_with_the_meters_at_a_fixed_small_step(tmp_path):
