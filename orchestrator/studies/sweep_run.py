@@ -168,8 +168,9 @@ def run_task(spec, engine: str, key: str | None = None) -> dict:
 
 
 def run_batch(specs, key: str | None = None) -> list:
-    """Several runs in one task, in turn, each on its spec's engine: their rows (run_task). A run that was interrupted
-    ends the batch there (the runs after it are not started, and are redone on resume)."""
+    """Several runs in one task, in turn, each on its spec's engine: their rows (run_task). A
+    run that was interrupted ends the batch there (the runs after it are not started: they
+    have no row, and a resume does them)."""
     rows = []
     for spec in specs:
         rows.append(run_task(spec, spec.engine, key))
@@ -392,10 +393,10 @@ OWN_CLUSTER_CONFIG = {
 }
 """Dask settings of the LocalCluster a sweep starts itself (a cluster at --scheduler keeps its
 own). Its dashboard is off, so what feeds it only costs: the workers' statistical profiler (it
-stops the thread running the co-simulation every 10 ms to walk its stack: 0.90 of the runs'
-own CPU without it, 200 fine-map runs), the event-loop tick every 20 ms, the system monitor
-every 0.5 s and the nannies' memory checks every 0.1 s. Idle, the client process took 38 ms
-of CPU a second and each worker 30; with these 8 and 25 (README, Performance)."""
+takes the thread running the co-simulation's stack every 10 ms), the event-loop tick every
+20 ms, the system monitor every 0.5 s and the nannies' memory checks every 0.1 s. Idle, the
+client process took 38 ms of CPU a second and each worker 30, with these 8 and 25; 400 runs
+of the fine map 15.6 -> 10.0 s of CPU besides the runs (README, Performance)."""
 
 
 def _worker_count(client) -> int:
