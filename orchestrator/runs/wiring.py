@@ -111,8 +111,9 @@ def step_policy(spec: RunSpec):
     k_handover = int(round((spec.step_handover or spec.step) / spec.step)) if law else None
     # no k_rise (2 ms stance steps while the body rises) for the paper's identification either:
     # with the robot's look-ahead the Fig. 8 x-MP as published gives the same apexes without it
-    # (to 6e-10 m, 1.1e-8 m/s over its 110 hops; with the bounds within 0.0062 mm and 0.0001 m/s of them, and as far
-    # from the reference engine: 0.107 against 0.104 mm), in a third fewer steps
+    # (to 6e-10 m and 1.1e-8 m/s over its 110 hops; with the bounds within 0.0062 mm and
+    # 0.0001 m/s of them, as far from the reference engine: 0.107 against 0.104 mm), in a
+    # third fewer steps
     return ContactAdaptiveStep(k_flight, k_stance, g=spec.robot_params.g, anticipate_edge=law, k_handover=k_handover,
                                F_switch=min(spec.controller_params.F_contact, 10.0))
 
