@@ -9,7 +9,9 @@ The post-processing adds what pythonfmu leaves out: UnitDefinitions and a unit o
 2e-4 s), InitialUnknowns, and output dependencies (none: outputs change only in doStep). Each
 FMU carries documentation/index.html (fmu_docs): its variables, host needs and an example. The build is a
 pure function of its inputs: the same sources give the same bytes, and `guid` is their hash,
-so `ensure_built` rebuilds only what is stale.
+so `ensure_built` rebuilds only what is stale. The bundled modules come with their bytecode
+for the building Python (`bytecode`); its cache tag is in the hash, so another Python version
+rebuilds the FMUs rather than load modules it would compile at every instantiation.
 
 Verified by content: beside each FMU the build writes `<id>.fmu.sha256` (the SHA-256 of the
 FMU's bytes, in `sha256sum` format); an FMU is fresh only when its bytes still have that hash
@@ -32,6 +34,7 @@ import hashlib
 import importlib
 import io
 import os
+import pickle
 import re
 import shutil
 import subprocess
@@ -53,7 +56,7 @@ from . import fmu_docs
 ROOT = paths.SOURCE_ROOT
 FMU_DIR = paths.fmu_dir()
 SHIM_SOURCE = paths.SHIM_SOURCE
-BUILD_FORMAT = "7"
+BUILD_FORMAT = "8"
 """Bumped when the build's own output changes, so older FMUs count as stale."""
 
 
@@ -119,7 +122,8 @@ def source_hash(spec: FmuSpec, plain_binary: bool = False, platforms=None) -> st
     """Hash of everything that goes into the FMU (sources, runtime, build format, and its
     binaries: the shim's source and compile command per platform, or pythonfmu's plain one)."""
     h = hashlib.sha256()
-    h.update(("format %s %s %s\n" % (BUILD_FORMAT, spec.identifier, pythonfmu.__version__)).encode())
+    h.update(("format %s %s %s %s\n" % (BUILD_FORMAT, spec.identifier, pythonfmu.__version__,
+                                        sys.implementation.cache_tag)).encode())
     h.update(_binary_identity(plain_binary, platforms).encode())
     kernel = [KERNEL_SOURCES[spec.identifier]] if spec.identifier in KERNEL_SOURCES and not plain_binary else []
     for path in _wing_files(spec) + _common_files() + _pythonfmu_files() + _pythonfmu_binaries() + kernel + [
@@ -519,6 +523,8 @@ def build_fmu(spec: FmuSpec, out_dir: Path = FMU_DIR, plain_binary: bool = False
     for path in _pythonfmu_files():
         entries["resources/pythonfmu/%s" % path.name] = path.read_bytes()
 
+    entries.update(bytecode({name: data for name, data in entries.items()
+                             if name.endswith(".py") and name.count("/") >= 2}))
     entries.update(binaries)
 
     target = fmu_path(spec, out_dir)
@@ -537,6 +543,51 @@ def build_fmu(spec: FmuSpec, out_dir: Path = FMU_DIR, plain_binary: bool = False
     files.write_bytes(target, data)
     files.write_text(hash_path(spec, out_dir), "%s  %s\n" % (hashlib.sha256(data).hexdigest(), target.name))
     return target
+
+
+PYC_COMPILER = r'''
+import os, pickle, py_compile, sys, tempfile
+sources = pickle.load(sys.stdin.buffer)
+out = {}
+with tempfile.TemporaryDirectory() as tmp:
+    for k, (name, source) in enumerate(sorted(sources.items())):
+        src, pyc = os.path.join(tmp, "%d.py" % k), os.path.join(tmp, "%d.pyc" % k)
+        with open(src, "wb") as f:
+            f.write(source)
+        py_compile.compile(src, cfile=pyc, dfile=name, doraise=True,
+                           invalidation_mode=py_compile.PycInvalidationMode.CHECKED_HASH)
+        with open(pyc, "rb") as f:
+            out[name] = f.read()
+pickle.dump(out, sys.stdout.buffer)
+'''
+
+
+def bytecode(sources: dict[str, bytes]) -> dict[str, bytes]:
+    """The bundled packages' modules compiled for this Python, as the import system caches them
+    (`<package>/__pycache__/<module>.<cache tag>.pyc`), so that no process compiles them again
+    when it instantiates the FMU: half the time of instantiating the three (0.076 -> 0.037 s),
+    paid by every process that extracts them, since each extraction is a fresh folder and, with
+    PYTHONDONTWRITEBYTECODE, the import system writes no cache of its own. Checked-hash pycs
+    (PEP 552): valid while the source beside them has their hash, whatever the files' times,
+    and ignored by another Python (another cache tag). The same sources give the same bytes
+    whatever the builder's environment: they are compiled in a subprocess with a fixed hash
+    seed (Python 3.10 marshals set constants in hash order), without `site` (3.10 marks a
+    string shared when something else holds it) and without the PYTHON* variables
+    (PYTHONOPTIMIZE would strip the asserts and docstrings of a pyc that every process loads)."""
+    tag = sys.implementation.cache_tag
+    if tag is None or not sources:
+        return {}
+    env = {k: v for k, v in os.environ.items() if not k.startswith("PYTHON") or k == "PYTHONHOME"}
+    res = subprocess.run([sys.executable, "-S", "-c", PYC_COMPILER], input=pickle.dumps(sources),
+                         capture_output=True, env={**env, "PYTHONHASHSEED": "0"})
+    if res.returncode != 0:
+        raise BuildError("compiling the FMU's Python modules failed: %s" % res.stderr.decode(errors="replace")[-2000:])
+    compiled = pickle.loads(res.stdout)
+    out = {}
+    for name, pyc in compiled.items():
+        folder, module = name.rsplit("/", 1)
+        out["%s/__pycache__/%s.%s.pyc" % (folder, module[:-3], tag)] = pyc
+    return out
 
 
 ENTRY = '''"""Entry module of the {identifier} FMU for pythonfmu (resources/slavemodule.txt names it):

@@ -7,6 +7,7 @@ fallen robot, and a co-simulated ball drop against the monolithic Fig. 4 numbers
 """
 import math
 import os
+import pickle
 import subprocess
 import sys
 import zipfile
@@ -64,6 +65,91 @@ def test_build_is_reproducible_and_fresh(fmu_dir, tmp_path):
         names = zf.namelist()
     assert any(n.startswith("resources/terrain_fmu_k") for n in names), "kernels bundled under a unique name"
     assert "binaries/linux64/terrain.so" in names
+
+
+@pytest.mark.parametrize("name", ["terrain", "robot", "controller"])
+def test_bundled_modules_carry_checked_bytecode_of_their_source(fmu_dir, name):
+    """Every module of the bundled packages has a checked-hash pyc for this Python (PEP 552:
+    flags 0b11) whose hash is its source's, and whose code is the source's compiled."""
+    import importlib.util
+    import marshal
+
+    tag = sys.implementation.cache_tag
+    with zipfile.ZipFile(fmu_dir / ("%s.fmu" % name)) as zf:
+        names = set(zf.namelist())
+        sources = [n for n in names if n.endswith(".py") and n.count("/") >= 2]
+        assert len(sources) >= 10
+        for src in sources:
+            folder, module = src.rsplit("/", 1)
+            pyc = "%s/__pycache__/%s.%s.pyc" % (folder, module[:-3], tag)
+            assert pyc in names, pyc
+            data, source = zf.read(pyc), zf.read(src)
+            assert data[:4] == importlib.util.MAGIC_NUMBER
+            assert int.from_bytes(data[4:8], "little") == 0b11, "%s: not a checked-hash pyc" % pyc
+            assert data[8:16] == importlib.util.source_hash(source)
+            assert marshal.loads(data[16:]).co_code == compile(source, src, "exec", dont_inherit=True).co_code
+        # the entry module is executed again from source at every instantiation: no pyc for it
+        assert not [n for n in names if n.startswith("resources/__pycache__/")]
+
+
+def test_bundled_bytecode_does_not_depend_on_the_builder(tmp_path):
+    """The pycs are the same bytes whatever the building process's environment: its hash seed
+    (set constants; Python 3.10 marshals them in hash order), its site (3.10 marks a string
+    shared when something else holds it) and PYTHONOPTIMIZE (which would strip the asserts and
+    docstrings from a pyc that every process loads)."""
+    sources = {"resources/pkg/a.py": b'"""Doc."""\ndef f(x):\n    assert x, "no x"\n'
+                                     b"    return x in {'alpha', 'beta', 'gamma', 'delta', 'self'}\n",
+               "resources/pkg/b.py": b"def g():\n    return parseString, HTTPConnection, ArgumentParser\n"}
+    (tmp_path / "sitecustomize.py").write_text("import json, email, http.client, xml.dom.minidom, argparse\n")
+    script = "import pickle, sys; from orchestrator.packaging import build; " \
+             "sys.stdout.buffer.write(pickle.dumps(build.bytecode(pickle.loads(sys.stdin.buffer.read()))))"
+    runs = []
+    for extra in ({"PYTHONHASHSEED": "1", "PYTHONOPTIMIZE": "2", "PYTHONPATH": str(tmp_path)},
+                  {"PYTHONHASHSEED": "12345"}):
+        env = {k: v for k, v in os.environ.items() if k not in ("PYTHONOPTIMIZE", "PYTHONPATH")}
+        env.update(extra)
+        env["PYTHONPATH"] = os.pathsep.join(p for p in (extra.get("PYTHONPATH"), str(ROOT)) if p)
+        res = subprocess.run([sys.executable, "-c", script], input=pickle.dumps(sources), capture_output=True,
+                             env=env, cwd=str(ROOT))
+        assert res.returncode == 0, res.stderr[-2000:]
+        runs.append(pickle.loads(res.stdout))
+    assert runs[0] == runs[1] == build.bytecode(sources)
+    assert sorted(runs[0]) == ["resources/pkg/__pycache__/a.%s.pyc" % sys.implementation.cache_tag,
+                               "resources/pkg/__pycache__/b.%s.pyc" % sys.implementation.cache_tag]
+    import marshal
+    code = marshal.loads(runs[0]["resources/pkg/__pycache__/a.%s.pyc" % sys.implementation.cache_tag][16:])
+    assert code.co_consts[0] == "Doc.", "the docstring is kept"
+
+
+def test_an_instantiation_compiles_no_bundled_module(fmu_dir, tmp_path):
+    """With PYTHONDONTWRITEBYTECODE (as on the CI machine) and a fresh extraction, the three
+    FMUs' modules load from their pycs: the import system compiles none of them from source
+    (only the short entry modules)."""
+    script = r'''
+import importlib._bootstrap_external as bx, sys
+compiled = []
+inner = bx.SourceLoader.source_to_code
+def spy(self, data, path, *a, **k):
+    compiled.append(path)
+    return inner(self, data, path, *a, **k)
+bx.SourceLoader.source_to_code = spy
+from orchestrator.engine.fmu import Fmu
+fmus = [Fmu(sys.argv[1] + "/%s.fmu" % n) for n in ("terrain", "robot", "controller")]
+slaves = [f.instance("i%d" % k) for k, f in enumerate(fmus)]
+mine = [p for p in compiled if any(p.startswith(f.resources) for f in fmus)]
+print("\n".join(mine))
+for s in slaves:
+    s.free()
+for f in fmus:
+    f.cleanup()
+'''
+    env = dict(os.environ, PYTHONDONTWRITEBYTECODE="1")
+    res = subprocess.run([sys.executable, "-c", script, str(fmu_dir)], capture_output=True, text=True, env=env,
+                         cwd=str(ROOT))
+    assert res.returncode == 0, res.stderr[-2000:]
+    compiled = [line for line in res.stdout.splitlines() if line.strip()]
+    assert compiled, "the entry modules are compiled from source: the spy saw nothing"
+    assert all(os.path.dirname(p).endswith("resources") for p in compiled), compiled
 
 
 def test_bundled_module_names_are_unique_per_fmu(fmu_dir):
