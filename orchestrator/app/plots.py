@@ -13,6 +13,11 @@ import numpy as np  # noqa: E402
 from .. import files  # noqa: E402
 
 
+PNG_COMPRESSION = 1
+"""zlib level of the PNGs (Pillow's default is 6): the same pixels, files about an eighth
+larger, and a tenth less time per figure (the encoder was 9 % of drawing `hopper run`'s four)."""
+
+
 def save(fig, path, dpi) -> None:
     """The figure in the format its file name says (PNG by default), written atomically (a
     failed write leaves the old image)."""
@@ -24,8 +29,9 @@ def save(fig, path, dpi) -> None:
         # figure twice (a dry draw for a layout that no longer runs): the same pixels in one
         # draw without it, a fifth less time per figure
         fig.set_layout_engine(None)
+    extra = {"pil_kwargs": {"compress_level": PNG_COMPRESSION}} if fmt == "png" else {}
     with files.writing(path, "wb") as f:
-        fig.savefig(f, format=fmt, dpi=dpi)
+        fig.savefig(f, format=fmt, dpi=dpi, **extra)
 
 
 def bars(ax, x, heights, width, bottom, **style):

@@ -86,4 +86,31 @@ def test_a_figure_after_tight_layout_is_drawn_once_with_the_same_pixels(tmp_path
     plots.save(fig, tmp_path / "once.png", dpi=50)
     assert len(draws) == 1
     plt.close(fig)
-    assert (tmp_path / "once.png").read_bytes() == (tmp_path / "plain.png").read_bytes()
+    once, plain = (matplotlib.image.imread(tmp_path / n) for n in ("once.png", "plain.png"))
+    assert once.shape == plain.shape and (once == plain).all()   # the same pixels (at PNG_COMPRESSION)
+
+
+def test_figures_are_written_at_the_fast_png_level_with_the_default_pixels(tmp_path):
+    """plots.save writes PNGs deflated at PNG_COMPRESSION = 1 (the zlib header's FLEVEL is 0,
+    "fastest"; savefig's default is level 6, FLEVEL 2) with the pixels of the default."""
+    import struct
+
+    def idat_flevel(path):
+        data = path.read_bytes()
+        at = 8
+        while at < len(data):
+            length, kind = struct.unpack(">I4s", data[at:at + 8])
+            if kind == b"IDAT":
+                return data[at + 9] >> 6   # the zlib stream's FLG byte: FLEVEL in its top two bits
+            at += 12 + length
+        raise AssertionError("no IDAT chunk in %s" % path)
+
+    fig, ax = plt.subplots(figsize=(3, 2), dpi=50)
+    ax.plot([0, 1, 2], [3, 1, 2])
+    plots.save(fig, tmp_path / "ours.png", dpi=50)
+    fig.savefig(tmp_path / "default.png", dpi=50)
+    plt.close(fig)
+    assert idat_flevel(tmp_path / "ours.png") == 0
+    assert idat_flevel(tmp_path / "default.png") == 2
+    ours, default = (matplotlib.image.imread(tmp_path / n) for n in ("ours.png", "default.png"))
+    assert ours.shape == default.shape and (ours == default).all()
