@@ -1,14 +1,23 @@
 """Wall time of `hopper run` with no argument (the Fig. 7 comparison: two co-simulated runs in
 parallel processes, CSVs, plots and summary), as a user runs it, in a fresh process each time;
-the FMUs are built first. Median of repeats.
+the FMUs are built first. Median of repeats, with the CPU time (user and system) of the command
+and every process it started.
+
+With --cores, beside each repeat, the same CPU-bound loop of pure Python run alone and then as
+two processes at once: what two busy processes get of this machine's two cores at that moment
+(2.0 when each gets a whole core, 1.0 when they share one). On a virtual machine the CPU time
+is the guest's own account, and it moves with the machine's load as the wall time does (on the
+2-core development machine, 2.6 to 4.2 s of user time for the same `hopper run` within an hour,
+its kernel reporting no steal time).
 
 With --phases, one more `hopper run` whose phases are stamped as they begin and end (the
 command's own functions wrapped, in the process and in its forked workers): where its wall time
 goes (start-up, the workers' FMU set-up, the runs, the plots, the interpreter's exit).
 
-    python benchmarks/bench_hopper_run.py [--repeat 3] [--phases]
+    python benchmarks/bench_hopper_run.py [--repeat 3] [--phases] [--cores]
 """
 import argparse
+import resource
 import statistics
 import subprocess
 import sys
@@ -62,23 +71,52 @@ def phases(out):
     print("  %6.3f   process ended (its exit: the interpreter's teardown)" % wall)
 
 
+SPIN = "x = 0\nfor i in range(%d): x += i * i" % 2_500_000
+"""About 0.3 s of one core: the length of the command's phases."""
+
+
+def _children_cpu() -> float:
+    r = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return r.ru_utime + r.ru_stime
+
+
+def capacity() -> float:
+    """2 x (the loop's wall time alone) / (the wall time of two at once, until both end)."""
+    t0 = time.perf_counter()
+    subprocess.run([sys.executable, "-c", SPIN], check=True)
+    alone = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    pair = [subprocess.Popen([sys.executable, "-c", SPIN]) for _ in range(2)]
+    for p in pair:
+        p.wait()
+    return 2.0 * alone / (time.perf_counter() - t0)
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--phases", action="store_true", help="also one run with its phases stamped")
+    ap.add_argument("--cores", action="store_true", help="beside each run, what two processes get of the cores")
     args = ap.parse_args()
     build.ensure_built()
-    walls = []
+    walls, cpus, caps = [], [], []
     for _ in range(args.repeat):
+        if args.cores:
+            caps.append(capacity())
         with tempfile.TemporaryDirectory() as out:
-            t0 = time.perf_counter()
+            cpu0, t0 = _children_cpu(), time.perf_counter()
             res = subprocess.run([sys.executable, "-m", "orchestrator.app.cli", "run", "--quiet", "--out", out],
                                  capture_output=True, text=True)
             walls.append(time.perf_counter() - t0)
+            cpus.append(_children_cpu() - cpu0)
             if res.returncode != 0:
                 sys.exit("hopper run failed (%d): %s" % (res.returncode, res.stderr[-2000:]))
-    print("hopper run (Fig. 7, plots included): median %.2f s over %d runs (min %.2f, max %.2f)"
-          % (statistics.median(walls), len(walls), min(walls), max(walls)))
+    print("hopper run (Fig. 7, plots included): median %.2f s over %d runs (min %.2f, max %.2f); CPU %.2f s "
+          "(median; CPU/wall %.2f)" % (statistics.median(walls), len(walls), min(walls), max(walls),
+                                       statistics.median(cpus), statistics.median([c / w for c, w in zip(cpus, walls)])))
+    if caps:
+        print("two busy processes got %.2f cores of 2 (median, min %.2f, max %.2f)"
+              % (statistics.median(caps), min(caps), max(caps)))
     if args.phases:
         with tempfile.TemporaryDirectory() as out:
             phases(out)
