@@ -9,6 +9,7 @@ byte counter, so an archive that lies about its sizes is stopped too.
 """
 from __future__ import annotations
 
+import os
 import stat
 import zipfile
 from dataclasses import dataclass
@@ -72,20 +73,35 @@ def _check_name(archive: str, member: str) -> None:
 
 
 def extract(path, target, limits: Limits = DEFAULT) -> str:
-    """Unpack the checked archive at `path` into the folder `target`; returns target."""
+    """Unpack the checked archive at `path` into the folder `target`; returns target.
+
+    Into an empty folder (an FMU's fresh temporary one) a checked member's path is the
+    folder's joined with its name: every folder on the way is one this extraction made, so no
+    symlink can be on it. Into a folder with content, each member's path is resolved and must
+    stay inside (a symlink there may point anywhere); that costs a stat per component, and
+    was a third of extracting the three FMUs."""
     target = Path(target)
     target.mkdir(parents=True, exist_ok=True)
     root = target.resolve()
+    with os.scandir(root) as entries:
+        fresh = next(entries, None) is None
+    made = {str(root)}
     written = 0
     with zipfile.ZipFile(path) as zf:
         for info in check_members(zf, str(path), limits):
-            dest = (root / info.filename).resolve()
-            if dest != root and root not in dest.parents:
-                raise ArchiveError("archive %s: member %r leaves the target folder" % (path, info.filename))
+            if fresh:
+                dest = os.path.join(root, *PurePosixPath(info.filename).parts)
+            else:
+                resolved = (root / info.filename).resolve()
+                if resolved != root and root not in resolved.parents:
+                    raise ArchiveError("archive %s: member %r leaves the target folder" % (path, info.filename))
+                dest = str(resolved)
+            folder = dest if info.is_dir() else os.path.dirname(dest)
+            if folder not in made:
+                os.makedirs(folder, exist_ok=True)
+                made.add(folder)
             if info.is_dir():
-                dest.mkdir(parents=True, exist_ok=True)
                 continue
-            dest.parent.mkdir(parents=True, exist_ok=True)
             with zf.open(info) as src, open(dest, "wb") as out:
                 while True:
                     chunk = src.read(1 << 16)

@@ -149,6 +149,30 @@ def test_a_valid_archive_extracts_completely(tmp_path, target):
     assert outside(target) == []
 
 
+def test_a_symlink_already_in_the_target_folder_is_not_followed(tmp_path, target):
+    """Into a folder with content, members are resolved: one under a symlink that leads out
+    of the folder is refused, and nothing is written where it points."""
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    target.mkdir()
+    (target / "resources").symlink_to(elsewhere, target_is_directory=True)
+    path = make_zip(tmp_path / "evil.fmu", [("modelDescription.xml", b"<x/>"), ("resources/evil.py", b"boom")])
+    with pytest.raises(ArchiveError, match="resources/evil.py"):
+        archive.extract(path, target)
+    assert list(elsewhere.iterdir()) == []
+
+
+def test_extracting_into_a_folder_with_content_keeps_it_and_adds_the_members(tmp_path, target):
+    target.mkdir()
+    (target / "mine.txt").write_bytes(b"kept")
+    members = [("modelDescription.xml", b"<x/>"), ("resources/a/b.txt", b"data")]
+    archive.extract(make_zip(tmp_path / "ok.fmu", members), target)
+    assert (target / "mine.txt").read_bytes() == b"kept"
+    for name, data in members:
+        assert (target / name).read_bytes() == data
+    assert outside(target) == []
+
+
 # --- input files have size limits -------------------------------------------------------------
 def test_profile_file_above_the_size_limit_is_refused_naming_it(tmp_path):
     path = tmp_path / "big.toml"
