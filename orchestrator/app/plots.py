@@ -12,7 +12,6 @@ import numpy as np  # noqa: E402
 
 from .. import files  # noqa: E402
 
-
 PNG_COMPRESSION = 1
 """zlib level of the PNGs (Pillow's default is 6): the same pixels, files about an eighth
 larger, and a tenth less time per figure (the encoder was 9 % of drawing `hopper run`'s four)."""

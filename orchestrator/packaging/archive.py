@@ -79,7 +79,7 @@ def extract(path, target, limits: Limits = DEFAULT) -> str:
     folder's joined with its name: every folder on the way is one this extraction made, so no
     symlink can be on it. Into a folder with content, each member's path is resolved and must
     stay inside (a symlink there may point anywhere); that costs a stat per component, and
-    was a third of extracting the three FMUs."""
+    was a quarter of extracting the three FMUs."""
     target = Path(target)
     target.mkdir(parents=True, exist_ok=True)
     root = target.resolve()
