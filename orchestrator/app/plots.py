@@ -12,6 +12,11 @@ import numpy as np  # noqa: E402
 
 from .. import files  # noqa: E402
 
+DPI = 120
+"""The figures' resolution, and the one they are made at: `tight_layout` then measures the
+text at the size it is drawn, and the draw reuses those measurements (made at matplotlib's
+default of 100 and saved at 120, the four took an eighth more time)."""
+
 PNG_COMPRESSION = 1
 """zlib level of the PNGs (Pillow's default is 6): the same pixels, files about an eighth
 larger, and a tenth less time per figure (the encoder was 9 % of drawing `hopper run`'s four)."""
@@ -58,7 +63,7 @@ def _contact_curve(result):
 
 def plot_fig4(impacts, path: str, title: str = "1 kg ball from 0.5 m on k_g = 8e4 (lambda_c = 1)") -> None:
     """Force against penetration for each lambda_r, and the split of the dissipated energy."""
-    fig, (ax, bx) = plt.subplots(1, 2, figsize=(11, 4.5), gridspec_kw={"width_ratios": [2, 1]})
+    fig, (ax, bx) = plt.subplots(1, 2, figsize=(11, 4.5), gridspec_kw={"width_ratios": [2, 1]}, dpi=DPI)
     for imp in impacts:
         d, F = _contact_curve(imp.result)
         mask = (d > 0) | (F > 0)
@@ -79,14 +84,14 @@ def plot_fig4(impacts, path: str, title: str = "1 kg ball from 0.5 m on k_g = 8e
     bx.set_title("energy split")
     bx.legend()
     fig.tight_layout()
-    save(fig, path, dpi=120)
+    save(fig, path, dpi=DPI)
     plt.close(fig)
 
 
 def plot_fig5(result, path: str) -> None:
     """Force against penetration of the robot's drop, one colour per impact instance, with the
     recompressions (instance starts) and maximum compressions marked; force and heights in time."""
-    fig, (ax, bx) = plt.subplots(1, 2, figsize=(12, 4.5))
+    fig, (ax, bx) = plt.subplots(1, 2, figsize=(12, 4.5), dpi=DPI)
     d, F = _contact_curve(result)
     t = result.t
     cmap = plt.get_cmap("viridis", max(len(result.impacts), 1))
@@ -117,7 +122,7 @@ def plot_fig5(result, path: str) -> None:
     b2.set_ylabel("foot depth [mm]", color="tab:red")
     bx.set_title("force and foot depth in time (dotted: instance starts)", fontsize=10)
     fig.tight_layout()
-    save(fig, path, dpi=120)
+    save(fig, path, dpi=DPI)
     plt.close(fig)
 
 
@@ -179,7 +184,7 @@ def plot_hops(results, path: str) -> None:
     """Apex height, forward speed and stance torque per hop against the set points, terrain
     regions (of the first run) shaded."""
     fig, (ax, bx, cx) = plt.subplots(3, 1, figsize=(9, 8.5), sharex=True,
-                                     gridspec_kw={"height_ratios": [3, 3, 2]})
+                                     gridspec_kw={"height_ratios": [3, 3, 2]}, dpi=DPI)
     first = results[0].hops if results and results[0].hops else []
     shade_hop_regions((ax, bx, cx), first)
     for res in results:
@@ -199,7 +204,7 @@ def plot_hops(results, path: str) -> None:
         axis.grid(alpha=0.3)
         axis.legend(fontsize=8)
     fig.tight_layout()
-    save(fig, path, dpi=120)
+    save(fig, path, dpi=DPI)
     plt.close(fig)
 
 
@@ -232,7 +237,7 @@ def plot_torque(results, path: str) -> None:
     """Hip torque per hop: the stance torque (the controller's tau_s, constant over a stance)
     and, below, the band the flight servo's torque spans in each hop (min to max, saturating
     at tau_max), regions shaded."""
-    fig, (ax, bx) = plt.subplots(2, 1, figsize=(9, 6), sharex=True, gridspec_kw={"height_ratios": [3, 2]})
+    fig, (ax, bx) = plt.subplots(2, 1, figsize=(9, 6), sharex=True, gridspec_kw={"height_ratios": [3, 2]}, dpi=DPI)
     first = results[0].hops if results and results[0].hops else []
     shade_hop_regions((ax, bx), first)
     for k, res in enumerate(results):
@@ -262,7 +267,7 @@ def plot_torque(results, path: str) -> None:
         axis.grid(alpha=0.3)
         axis.legend(fontsize=8, ncol=2)
     fig.tight_layout()
-    save(fig, path, dpi=120)
+    save(fig, path, dpi=DPI)
     plt.close(fig)
 
 
@@ -273,7 +278,7 @@ LINES = ("tab:gray", "tab:blue", "tab:orange", "tab:green", "tab:purple", "tab:o
 def plot_force_penetration(results, path: str) -> None:
     """Force against penetration (from the undeformed surface) of one contact per region of
     ground: the last contact landed there (the settled gait), labelled with the ground and hop."""
-    fig, axes = plt.subplots(1, len(results), figsize=(5.5 * len(results), 4.5), squeeze=False)
+    fig, axes = plt.subplots(1, len(results), figsize=(5.5 * len(results), 4.5), squeeze=False, dpi=DPI)
     for ax, res in zip(axes[0], results):
         F, yf = _col(res, "terrain.F_g"), _col(res, "robot.foot_y")
         ax.set_title(res.name)
@@ -304,7 +309,7 @@ def plot_force_penetration(results, path: str) -> None:
         if last:   # (a run that fell before an apex after its first contact has none to show)
             ax.legend(fontsize=8, title="last contact on each ground", title_fontsize=8)
     fig.tight_layout()
-    save(fig, path, dpi=120)
+    save(fig, path, dpi=DPI)
     plt.close(fig)
 
 
@@ -318,7 +323,7 @@ def plot_energy(results, path: str) -> None:
     stacked, the actuator's work as a line over them (in a steady gait it covers them). The
     scale is set by hops 2 on: the first hop (which brakes or lifts the body from its initial
     height) and any other value beyond it is clipped and written beside its hop."""
-    fig, axes = plt.subplots(len(results), 1, figsize=(9, 3.4 * len(results) + 0.6), squeeze=False)
+    fig, axes = plt.subplots(len(results), 1, figsize=(9, 3.4 * len(results) + 0.6), squeeze=False, dpi=DPI)
     for ax, res in zip(axes[:, 0], results):
         rows = res.hops
         ax.set_title(res.name, fontsize=9, loc="left")
@@ -354,7 +359,7 @@ def plot_energy(results, path: str) -> None:
     fig.legend([h for h, _ in pairs[::-1]], [lab for _, lab in pairs[::-1]], loc="lower center", ncol=5,
                fontsize=8, frameon=False)
     fig.tight_layout(rect=(0, 0.05, 1, 1))
-    save(fig, path, dpi=120)
+    save(fig, path, dpi=DPI)
     plt.close(fig)
 
 

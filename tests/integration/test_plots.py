@@ -114,3 +114,22 @@ def test_figures_are_written_at_the_fast_png_level_with_the_default_pixels(tmp_p
     assert idat_flevel(tmp_path / "default.png") == 2
     ours, default = (matplotlib.image.imread(tmp_path / n) for n in ("ours.png", "default.png"))
     assert ours.shape == default.shape and (ours == default).all()
+
+
+def test_run_figures_are_made_at_the_resolution_they_are_saved_at(tmp_path, monkeypatch):
+    """Each figure of a run folder is made at plots.DPI and saved at it, so `tight_layout`
+    measures the text at the size it is drawn (made at matplotlib's default of 100 dpi and
+    saved at 120, the four took an eighth more time, and the draw measured every text again)."""
+    from tests.conftest import SCENARIO
+    from orchestrator.runs.spec import load_scenario
+
+    path = tmp_path / "viz.toml"
+    path.write_text(SCENARIO)
+    results = execute.run_scenario(load_scenario(str(path)), str(tmp_path / "out"), jobs=1, progress=False)
+    seen = []
+    inner = plots.save
+    monkeypatch.setattr(plots, "save", lambda fig, p, dpi: (seen.append((fig.dpi, dpi)), inner(fig, p, dpi))[1])
+    paths = plots.plot_runs(results, str(tmp_path / "out"), parallel=False)
+    assert len(seen) == len(paths) == len(plots.PLOTS)
+    assert seen == [(plots.DPI, plots.DPI)] * len(plots.PLOTS)
+    assert matplotlib.rcParams["figure.dpi"] != plots.DPI   # not matplotlib's default: set by plots
