@@ -120,8 +120,8 @@ def test_run_figures_are_made_at_the_resolution_they_are_saved_at(tmp_path, monk
     """Each figure of a run folder is made at plots.DPI and saved at it, so `tight_layout`
     measures the text at the size it is drawn (made at matplotlib's default of 100 dpi and
     saved at 120, the four took an eighth more time, and the draw measured every text again)."""
-    from tests.conftest import SCENARIO
     from orchestrator.runs.spec import load_scenario
+    from tests.conftest import SCENARIO
 
     path = tmp_path / "viz.toml"
     path.write_text(SCENARIO)
