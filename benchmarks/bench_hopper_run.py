@@ -71,8 +71,8 @@ def phases(out):
     print("  %6.3f   process ended (its exit: the interpreter's teardown)" % wall)
 
 
-SPIN = "x = 0\nfor i in range(%d): x += i * i" % 2_500_000
-"""About 0.3 s of one core: the length of the command's phases."""
+SPIN = "x = 0\nfor i in range(%d): x += i * i" % 8_000_000
+"""About 1 s of one core."""
 
 
 def _children_cpu() -> float:
@@ -80,16 +80,20 @@ def _children_cpu() -> float:
     return r.ru_utime + r.ru_stime
 
 
-def capacity() -> float:
-    """2 x (the loop's wall time alone) / (the wall time of two at once, until both end)."""
-    t0 = time.perf_counter()
-    subprocess.run([sys.executable, "-c", SPIN], check=True)
-    alone = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    pair = [subprocess.Popen([sys.executable, "-c", SPIN]) for _ in range(2)]
-    for p in pair:
-        p.wait()
-    return 2.0 * alone / (time.perf_counter() - t0)
+def capacity(rounds: int = 3) -> float:
+    """2 x (the loop's wall time alone) / (the wall time of two at once, until both end),
+    medians of `rounds` of each, alternating."""
+    alone, pair = [], []
+    for _ in range(rounds):
+        t0 = time.perf_counter()
+        subprocess.run([sys.executable, "-c", SPIN], check=True)
+        alone.append(time.perf_counter() - t0)
+        t0 = time.perf_counter()
+        both = [subprocess.Popen([sys.executable, "-c", SPIN]) for _ in range(2)]
+        for p in both:
+            p.wait()
+        pair.append(time.perf_counter() - t0)
+    return 2.0 * statistics.median(alone) / statistics.median(pair)
 
 
 def main():
