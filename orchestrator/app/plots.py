@@ -15,7 +15,7 @@ from .. import files  # noqa: E402
 DPI = 120
 """The figures' resolution, and the one they are made at: `tight_layout` then measures the
 text at the size it is drawn, and the draw reuses those measurements (made at matplotlib's
-default of 100 and saved at 120, the four took an eighth more time)."""
+default of 100 and saved at 120, the four took 11 % more time)."""
 
 PNG_COMPRESSION = 1
 """zlib level of the PNGs (Pillow's default is 6): the same pixels, files about an eighth

@@ -119,7 +119,7 @@ def test_figures_are_written_at_the_fast_png_level_with_the_default_pixels(tmp_p
 def test_run_figures_are_made_at_the_resolution_they_are_saved_at(tmp_path, monkeypatch):
     """Each figure of a run folder is made at plots.DPI and saved at it, so `tight_layout`
     measures the text at the size it is drawn (made at matplotlib's default of 100 dpi and
-    saved at 120, the four took an eighth more time, and the draw measured every text again)."""
+    saved at 120, the four took 11 % more time, and the draw measured every text again)."""
     from orchestrator.runs.spec import load_scenario
     from tests.conftest import SCENARIO
 
