@@ -1,6 +1,7 @@
 """Plots of results people look at (PNG, matplotlib without a display)."""
 from __future__ import annotations
 
+import io
 import math
 import os
 
@@ -18,13 +19,14 @@ text at the size it is drawn, and the draw reuses those measurements (made at ma
 default of 100 and saved at 120, the four took 11 % more time)."""
 
 PNG_COMPRESSION = 1
-"""zlib level of the PNGs (Pillow's default is 6): the same pixels, files about an eighth
-larger, and a tenth less time per figure (the encoder was 9 % of drawing `hopper run`'s four)."""
+"""zlib level of the PNGs: 1, the fastest (savefig's default is 6): the same pixels, files
+about an eighth larger."""
 
 
 def save(fig, path, dpi) -> None:
     """The figure in the format its file name says (PNG by default), written atomically (a
-    failed write leaves the old image)."""
+    failed write leaves the old image). A PNG is rendered by savefig (every savefig setting
+    applies) and encoded by `png.encode`, unless savefig.bbox crops it (then savefig's own)."""
     from matplotlib.layout_engine import PlaceHolderLayoutEngine
 
     fmt = os.path.splitext(str(path))[1][1:].lower() or "png"
@@ -33,9 +35,31 @@ def save(fig, path, dpi) -> None:
         # figure twice (a dry draw for a layout that no longer runs): the same pixels in one
         # draw without it, a fifth less time per figure
         fig.set_layout_engine(None)
-    extra = {"pil_kwargs": {"compress_level": PNG_COMPRESSION}} if fmt == "png" else {}
+    data = _png(fig, dpi) if fmt == "png" else None
     with files.writing(path, "wb") as f:
-        fig.savefig(f, format=fmt, dpi=dpi, **extra)
+        if data is not None:
+            f.write(data)
+        else:
+            extra = {"pil_kwargs": {"compress_level": PNG_COMPRESSION}} if fmt == "png" else {}
+            fig.savefig(f, format=fmt, dpi=dpi, **extra)
+
+
+def _png(fig, dpi):
+    """The figure's PNG file through png.encode, or None where savefig's own is needed: a
+    figure saved at another resolution than it was made at, or a savefig.bbox that crops it
+    (the image's size is then savefig's to know)."""
+    from . import png
+
+    if dpi != fig.dpi or matplotlib.rcParams["savefig.bbox"] is not None:
+        return None
+    width, height = fig.canvas.get_width_height(physical=True)   # the size of the image savefig renders
+    raw = io.BytesIO()
+    fig.savefig(raw, format="rgba", dpi=dpi)
+    if len(raw.getbuffer()) != 4 * width * height:
+        return None
+    pixels = np.frombuffer(raw.getbuffer(), np.uint8).reshape(height, width, 4)
+    return png.encode(pixels, dpi=dpi, level=PNG_COMPRESSION,
+                      text={"Software": "Matplotlib version%s, https://matplotlib.org/" % matplotlib.__version__})
 
 
 def bars(ax, x, heights, width, bottom, **style):

@@ -90,30 +90,70 @@ def test_a_figure_after_tight_layout_is_drawn_once_with_the_same_pixels(tmp_path
     assert once.shape == plain.shape and (once == plain).all()   # the same pixels (at PNG_COMPRESSION)
 
 
-def test_figures_are_written_at_the_fast_png_level_with_the_default_pixels(tmp_path):
-    """plots.save writes PNGs deflated at PNG_COMPRESSION = 1 (the zlib header's FLEVEL is 0,
-    "fastest"; savefig's default is level 6, FLEVEL 2) with the pixels of the default."""
+def _chunks(data: bytes):
+    """(kind, body) of each chunk of a PNG file, read by hand (not by the encoder under test)."""
     import struct
 
-    def idat_flevel(path):
-        data = path.read_bytes()
-        at = 8
-        while at < len(data):
-            length, kind = struct.unpack(">I4s", data[at:at + 8])
-            if kind == b"IDAT":
-                return data[at + 9] >> 6   # the zlib stream's FLG byte: FLEVEL in its top two bits
-            at += 12 + length
-        raise AssertionError("no IDAT chunk in %s" % path)
+    assert data[:8] == b"\x89PNG\r\n\x1a\n"
+    at, out = 8, []
+    while at < len(data):
+        length, kind = struct.unpack(">I4s", data[at:at + 8])
+        out.append((kind, data[at + 8:at + 8 + length]))
+        at += 12 + length
+    return out
 
-    fig, ax = plt.subplots(figsize=(3, 2), dpi=50)
+
+def _idat(data: bytes) -> bytes:
+    return b"".join(body for kind, body in _chunks(data) if kind == b"IDAT")
+
+
+def test_figures_are_written_at_the_fast_png_level_with_the_default_pixels(tmp_path):
+    """plots.save writes PNGs deflated at PNG_COMPRESSION = 1 (the zlib header's FLEVEL is 0,
+    "fastest"; savefig's default is level 6, FLEVEL 2) through png.encode (every row with the
+    Up filter; Pillow's encoder mixes the five), with the pixels of savefig's file."""
+    import zlib
+
+    fig, ax = plt.subplots(figsize=(3, 2.05), dpi=50)   # 102.5 px high: the canvas rounds it
     ax.plot([0, 1, 2], [3, 1, 2])
+    ax.set_title("λ = 1.5")
     plots.save(fig, tmp_path / "ours.png", dpi=50)
     fig.savefig(tmp_path / "default.png", dpi=50)
     plt.close(fig)
-    assert idat_flevel(tmp_path / "ours.png") == 0
-    assert idat_flevel(tmp_path / "default.png") == 2
-    ours, default = (matplotlib.image.imread(tmp_path / n) for n in ("ours.png", "default.png"))
-    assert ours.shape == default.shape and (ours == default).all()
+    ours, default = ((tmp_path / n).read_bytes() for n in ("ours.png", "default.png"))
+    assert _idat(ours)[1] >> 6 == 0 and _idat(default)[1] >> 6 == 2   # the FLG byte: FLEVEL in its top bits
+    width = int.from_bytes(_chunks(ours)[0][1][:4], "big")
+    rows = zlib.decompress(_idat(ours))
+    assert set(rows[::1 + 4 * width]) == {2}   # each row's first byte: its filter type
+    a, b = (matplotlib.image.imread(tmp_path / n) for n in ("ours.png", "default.png"))
+    assert a.shape == b.shape and (a == b).all()
+
+
+def test_figures_savefig_must_write_are_written_by_savefig(tmp_path, monkeypatch):
+    """A figure saved at another resolution than it was made at, or with savefig.bbox = tight,
+    goes to savefig's own PNG (its size is savefig's); a transparent one keeps its alpha."""
+    def figure(**kw):
+        fig, ax = plt.subplots(figsize=(3, 2), dpi=50)
+        ax.plot([0, 1, 2], [3, 1, 2])
+        ax.set_ylabel("apex height [m]")
+        if kw.get("transparent"):
+            fig.patch.set_alpha(0.0)
+            ax.patch.set_alpha(0.3)
+        return fig
+
+    cases = {"other_dpi": ({}, 80, {}), "tight": ({}, 50, {"savefig.bbox": "tight"}),
+             "transparent": ({"transparent": True}, 50, {})}
+    for name, (kw, dpi, rc) in cases.items():
+        with matplotlib.rc_context(rc):
+            fig = figure(**kw)
+            plots.save(fig, tmp_path / ("%s_ours.png" % name), dpi=dpi)
+            fig.savefig(tmp_path / ("%s_default.png" % name), dpi=dpi)
+            plt.close(fig)
+        a, b = (matplotlib.image.imread(tmp_path / ("%s_%s.png" % (name, n))) for n in ("ours", "default"))
+        assert a.shape == b.shape and (a == b).all(), name
+    a = matplotlib.image.imread(tmp_path / "transparent_ours.png")
+    assert a[..., 3].min() == 0.0 and 0 < a[..., 3].max() < 1.0   # the alpha of figure and axes kept
+    assert _idat((tmp_path / "transparent_ours.png").read_bytes())[1] >> 6 == 0   # through png.encode
+    assert _idat((tmp_path / "tight_ours.png").read_bytes())[1] >> 6 == 0   # savefig's, at PNG_COMPRESSION
 
 
 def test_run_figures_are_made_at_the_resolution_they_are_saved_at(tmp_path, monkeypatch):
@@ -133,3 +173,39 @@ def test_run_figures_are_made_at_the_resolution_they_are_saved_at(tmp_path, monk
     assert len(seen) == len(paths) == len(plots.PLOTS)
     assert seen == [(plots.DPI, plots.DPI)] * len(plots.PLOTS)
     assert matplotlib.rcParams["figure.dpi"] != plots.DPI   # not matplotlib's default: set by plots
+
+
+def test_png_encode_writes_up_filtered_rows_that_pillow_decodes_to_the_same_pixels(tmp_path):
+    """png.encode against a decoder it shares nothing with (Pillow, which also checks every
+    chunk's CRC) and against the Up filter done by hand on a 2 x 3 image."""
+    import io
+    import zlib
+
+    import pytest
+    from PIL import Image
+
+    from orchestrator.app import png
+
+    tiny = np.array([[[10, 20, 30, 255], [0, 0, 0, 0], [255, 255, 255, 128]],
+                     [[5, 20, 40, 255], [1, 2, 3, 4], [0, 255, 1, 128]]], np.uint8)
+    data = png.encode(tiny, dpi=120, text={"Software": "test", "Title": "café"})
+    rows = zlib.decompress(_idat(data))
+    by_hand = bytes([2, 10, 20, 30, 255, 0, 0, 0, 0, 255, 255, 255, 128,
+                     2, 251, 0, 10, 0, 1, 2, 3, 4, 1, 0, 2, 0])   # row 2 minus row 1, mod 256
+    assert rows == by_hand
+    kinds = [kind for kind, _ in _chunks(data)]
+    assert kinds[0] == b"IHDR" and kinds[-1] == b"IEND" and b"pHYs" in kinds
+    Image.open(io.BytesIO(data)).verify()   # signature, chunk order and CRCs
+    image = Image.open(io.BytesIO(data))
+    assert image.mode == "RGBA" and image.size == (3, 2)
+    assert (np.asarray(image) == tiny).all()
+    assert image.info["Software"] == "test" and image.info["Title"] == "café"
+    phys = dict(_chunks(data))[b"pHYs"]
+    assert phys == (4724).to_bytes(4, "big") * 2 + b"\x01"   # 120 / 0.0254 m pixels per metre, rounded
+    assert image.info["dpi"] == pytest.approx((120, 120), abs=0.02)
+    rng = np.random.default_rng(1)
+    noise = rng.integers(0, 256, (37, 51, 4), dtype=np.uint8)
+    assert (np.asarray(Image.open(io.BytesIO(png.encode(noise, level=6)))) == noise).all()
+    for bad in (np.zeros((4, 4, 3), np.uint8), np.zeros((4, 4, 4)), np.zeros((0, 4, 4), np.uint8)):
+        with pytest.raises(ValueError, match=r"\(height, width, 4\).*uint8.*not \(%d, 4, %d\)" % bad.shape[::2]):
+            png.encode(bad)
