@@ -11,7 +11,7 @@ from concurrent.futures import ProcessPoolExecutor, wait
 from ..engine import interrupt
 from ..packaging import build
 from . import checkpoint, engines, folder
-from .results import failed, write_results
+from .results import RunResult, failed, write_results, write_run
 from .spec import Scenario
 from .wiring import run_cosim
 
@@ -40,6 +40,20 @@ engines.bind("reference", run_reference)
 def _execute(args):
     with interrupt.armed():
         return _execute_run(args)
+
+
+def _execute_and_write(args):
+    """A pool worker's task: _execute, then the run's own files (results.write_run) while the
+    other runs go on, so they are not left for the end. The handler is disarmed by then: a
+    signal does not cut the write (the parent, interrupted too, keeps this result). A file that
+    cannot be written is left to the parent's write_results, which says so."""
+    result = _execute(args)
+    if isinstance(result, RunResult):
+        try:
+            write_run(result, args[1])
+        except OSError:   # files.FileProblem among them
+            pass
+    return result
 
 
 def _execute_run(args):
@@ -121,7 +135,7 @@ def _run_parallel(tasks, workers, meanwhile=None):
     finished runs are kept; further signals wait until the workers have returned. Workers die
     with this process if it is killed outright (interrupt.in_worker)."""
     with ProcessPoolExecutor(max_workers=workers, initializer=interrupt.in_worker) as pool:
-        futures = [pool.submit(_execute, t) for t in tasks]   # the workers are forked now
+        futures = [pool.submit(_execute_and_write, t) for t in tasks]   # the workers are forked now
         try:
             if meanwhile is not None:
                 meanwhile()

@@ -23,6 +23,7 @@ class RunResult:
     hops: list
     late_contacts: int = 0      # long steps that ended in contact (orchestrator.stepping)
     missed_handovers: int = 0   # steps with more maximum compressions than hand-overs (orchestrator.stepping)
+    written_to: str = ""        # the folder its <run>.csv and <run>.outcome.txt were written to (write_run)
 
 
 def failed(name: str, reason: str, message: str) -> RunResult:
@@ -31,23 +32,32 @@ def failed(name: str, reason: str, message: str) -> RunResult:
 
 
 def write_results(results, out_dir: str) -> None:
-    """DIR/<run>.csv, DIR/<run>.outcome.txt and DIR/hops.csv, each written atomically
-    (orchestrator.files): a file is the new one or the old one, never cut short; a file that
-    cannot be written raises files.FileProblem naming it (what was written before stays)."""
+    """DIR/<run>.csv, DIR/<run>.outcome.txt (write_run; not again for a run whose files are in
+    DIR already: a worker process wrote them as its run ended) and DIR/hops.csv, each written
+    atomically (orchestrator.files): a file is the new one or the old one, never cut short; a
+    file that cannot be written raises files.FileProblem naming it (what was written before stays)."""
     for res in results:
-        add_residuals(res.hops)
-        with files.writing(os.path.join(out_dir, "%s.csv" % res.name), newline="") as f:
-            csv.writer(f).writerow(res.header)
-            # the numbers as csv.writer writes them ("%.10g" each, never quoted), a row per format
-            row = ",".join(["%.10g"] * len(res.header)) + "\r\n"
-            f.write("".join(row % tuple(values) for values in res.samples.tolist()))
-        files.write_text(os.path.join(out_dir, "%s.outcome.txt" % res.name), res.outcome.describe() + "\n")
+        if res.written_to != os.path.abspath(out_dir):
+            write_run(res, out_dir)
     with files.writing(os.path.join(out_dir, "hops.csv"), newline="") as f:
         w = csv.DictWriter(f, fieldnames=HOPS_COLUMNS)
         w.writeheader()
         for res in results:
             for row in res.hops:
                 w.writerow({k: ("%.10g" % v if isinstance(v, float) else v) for k, v in row.items()})
+
+
+def write_run(res: RunResult, out_dir: str) -> None:
+    """DIR/<run>.csv (its samples) and DIR/<run>.outcome.txt, written atomically; its hops get
+    their energy residuals (for hops.csv). Records the folder in `res.written_to`."""
+    add_residuals(res.hops)
+    with files.writing(os.path.join(out_dir, "%s.csv" % res.name), newline="") as f:
+        csv.writer(f).writerow(res.header)
+        # the numbers as csv.writer writes them ("%.10g" each, never quoted), a row per format
+        row = ",".join(["%.10g"] * len(res.header)) + "\r\n"
+        f.write("".join(row % tuple(values) for values in res.samples.tolist()))
+    files.write_text(os.path.join(out_dir, "%s.outcome.txt" % res.name), res.outcome.describe() + "\n")
+    res.written_to = os.path.abspath(out_dir)
 
 
 def read_hops(path: str) -> list[dict]:
