@@ -41,6 +41,7 @@ import subprocess
 import sys
 import sysconfig
 import tempfile
+import time
 import uuid
 import zipfile
 from dataclasses import dataclass
@@ -125,12 +126,17 @@ def source_hash(spec: FmuSpec, plain_binary: bool = False, platforms=None) -> st
     h.update(("format %s %s %s %s\n" % (BUILD_FORMAT, spec.identifier, pythonfmu.__version__,
                                         sys.implementation.cache_tag)).encode())
     h.update(_binary_identity(plain_binary, platforms).encode())
-    kernel = [KERNEL_SOURCES[spec.identifier]] if spec.identifier in KERNEL_SOURCES and not plain_binary else []
-    for path in _wing_files(spec) + _common_files() + _pythonfmu_files() + _pythonfmu_binaries() + kernel + [
-            SHIM_SOURCE, Path(__file__), Path(fmu_docs.__file__)]:
+    for path in _hash_inputs(spec, plain_binary):
         h.update(path.name.encode())
         h.update(path.read_bytes())
     return h.hexdigest()
+
+
+def _hash_inputs(spec: FmuSpec, plain_binary: bool = False) -> list[Path]:
+    """The files source_hash reads."""
+    kernel = [KERNEL_SOURCES[spec.identifier]] if spec.identifier in KERNEL_SOURCES and not plain_binary else []
+    return _wing_files(spec) + _common_files() + _pythonfmu_files() + _pythonfmu_binaries() + kernel + [
+        SHIM_SOURCE, Path(__file__), Path(fmu_docs.__file__)]
 
 
 def guid_of(spec: FmuSpec, plain_binary: bool = False, platforms=None) -> str:
@@ -184,15 +190,54 @@ def is_fresh(spec: FmuSpec, out_dir: Path = FMU_DIR, plain_binary: bool = False,
     return ('guid="%s"' % guid_of(spec, plain_binary, platforms)) in xml
 
 
+_FRESH: dict = {}
+"""What ensure_built found, in this process: per folder and binaries, the stat signature
+(`_signature`) of every file its last full check read, when that check found all three FMUs
+fresh. While the signature is the same, the check is not repeated (a file is not written
+without its change time changing); forked workers inherit it, so `hopper run`'s workers do not
+hash again what their parent checked a moment before (17 ms each)."""
+RACY_NS = 2_000_000_000
+"""A file changed less than this before a check may change again within the same timestamp
+tick ("racy" as git calls it): a check that read one is not remembered."""
+
+
+def _signature(paths, since_ns: int | None = None):
+    """(path, inode, size, mtime, ctime) of each file; None if one is missing, or (with
+    `since_ns`) changed later than RACY_NS before it."""
+    out = []
+    for path in paths:
+        try:
+            st = os.stat(path)
+        except OSError:
+            return None
+        if since_ns is not None and max(st.st_mtime_ns, st.st_ctime_ns) > since_ns - RACY_NS:
+            return None
+        out.append((str(path), st.st_ino, st.st_size, st.st_mtime_ns, st.st_ctime_ns))
+    return tuple(out)
+
+
 def ensure_built(out_dir: Path = FMU_DIR, log=print, plain_binary: bool = False, platforms=None) -> list[Path]:
-    """Build the FMUs that are missing or stale; return the paths of all three."""
-    paths = []
+    """Build the FMUs that are missing or stale; return the paths of all three. A check that
+    found them fresh is not repeated while none of the files it read has changed (_FRESH)."""
+    key = (os.path.abspath(out_dir), plain_binary, _binary_identity(plain_binary, platforms))
+    inputs = list(dict.fromkeys(p for spec in SPECS for p in _hash_inputs(spec, plain_binary)
+                                + [fmu_path(spec, out_dir), hash_path(spec, out_dir)]))
+    if key in _FRESH and _signature(inputs) == _FRESH[key]:
+        return [fmu_path(spec, out_dir) for spec in SPECS]
+    started = time.time_ns()
+    paths, built = [], False
     for spec in SPECS:
         if not is_fresh(spec, out_dir, plain_binary, platforms):
             why = content_problem(spec, out_dir) if fmu_path(spec, out_dir).exists() else None
             log("building %s%s" % (fmu_path(spec, out_dir), ": %s" % why if why and "no build record" not in why else ""))
             build_fmu(spec, out_dir, plain_binary, platforms)
+            built = True
         paths.append(fmu_path(spec, out_dir))
+    signature = None if built else _signature(inputs, since_ns=started)
+    if signature is None:
+        _FRESH.pop(key, None)
+    else:
+        _FRESH[key] = signature
     return paths
 
 

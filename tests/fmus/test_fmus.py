@@ -499,6 +499,34 @@ def test_ensure_built_rebuilds_only_what_is_stale(tmp_path):
     assert build.is_fresh(build.SPECS[1], tmp_path)
 
 
+def test_ensure_built_checks_again_only_when_a_file_it_read_has_changed(tmp_path, monkeypatch):
+    """ensure_built remembers a check that found the FMUs fresh (build._FRESH) and does not
+    hash again while none of the files it read has changed: `hopper run`'s workers skip what
+    their parent checked. A file changed since (a damaged FMU, its size the same) brings the
+    full check back; a check of files changed within RACY_NS before it is not remembered."""
+    build.build_all(tmp_path)
+    checked = []
+    inner = build.is_fresh
+    monkeypatch.setattr(build, "is_fresh", lambda spec, *a, **k: (checked.append(spec.identifier), inner(spec, *a, **k))[1])
+    build.ensure_built(tmp_path)
+    build.ensure_built(tmp_path)
+    assert len(checked) == 6   # just built: racy, checked each time
+    monkeypatch.setattr(build, "RACY_NS", 0)
+    build.ensure_built(tmp_path)
+    assert len(checked) == 9
+    assert build.ensure_built(tmp_path) == [tmp_path / ("%s.fmu" % s.identifier) for s in build.SPECS]
+    assert len(checked) == 9   # remembered: not hashed again
+    robot = tmp_path / "robot.fmu"
+    data = bytearray(robot.read_bytes())
+    data[len(data) // 2] ^= 0xFF
+    robot.write_bytes(bytes(data))
+    logged = []
+    build.ensure_built(tmp_path, log=logged.append)
+    assert len(checked) == 12
+    assert len(logged) == 1 and logged[0].startswith("building %s: its bytes changed since it was built" % robot)
+    assert build.is_fresh(build.SPECS[1], tmp_path)
+
+
 def _build_robot_repeatedly(out_dir, times=15):
     for _ in range(times):
         build.build_fmu(build.SPECS[1], out_dir)
