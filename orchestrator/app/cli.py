@@ -43,8 +43,10 @@ DEFAULT_SCENARIO = "fig7.toml"
 
 def _scenario_path(name):
     """The scenario file of a path or shipped name; ScenarioError listing the shipped names on a miss."""
+    if name is None:
+        return str(paths.SCENARIOS / DEFAULT_SCENARIO)
     from .shipped import scenario_path
-    return str(paths.SCENARIOS / DEFAULT_SCENARIO) if name is None else scenario_path(name)
+    return scenario_path(name)
 
 
 def _load(name):

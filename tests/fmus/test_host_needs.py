@@ -15,7 +15,7 @@ from pathlib import Path
 import pytest
 
 from fmu_common import host
-from orchestrator.packaging import build
+from orchestrator.packaging import build, fmu_docs
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -139,5 +139,5 @@ def test_each_fmu_states_its_requirements():
     for spec in build.SPECS:
         req = build.requirements(spec)
         assert tuple(req["python"]) == host.PYTHON
-        text = build.fmu_docs.requirements_text(spec.identifier, req)
+        text = fmu_docs.requirements_text(spec.identifier, req)
         assert "Python 3.10 or newer" in text and "LD_PRELOAD" in text
