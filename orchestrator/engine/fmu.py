@@ -17,6 +17,7 @@ import tempfile
 from ctypes import CFUNCTYPE, byref, c_int, c_size_t, c_void_p, cast
 from dataclasses import dataclass
 
+from fmpy import platform as fmpy_platform
 from fmpy import read_model_description
 from fmpy.fmi1 import FMICallException
 from fmpy.fmi2 import (
@@ -85,7 +86,7 @@ class Fmu:
         try:
             if self.owns_dir:
                 files.claim_owner(self.unzip_dir)
-            archive.extract(self.path, self.unzip_dir)
+            archive.extract(self.path, self.unzip_dir, keep=needed_here)
             self.md = read_model_description(self.unzip_dir)
         except BaseException:
             self.cleanup()
@@ -102,6 +103,15 @@ class Fmu:
             forget_folder(self.resources)
             shutil.rmtree(self.unzip_dir, ignore_errors=True)
             EXTRACTED.discard(os.path.abspath(self.unzip_dir))
+
+
+def needed_here(member: str) -> bool:
+    """An FMU's member an instance on this host may read: all but other platforms' binaries
+    and the documentation (a third of our FMUs' bytes, left in the archive)."""
+    parts = member.split("/")
+    if parts[0] == "documentation":
+        return False
+    return not (parts[0] == "binaries" and len(parts) > 2 and parts[1] != fmpy_platform)
 
 
 def forget_folder(resources: str) -> None:

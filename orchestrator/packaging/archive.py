@@ -72,8 +72,9 @@ def _check_name(archive: str, member: str) -> None:
         raise ArchiveError("archive %s: member %r leaves the target folder ('..')" % (archive, member))
 
 
-def extract(path, target, limits: Limits = DEFAULT) -> str:
-    """Unpack the checked archive at `path` into the folder `target`; returns target.
+def extract(path, target, limits: Limits = DEFAULT, keep=None) -> str:
+    """Unpack the checked archive at `path` into the folder `target`; returns target. With
+    `keep` (a predicate on member names), only the members it keeps; every member is checked.
 
     Into an empty folder (an FMU's fresh temporary one) a checked member's path is the
     folder's joined with its name: every folder on the way is one this extraction made, so no
@@ -89,6 +90,8 @@ def extract(path, target, limits: Limits = DEFAULT) -> str:
     written = 0
     with zipfile.ZipFile(path) as zf:
         for info in check_members(zf, str(path), limits):
+            if keep is not None and not keep(info.filename):
+                continue
             if fresh:
                 dest = os.path.join(root, *PurePosixPath(info.filename).parts)
             else:

@@ -18,6 +18,7 @@ from orchestrator.packaging import archive
 
 from orchestrator.packaging import build
 from orchestrator.packaging.archive import ArchiveError, Limits
+from orchestrator.engine import fmu as fmu_module
 from orchestrator.engine.fmu import Fmu
 from orchestrator.runs.spec import MAX_FILE_BYTES as SCENARIO_MAX, ScenarioError, load_scenario
 from orchestrator.interop.ssp import check_ssp
@@ -171,6 +172,24 @@ def test_extracting_into_a_folder_with_content_keeps_it_and_adds_the_members(tmp
     for name, data in members:
         assert (target / name).read_bytes() == data
     assert outside(target) == []
+
+
+def test_an_fmu_leaves_what_no_host_here_reads_in_its_archive_but_checks_it(tmp_path):
+    """Fmu unpacks what an instance here may read (engine.fmu.needed_here): not the binaries
+    of other platforms, not documentation/; a bad member among those left is still refused."""
+    from fmpy import platform
+
+    other = "win64" if platform != "win64" else "linux64"
+    members = [("modelDescription.xml", b"<fmiModelDescription/>"), ("resources/a.py", b"x = 1"),
+               ("binaries/%s/m.so" % platform, b"here"), ("binaries/%s/m.dll" % other, b"there"),
+               ("documentation/index.html", b"<p/>"), ("sources/m.c", b"int x;")]
+    target = tmp_path / "out"
+    archive.extract(make_zip(tmp_path / "m.fmu", members), target, keep=fmu_module.needed_here)
+    assert sorted(str(p.relative_to(target)) for p in target.rglob("*") if p.is_file()) == \
+        ["binaries/%s/m.so" % platform, "modelDescription.xml", "resources/a.py", "sources/m.c"]
+    bad = make_zip(tmp_path / "bad.fmu", members[:1] + [("documentation/../../x", b"out")])
+    with pytest.raises(ArchiveError, match=r"documentation/\.\./\.\./x"):
+        archive.extract(bad, tmp_path / "bad", keep=fmu_module.needed_here)
 
 
 # --- input files have size limits -------------------------------------------------------------
