@@ -32,7 +32,6 @@ from __future__ import annotations
 
 import hashlib
 import importlib
-import importlib.util
 import io
 import os
 import pickle
@@ -47,6 +46,10 @@ import uuid
 import zipfile
 from dataclasses import dataclass
 from pathlib import Path
+from xml.dom.minidom import parseString
+from xml.etree.ElementTree import Element, SubElement, tostring
+
+import pythonfmu
 
 from .. import files, paths
 
@@ -108,35 +111,21 @@ def _renamed(text: str, bundle_common: str) -> str:
     return re.sub(r"\b%s\b" % COMMON, bundle_common, text)
 
 
-def _pythonfmu_dir() -> Path:
-    """pythonfmu's package folder, found without importing it (its import is 13 ms of a
-    command's start, and a check of the FMUs only reads its files)."""
-    spec = importlib.util.find_spec("pythonfmu")
-    if spec is None or not spec.origin:
-        raise BuildError("pythonfmu is not installed: the FMUs are built with it (pip install pythonfmu)")
-    return Path(spec.origin).parent
-
-
-def _pythonfmu_version() -> str:
-    import pythonfmu
-    return pythonfmu.__version__
-
-
 def _pythonfmu_files() -> list[Path]:
-    return sorted(_pythonfmu_dir().glob("*.py"))
+    return sorted(Path(pythonfmu.__file__).parent.glob("*.py"))
 
 
 def _pythonfmu_binaries() -> list[Path]:
-    src = _pythonfmu_dir() / "resources" / "binaries"
+    src = Path(pythonfmu.__file__).parent / "resources" / "binaries"
     return sorted(p for p in src.rglob("*") if p.suffix in (".so", ".dll", ".dylib"))
 
 
 def source_hash(spec: FmuSpec, plain_binary: bool = False, platforms=None) -> str:
     """Hash of everything that goes into the FMU (sources, runtime, build format, and its
-    binaries: the shim's source and compile command per platform, or pythonfmu's plain one).
-    pythonfmu's version is in its files (_version.py among them)."""
+    binaries: the shim's source and compile command per platform, or pythonfmu's plain one)."""
     h = hashlib.sha256()
-    h.update(("format %s %s %s\n" % (BUILD_FORMAT, spec.identifier, sys.implementation.cache_tag)).encode())
+    h.update(("format %s %s %s %s\n" % (BUILD_FORMAT, spec.identifier, pythonfmu.__version__,
+                                        sys.implementation.cache_tag)).encode())
     h.update(_binary_identity(plain_binary, platforms).encode())
     for path in _hash_inputs(spec, plain_binary):
         h.update(path.name.encode())
@@ -323,7 +312,7 @@ def shim_platforms(platforms=None) -> tuple:
         if name not in SHIM_TARGETS:
             raise BuildError("platform %r: the shim is built for %s only" % (name, ", ".join(SHIM_TARGETS)))
         if name not in available:
-            raise BuildError("platform %r: pythonfmu %s has no binary for it" % (name, _pythonfmu_version()))
+            raise BuildError("platform %r: pythonfmu %s has no binary for it" % (name, pythonfmu.__version__))
     return tuple(sorted(chosen))
 
 
@@ -410,15 +399,12 @@ def _slave_class(spec: FmuSpec):
 
 def model_description(spec: FmuSpec, plain_binary: bool = False, platforms=None) -> bytes:
     """pythonfmu's modelDescription.xml, completed and with a deterministic guid."""
-    from xml.dom.minidom import parseString
-    from xml.etree.ElementTree import Element, SubElement, tostring
-
     module, cls = _slave_class(spec)
     instance = cls(instance_name="build", resources=str(ROOT / spec.wing))
     root = instance.to_xml({"canGetAndSetFMUstate": True, "canSerializeFMUstate": True})
     root.set("guid", guid_of(spec, plain_binary, platforms))
     root.set("modelName", spec.identifier)
-    root.set("generationTool", "deformable-hopper build on PythonFMU %s" % _pythonfmu_version())
+    root.set("generationTool", "deformable-hopper build on PythonFMU %s" % pythonfmu.__version__)
     root.attrib.pop("generationDateAndTime", None)
     cs = root.find("CoSimulation")
     cs.set("modelIdentifier", spec.identifier)

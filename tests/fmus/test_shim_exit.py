@@ -16,7 +16,6 @@ import zipfile
 from pathlib import Path
 
 import pytest
-import pythonfmu
 
 from orchestrator.app import cli
 from orchestrator.packaging import build
@@ -265,7 +264,7 @@ def test_win64_shim_cross_compiles_and_exports_the_fmi2_api(fmu_dir):
     with zipfile.ZipFile(fmu_dir / "terrain.fmu") as zf:
         names = set(zf.namelist())
         assert {"binaries/win64/terrain.dll", "binaries/win64/pythonfmu-export.dll"} <= names
-        pythonfmu_dll = Path(pythonfmu.__file__).parent / "resources/binaries/win64/pythonfmu-export.dll"
+        pythonfmu_dll = Path(build.pythonfmu.__file__).parent / "resources/binaries/win64/pythonfmu-export.dll"
         assert zf.read("binaries/win64/pythonfmu-export.dll") == pythonfmu_dll.read_bytes()
         shim = fmu_dir / "terrain_win64_shim.dll"
         shim.write_bytes(zf.read("binaries/win64/terrain.dll"))
@@ -305,7 +304,7 @@ def test_shim_and_plain_builds_have_different_guids_and_binaries(fmu_dir, tmp_pa
     plain = build.build_fmu(spec, tmp_path, plain_binary=True)
     assert _guid(plain) != _guid(fmu_dir / "terrain.fmu")
     assert build.is_fresh(spec, tmp_path, plain_binary=True) and not build.is_fresh(spec, tmp_path)
-    pythonfmu_lib = Path(pythonfmu.__file__).parent / "resources/binaries/linux64/libpythonfmu-export.so"
+    pythonfmu_lib = Path(build.pythonfmu.__file__).parent / "resources/binaries/linux64/libpythonfmu-export.so"
     with zipfile.ZipFile(plain) as zf:
         names = set(zf.namelist())
         assert zf.read("binaries/linux64/terrain.so") == pythonfmu_lib.read_bytes()
