@@ -1,5 +1,5 @@
 """The figures' helpers: bars as one collection drawn like ax.bar; the plotting library is
-imported while `hopper run`'s workers run."""
+imported while `hopper run`'s workers run; PNGs written by png.encode with savefig's pixels."""
 import time
 
 import matplotlib
