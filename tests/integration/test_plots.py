@@ -113,7 +113,7 @@ def test_figures_are_written_at_the_fast_png_level_with_the_default_pixels(tmp_p
     Up filter; Pillow's encoder mixes the five), with the pixels of savefig's file."""
     import zlib
 
-    fig, ax = plt.subplots(figsize=(3, 2.05), dpi=50)   # 102.5 px high: the canvas rounds it
+    fig, ax = plt.subplots(figsize=(3, 2.3), dpi=50)   # 114.99999999999999 px: the canvas has 115, int() 114
     ax.plot([0, 1, 2], [3, 1, 2])
     ax.set_title("λ = 1.5")
     plots.save(fig, tmp_path / "ours.png", dpi=50)
