@@ -20,13 +20,13 @@ default of 100 and saved at 120, the four took 11 % more time)."""
 
 PNG_COMPRESSION = 1
 """zlib level of the PNGs: 1, the fastest (savefig's default is 6): the same pixels, files
-about an eighth larger."""
+about 15 % larger than savefig's (`hopper run`'s four: 476 against 415 KB)."""
 
 
 def save(fig, path, dpi) -> None:
     """The figure in the format its file name says (PNG by default), written atomically (a
     failed write leaves the old image). A PNG is rendered by savefig (every savefig setting
-    applies) and encoded by `png.encode`, unless savefig.bbox crops it (then savefig's own)."""
+    applies) and encoded by `png.encode`, except where savefig must write it itself (`_png`)."""
     from matplotlib.layout_engine import PlaceHolderLayoutEngine
 
     fmt = os.path.splitext(str(path))[1][1:].lower() or "png"
