@@ -20,6 +20,7 @@ import os
 import shutil
 import tempfile
 import zipfile
+from pathlib import Path
 
 from ..packaging import build
 from ..runs.spec import RunSpec
@@ -123,7 +124,7 @@ def export_fmu(spec: RunSpec, path: str, fmu_dir=None) -> str:
         with open(os.path.join(tmp, "container.json"), "w") as f:
             json.dump(desc, f, indent=1)
         try:
-            Assembly("container.json", fmu_directory=__import__("pathlib").Path(tmp)).make_fmu(filename=name)
+            Assembly("container.json", fmu_directory=Path(tmp)).make_fmu(filename=name)
         except AssemblyError as exc:
             raise ContainerError("fmu-manipulation-toolbox could not build the container: %s" % exc) from None
         built = os.path.join(tmp, name)

@@ -30,11 +30,12 @@ is never freed while in use.
 """
 from __future__ import annotations
 
+import base64
 import hashlib
 import importlib
 import io
+import json
 import os
-import pickle
 import re
 import shutil
 import subprocess
@@ -594,8 +595,8 @@ def build_fmu(spec: FmuSpec, out_dir: Path = FMU_DIR, plain_binary: bool = False
 
 
 PYC_COMPILER = r'''
-import os, pickle, py_compile, sys, tempfile
-sources = pickle.load(sys.stdin.buffer)
+import base64, json, os, py_compile, sys, tempfile
+sources = {name: base64.b64decode(text) for name, text in json.load(sys.stdin).items()}
 out = {}
 with tempfile.TemporaryDirectory() as tmp:
     for k, (name, source) in enumerate(sorted(sources.items())):
@@ -605,8 +606,8 @@ with tempfile.TemporaryDirectory() as tmp:
         py_compile.compile(src, cfile=pyc, dfile=name, doraise=True,
                            invalidation_mode=py_compile.PycInvalidationMode.CHECKED_HASH)
         with open(pyc, "rb") as f:
-            out[name] = f.read()
-pickle.dump(out, sys.stdout.buffer)
+            out[name] = base64.b64encode(f.read()).decode("ascii")
+json.dump(out, sys.stdout)
 '''
 
 
@@ -626,11 +627,12 @@ def bytecode(sources: dict[str, bytes]) -> dict[str, bytes]:
     if tag is None or not sources:
         return {}
     env = {k: v for k, v in os.environ.items() if not k.startswith("PYTHON") or k == "PYTHONHOME"}
-    res = subprocess.run([sys.executable, "-S", "-c", PYC_COMPILER], input=pickle.dumps(sources),
+    sent = json.dumps({name: base64.b64encode(source).decode("ascii") for name, source in sources.items()})
+    res = subprocess.run([sys.executable, "-S", "-c", PYC_COMPILER], input=sent.encode("ascii"),
                          capture_output=True, env={**env, "PYTHONHASHSEED": "0"})
     if res.returncode != 0:
         raise BuildError("compiling the FMU's Python modules failed: %s" % res.stderr.decode(errors="replace")[-2000:])
-    compiled = pickle.loads(res.stdout)
+    compiled = {name: base64.b64decode(text) for name, text in json.loads(res.stdout).items()}
     out = {}
     for name, pyc in compiled.items():
         folder, module = name.rsplit("/", 1)

@@ -223,7 +223,7 @@ FORBIDDEN_MODULES = {"pickle", "cPickle", "dill", "marshal", "shelve", "yaml", "
 
 def project_sources():
     for folder in ("terrain_fmu", "robot_fmu", "controller", "orchestrator"):
-        yield from sorted((ROOT / folder).glob("*.py"))
+        yield from sorted((ROOT / folder).rglob("*.py"))
 
 
 def test_no_source_evaluates_or_unpickles_input():
