@@ -9,6 +9,8 @@ it imports nothing of the project).
 - FMU_DIR: where `hopper build` puts the FMUs and `hopper run` looks for them: $HOPPER_FMU_DIR
   if set, else fmus/ of the checkout, else a per-user cache folder
   ($XDG_CACHE_HOME or ~/.cache)/deformable-hopper/fmus for an installed package.
+- unpacked_dir(): where unpacked FMUs are kept between runs ($HOPPER_UNPACKED_DIR, "off" for
+  none; else deformable-hopper/unpacked in the same per-user cache folder).
 """
 from __future__ import annotations
 
@@ -30,5 +32,19 @@ def fmu_dir() -> Path:
         return Path(os.environ["HOPPER_FMU_DIR"])
     if CHECKOUT:
         return SOURCE_ROOT / "fmus"
+    return _user_cache() / "fmus"
+
+
+def unpacked_dir() -> Path | None:
+    """Where unpacked FMUs are kept between processes (orchestrator.engine.unpacked):
+    $HOPPER_UNPACKED_DIR if set ("off": none, every FMU is unpacked afresh into the temporary
+    folder), else ($XDG_CACHE_HOME or ~/.cache)/deformable-hopper/unpacked."""
+    chosen = os.environ.get("HOPPER_UNPACKED_DIR")
+    if chosen:
+        return None if chosen.strip().lower() == "off" else Path(chosen)
+    return _user_cache() / "unpacked"
+
+
+def _user_cache() -> Path:
     cache = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
-    return Path(cache) / "deformable-hopper" / "fmus"
+    return Path(cache) / "deformable-hopper"

@@ -1,6 +1,8 @@
 """Shared test configuration: hypothesis draws fresh examples on a developer's machine and a
 fixed, reproducible sequence in CI (CI=true), so a CI run fails the same way when re-run."""
 import os
+import shutil
+import tempfile
 
 import pytest
 from hypothesis import settings
@@ -8,6 +10,15 @@ from hypothesis import settings
 settings.register_profile("ci", derandomize=True, print_blob=True)
 if os.environ.get("CI"):
     settings.load_profile("ci")
+
+# the FMUs the tests unpack are kept in a folder of this session's (orchestrator.engine.unpacked),
+# not in the user's cache; every process the tests start inherits it
+_UNPACKED = tempfile.mkdtemp(prefix="hopper-tests-unpacked-")
+os.environ.setdefault("HOPPER_UNPACKED_DIR", _UNPACKED)
+
+
+def pytest_sessionfinish(session, exitstatus):
+    shutil.rmtree(_UNPACKED, ignore_errors=True)
 
 
 def ecos_missing() -> str | None:

@@ -36,6 +36,7 @@ from fmpy.fmi2 import (
 
 from .. import files
 from ..packaging import archive
+from . import unpacked
 
 _BARE = CFUNCTYPE(c_int)
 """An FMI get/set function called with ready ctypes arguments (component, value references,
@@ -75,19 +76,27 @@ class Fmu:
     """An extracted FMU archive (shared by its instances)."""
 
     def __init__(self, path, unzip_dir: str | None = None):
+        """`unzip_dir`: the folder to unpack into (kept); by default the FMU's kept copy
+        (engine.unpacked: unpacked once per archive content), else a temporary folder."""
         self.path = str(path)
-        archive.check(self.path)   # path traversal, symlinks, zip bombs: before anything is read
-        self.owns_dir = unzip_dir is None
+        kept = unpacked.folder(self.path, keep=needed_here, tag=fmpy_platform) if unzip_dir is None else None
+        self.shared = kept is not None
+        if not self.shared:
+            archive.check(self.path)   # path traversal, symlinks, zip bombs: before anything is read
+        self.owns_dir = unzip_dir is None and not self.shared
         if self.owns_dir and not _swept:   # once per process: what killed processes left
             _swept.append(files.remove_orphans(tempfile.gettempdir(), PREFIX))
-        self.unzip_dir = unzip_dir or tempfile.mkdtemp(prefix=PREFIX)
+        self.unzip_dir = kept or unzip_dir or tempfile.mkdtemp(prefix=PREFIX)
         self.resources = os.path.join(os.path.abspath(self.unzip_dir), "resources")
         EXTRACTED.add(os.path.abspath(self.unzip_dir))
         try:
             if self.owns_dir:
                 files.claim_owner(self.unzip_dir)
-            archive.extract(self.path, self.unzip_dir, keep=needed_here)
-            self.md = read_model_description(self.unzip_dir)
+            if self.shared:
+                self.md = unpacked.model_description(self.unzip_dir)
+            else:
+                archive.extract(self.path, self.unzip_dir, keep=needed_here)
+                self.md = read_model_description(self.unzip_dir)
         except BaseException:
             self.cleanup()
             raise
@@ -97,12 +106,13 @@ class Fmu:
         return FmuSlave(self, name, logging)
 
     def cleanup(self):
-        """Remove the extracted folder (if this object made it), its entry in sys.path and the
-        modules imported from it (instances still alive keep their classes)."""
-        if self.owns_dir:
+        """Remove the extracted folder (if this object made it; a kept copy stays), its entry
+        in sys.path and the modules imported from it (instances still alive keep their classes)."""
+        if self.owns_dir or self.shared:
             forget_folder(self.resources)
-            shutil.rmtree(self.unzip_dir, ignore_errors=True)
             EXTRACTED.discard(os.path.abspath(self.unzip_dir))
+        if self.owns_dir:
+            shutil.rmtree(self.unzip_dir, ignore_errors=True)
 
 
 def needed_here(member: str) -> bool:

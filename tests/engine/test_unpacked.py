@@ -1,0 +1,197 @@
+"""The kept copies of unpacked FMUs (orchestrator.engine.unpacked): unpacked once per archive
+content, whole or not at all, checked at every use, never shared with another user, pruned
+without touching one in use; and Fmu, which runs from them."""
+import os
+import sys
+import time
+import zipfile
+
+import pytest
+
+from orchestrator.engine import unpacked
+from orchestrator.engine.fmu import EXTRACTED, PREFIX, Fmu
+from orchestrator.packaging import archive
+from orchestrator.packaging.archive import ArchiveError
+
+
+def make_zip(path, members):
+    with zipfile.ZipFile(path, "w", zipfile.ZIP_DEFLATED) as zf:
+        for name, data in members:
+            zf.writestr(name, data)
+    return str(path)
+
+
+MEMBERS = [("modelDescription.xml", b"<x/>"), ("resources/a.py", b"A = 1\n"), ("binaries/other/b.so", b"\0" * 9),
+           ("documentation/index.html", b"<p/>")]
+
+
+@pytest.fixture
+def cache(tmp_path, monkeypatch):
+    root = tmp_path / "unpacked"
+    monkeypatch.setenv("HOPPER_UNPACKED_DIR", str(root))
+    return root
+
+
+@pytest.fixture
+def counted(monkeypatch):
+    """The number of archives unpacked (archive.extract calls)."""
+    calls = []
+    real = archive.extract
+
+    def extract(*a, **k):
+        calls.append(a[0])
+        return real(*a, **k)
+    monkeypatch.setattr(archive, "extract", extract)
+    return calls
+
+
+def test_an_archive_is_unpacked_once_and_then_read(tmp_path, cache, counted):
+    path = make_zip(tmp_path / "m.fmu", MEMBERS)
+    keep = (lambda name: not name.startswith(("binaries/", "documentation/")))
+    first = unpacked.folder(path, keep=keep, tag="linux64")
+    assert first is not None and os.path.dirname(first) == str(cache)
+    assert os.path.basename(first).startswith("m-") and first.endswith("-linux64")
+    assert open(os.path.join(first, "resources", "a.py"), "rb").read() == b"A = 1\n"
+    assert not os.path.exists(os.path.join(first, "binaries")) and not os.path.exists(os.path.join(first, "documentation"))
+    assert unpacked.folder(path, keep=keep, tag="linux64") == first
+    assert counted == [path]
+    assert sorted(os.listdir(cache)) == [os.path.basename(first)]   # no .part- folder left
+
+
+def test_another_content_or_platform_is_another_entry(tmp_path, cache, counted):
+    path = make_zip(tmp_path / "m.fmu", MEMBERS)
+    a = unpacked.folder(path, tag="linux64")
+    b = unpacked.folder(path, tag="win64")
+    make_zip(path, MEMBERS + [("resources/c.py", b"C = 3\n")])   # rebuilt: same name, other bytes
+    c = unpacked.folder(path, tag="linux64")
+    assert len({a, b, c}) == 3 and len(counted) == 3
+    assert os.path.isfile(os.path.join(c, "resources", "c.py")) and not os.path.exists(os.path.join(a, "resources", "c.py"))
+
+
+@pytest.mark.parametrize("damage", ["removed", "truncated", "no list"])
+def test_a_damaged_entry_is_unpacked_again(tmp_path, cache, counted, damage):
+    path = make_zip(tmp_path / "m.fmu", MEMBERS)
+    entry = unpacked.folder(path)
+    target = os.path.join(entry, "resources", "a.py")
+    if damage == "removed":
+        os.remove(target)
+    elif damage == "truncated":
+        open(target, "wb").close()
+    else:
+        os.remove(os.path.join(entry, unpacked.MEMBERS))
+    assert not unpacked.intact(entry)
+    assert unpacked.folder(path) == entry
+    assert open(target, "rb").read() == b"A = 1\n" and unpacked.intact(entry)
+    assert len(counted) == 2
+    assert sorted(os.listdir(cache)) == [os.path.basename(entry)]   # the damaged copy is gone
+
+
+def test_a_process_that_lost_the_race_keeps_the_winners_entry(tmp_path, cache):
+    """Two processes unpack the same FMU at once: the second rename finds the first's entry
+    (intact: it is kept, the second copy removed; damaged: replaced)."""
+    path = make_zip(tmp_path / "m.fmu", MEMBERS)
+    entry = unpacked.folder(path)
+    winner = os.stat(os.path.join(entry, "resources", "a.py")).st_ino
+    part = str(cache / ".part-late")
+    archive.extract(path, part)
+    open(os.path.join(part, unpacked.MEMBERS), "w").write('{"modelDescription.xml": 4}')
+    unpacked._install(part, entry, str(cache))
+    assert os.path.isdir(part)   # left for _unpack's cleanup: the winner's entry is untouched
+    assert os.stat(os.path.join(entry, "resources", "a.py")).st_ino == winner
+    os.remove(os.path.join(entry, "resources", "a.py"))   # now damaged: the late copy replaces it
+    unpacked._install(part, entry, str(cache))
+    assert not os.path.exists(part) and unpacked.intact(entry)
+    assert [n for n in os.listdir(cache) if n.startswith(".trash-")] == []
+
+
+def test_an_unsafe_or_unreadable_archive_is_refused_as_without_the_cache(tmp_path, cache):
+    evil = make_zip(tmp_path / "evil.fmu", [("modelDescription.xml", b"<x/>"), ("../../evil.txt", b"owned")])
+    with pytest.raises(ArchiveError, match=r"'\.\./\.\./evil\.txt'"):
+        unpacked.folder(evil)
+    text = tmp_path / "text.fmu"
+    text.write_text("not a zip")
+    with pytest.raises(ArchiveError, match="not a readable ZIP"):
+        unpacked.folder(str(text))
+    assert unpacked.folder(str(tmp_path / "missing.fmu")) is None   # the caller's own open says why
+    assert [n for n in os.listdir(cache)] == [] and not (tmp_path.parent / "evil.txt").exists()
+
+
+def test_no_cache_when_it_is_off_shared_or_cannot_be_made(tmp_path, monkeypatch):
+    path = make_zip(tmp_path / "m.fmu", MEMBERS)
+    monkeypatch.setenv("HOPPER_UNPACKED_DIR", "off")
+    assert unpacked.folder(path) is None
+    shared = tmp_path / "shared"
+    shared.mkdir()
+    shared.chmod(0o777)
+    monkeypatch.setenv("HOPPER_UNPACKED_DIR", str(shared))
+    assert unpacked.folder(path) is None and os.listdir(shared) == []
+    blocked = tmp_path / "a-file"
+    blocked.write_text("")
+    monkeypatch.setenv("HOPPER_UNPACKED_DIR", str(blocked / "unpacked"))
+    assert unpacked.folder(path) is None
+    mine = tmp_path / "mine"
+    monkeypatch.setenv("HOPPER_UNPACKED_DIR", str(mine))
+    assert unpacked.folder(path) is not None
+    assert mine.stat().st_mode & 0o077 == 0   # made for this user only
+
+
+def test_pruning_keeps_the_recent_and_those_in_use(tmp_path, monkeypatch):
+    monkeypatch.setattr(unpacked, "KEEP", 2)
+    now = time.time()
+    ages = {"a": 10.0, "b": 20.0, "c": unpacked.IN_USE - 60, "d": unpacked.IN_USE + 60, "e": unpacked.IN_USE + 120,
+            ".part-x": unpacked.LEFT_BEHIND + 1, ".part-y": 1.0, ".trash-z": unpacked.LEFT_BEHIND + 1}
+    for name, age in ages.items():
+        (tmp_path / name).mkdir()
+        os.utime(tmp_path / name, (now - age, now - age))
+    removed = unpacked.prune(str(tmp_path), spare=str(tmp_path / "e"), now=now)
+    # a, b: the KEEP newest; c: used within IN_USE; e: spared (just made); d: old and beyond KEEP
+    assert sorted(os.path.basename(p) for p in removed) == [".part-x", ".trash-z", "d"]
+    assert sorted(os.listdir(tmp_path)) == [".part-y", "a", "b", "c", "e"]
+
+
+def test_a_use_counts_as_recent_for_the_pruning(tmp_path, cache):
+    path = make_zip(tmp_path / "m.fmu", MEMBERS)
+    entry = unpacked.folder(path)
+    os.utime(entry, (1e9, 1e9))
+    unpacked.folder(path)
+    assert time.time() - os.stat(entry).st_mtime < 60
+
+
+def test_the_model_description_is_validated_once(tmp_path, fmu_dir, cache, monkeypatch):
+    import fmpy
+    seen = []
+    real = fmpy.read_model_description
+    monkeypatch.setattr(fmpy, "read_model_description", lambda *a, **k: seen.append(k.get("validate", True)) or real(*a, **k))
+    entry = unpacked.folder(str(fmu_dir / "terrain.fmu"))
+    first, second = unpacked.model_description(entry), unpacked.model_description(entry)
+    assert seen == [True, False]
+    assert first.guid == second.guid and len(first.modelVariables) == len(second.modelVariables) > 10
+    assert [v.name for v in first.modelVariables] == [v.name for v in second.modelVariables]
+
+
+def test_an_fmu_runs_from_its_kept_copy_and_leaves_it(fmu_dir, cache, counted):
+    """Two Fmu objects of one archive (two processes, in effect) unpack it once; each one's
+    cleanup drops its sys.path entry and modules but leaves the copy for the next."""
+    path = fmu_dir / "terrain.fmu"
+    fmu = Fmu(path)
+    assert fmu.shared and not fmu.owns_dir and os.path.dirname(fmu.unzip_dir) == str(cache)
+    assert not os.path.exists(os.path.join(fmu.unzip_dir, "documentation"))
+    slave = fmu.instance("terrain")
+    assert fmu.resources in sys.path and os.path.abspath(fmu.unzip_dir) in EXTRACTED
+    slave.initialize({})
+    assert slave.do_step(0.0, 1e-3) == 0
+    slave.free()
+    fmu.cleanup()
+    assert fmu.resources not in sys.path and os.path.abspath(fmu.unzip_dir) not in EXTRACTED
+    assert unpacked.intact(fmu.unzip_dir)
+    again = Fmu(path)
+    assert again.unzip_dir == fmu.unzip_dir and len(counted) == 1
+    again.cleanup()
+
+
+def test_without_the_cache_an_fmu_is_unpacked_into_a_temporary_folder(fmu_dir, monkeypatch):
+    monkeypatch.setenv("HOPPER_UNPACKED_DIR", "off")
+    fmu = Fmu(fmu_dir / "terrain.fmu")
+    assert fmu.owns_dir and not fmu.shared and os.path.basename(fmu.unzip_dir).startswith(PREFIX)
+    fmu.cleanup()
+    assert not os.path.exists(fmu.unzip_dir)
