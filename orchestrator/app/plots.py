@@ -8,8 +8,9 @@ import os
 import matplotlib
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
+from matplotlib.backends.backend_agg import FigureCanvasAgg  # noqa: E402
+from matplotlib.figure import Figure  # noqa: E402
 
 from .. import files  # noqa: E402
 
@@ -21,6 +22,16 @@ default of 100 and saved at 120, the four took 11 % more time)."""
 PNG_COMPRESSION = 1
 """zlib level of the PNGs: 1, the fastest (savefig's default is 6): the same pixels, files
 about 15 % larger than savefig's (`hopper run`'s four: 476 against 415 KB)."""
+
+
+def subplots(nrows: int = 1, ncols: int = 1, figsize=None, dpi=DPI, **kw):
+    """pyplot.subplots without pyplot: a figure on an Agg canvas of its own, and its axes
+    (Figure.subplots: sharex, squeeze, gridspec_kw, ...). pyplot's registry of open figures
+    is not needed here, and importing pyplot was 7 % of importing the plotting library; the
+    figure is freed with its last reference (nothing to close)."""
+    fig = Figure(figsize=figsize, dpi=dpi)
+    FigureCanvasAgg(fig)
+    return fig, fig.subplots(nrows, ncols, **kw)
 
 
 def save(fig, path, dpi) -> None:
@@ -87,7 +98,7 @@ def _contact_curve(result):
 
 def plot_fig4(impacts, path: str, title: str = "1 kg ball from 0.5 m on k_g = 8e4 (lambda_c = 1)") -> None:
     """Force against penetration for each lambda_r, and the split of the dissipated energy."""
-    fig, (ax, bx) = plt.subplots(1, 2, figsize=(11, 4.5), gridspec_kw={"width_ratios": [2, 1]}, dpi=DPI)
+    fig, (ax, bx) = subplots(1, 2, figsize=(11, 4.5), gridspec_kw={"width_ratios": [2, 1]}, dpi=DPI)
     for imp in impacts:
         d, F = _contact_curve(imp.result)
         mask = (d > 0) | (F > 0)
@@ -109,16 +120,15 @@ def plot_fig4(impacts, path: str, title: str = "1 kg ball from 0.5 m on k_g = 8e
     bx.legend()
     fig.tight_layout()
     save(fig, path, dpi=DPI)
-    plt.close(fig)
 
 
 def plot_fig5(result, path: str) -> None:
     """Force against penetration of the robot's drop, one colour per impact instance, with the
     recompressions (instance starts) and maximum compressions marked; force and heights in time."""
-    fig, (ax, bx) = plt.subplots(1, 2, figsize=(12, 4.5), dpi=DPI)
+    fig, (ax, bx) = subplots(1, 2, figsize=(12, 4.5), dpi=DPI)
     d, F = _contact_curve(result)
     t = result.t
-    cmap = plt.get_cmap("viridis", max(len(result.impacts), 1))
+    cmap = matplotlib.colormaps["viridis"].resampled(max(len(result.impacts), 1))
     for k, imp in enumerate(result.impacts):
         end = imp.t_end if np.isfinite(imp.t_end) else t[-1]
         sel = (t >= imp.t_start) & (t <= end)
@@ -147,7 +157,6 @@ def plot_fig5(result, path: str) -> None:
     bx.set_title("force and foot depth in time (dotted: instance starts)", fontsize=10)
     fig.tight_layout()
     save(fig, path, dpi=DPI)
-    plt.close(fig)
 
 
 # --- co-simulation runs -------------------------------------------------------------------
@@ -207,7 +216,7 @@ def shade_hop_regions(axes, rows, label_ax=None) -> None:
 def plot_hops(results, path: str) -> None:
     """Apex height, forward speed and stance torque per hop against the set points, terrain
     regions (of the first run) shaded."""
-    fig, (ax, bx, cx) = plt.subplots(3, 1, figsize=(9, 8.5), sharex=True,
+    fig, (ax, bx, cx) = subplots(3, 1, figsize=(9, 8.5), sharex=True,
                                      gridspec_kw={"height_ratios": [3, 3, 2]}, dpi=DPI)
     first = results[0].hops if results and results[0].hops else []
     shade_hop_regions((ax, bx, cx), first)
@@ -229,7 +238,6 @@ def plot_hops(results, path: str) -> None:
         axis.legend(fontsize=8)
     fig.tight_layout()
     save(fig, path, dpi=DPI)
-    plt.close(fig)
 
 
 def _col(res, name):
@@ -261,7 +269,7 @@ def plot_torque(results, path: str) -> None:
     """Hip torque per hop: the stance torque (the controller's tau_s, constant over a stance)
     and, below, the band the flight servo's torque spans in each hop (min to max, saturating
     at tau_max), regions shaded."""
-    fig, (ax, bx) = plt.subplots(2, 1, figsize=(9, 6), sharex=True, gridspec_kw={"height_ratios": [3, 2]}, dpi=DPI)
+    fig, (ax, bx) = subplots(2, 1, figsize=(9, 6), sharex=True, gridspec_kw={"height_ratios": [3, 2]}, dpi=DPI)
     first = results[0].hops if results and results[0].hops else []
     shade_hop_regions((ax, bx), first)
     for k, res in enumerate(results):
@@ -292,7 +300,6 @@ def plot_torque(results, path: str) -> None:
         axis.legend(fontsize=8, ncol=2)
     fig.tight_layout()
     save(fig, path, dpi=DPI)
-    plt.close(fig)
 
 
 LINES = ("tab:gray", "tab:blue", "tab:orange", "tab:green", "tab:purple", "tab:olive")
@@ -302,7 +309,7 @@ LINES = ("tab:gray", "tab:blue", "tab:orange", "tab:green", "tab:purple", "tab:o
 def plot_force_penetration(results, path: str) -> None:
     """Force against penetration (from the undeformed surface) of one contact per region of
     ground: the last contact landed there (the settled gait), labelled with the ground and hop."""
-    fig, axes = plt.subplots(1, len(results), figsize=(5.5 * len(results), 4.5), squeeze=False, dpi=DPI)
+    fig, axes = subplots(1, len(results), figsize=(5.5 * len(results), 4.5), squeeze=False, dpi=DPI)
     for ax, res in zip(axes[0], results):
         F, yf = _col(res, "terrain.F_g"), _col(res, "robot.foot_y")
         ax.set_title(res.name)
@@ -334,7 +341,6 @@ def plot_force_penetration(results, path: str) -> None:
             ax.legend(fontsize=8, title="last contact on each ground", title_fontsize=8)
     fig.tight_layout()
     save(fig, path, dpi=DPI)
-    plt.close(fig)
 
 
 ENERGY_FLOWS = (("E_act", "actuator work"), ("E_damp", "leg damping"), ("E_impact", "touchdown loss"),
@@ -347,7 +353,7 @@ def plot_energy(results, path: str) -> None:
     stacked, the actuator's work as a line over them (in a steady gait it covers them). The
     scale is set by hops 2 on: the first hop (which brakes or lifts the body from its initial
     height) and any other value beyond it is clipped and written beside its hop."""
-    fig, axes = plt.subplots(len(results), 1, figsize=(9, 3.4 * len(results) + 0.6), squeeze=False, dpi=DPI)
+    fig, axes = subplots(len(results), 1, figsize=(9, 3.4 * len(results) + 0.6), squeeze=False, dpi=DPI)
     for ax, res in zip(axes[:, 0], results):
         rows = res.hops
         ax.set_title(res.name, fontsize=9, loc="left")
@@ -384,7 +390,6 @@ def plot_energy(results, path: str) -> None:
                fontsize=8, frameon=False)
     fig.tight_layout(rect=(0, 0.05, 1, 1))
     save(fig, path, dpi=DPI)
-    plt.close(fig)
 
 
 PLOTS = (("hops", plot_hops), ("torque", plot_torque), ("force_penetration", plot_force_penetration),

@@ -1,5 +1,8 @@
 """The figures' helpers: bars as one collection drawn like ax.bar; the plotting library is
-imported while `hopper run`'s workers run; PNGs written by png.encode with savefig's pixels."""
+imported while `hopper run`'s workers run, without pyplot, to the same pixels; PNGs written
+by png.encode with savefig's pixels."""
+import subprocess
+import sys
 import time
 
 import matplotlib
@@ -209,3 +212,25 @@ def test_png_encode_writes_up_filtered_rows_that_pillow_decodes_to_the_same_pixe
     for bad in (np.zeros((4, 4, 3), np.uint8), np.zeros((4, 4, 4)), np.zeros((0, 4, 4), np.uint8)):
         with pytest.raises(ValueError, match=r"\(height, width, 4\).*uint8.*not \(%d, 4, %d\)" % bad.shape[::2]):
             png.encode(bad)
+
+
+def test_plots_subplots_are_pyplots_without_pyplot():
+    """plots.subplots: pyplot.subplots' figure and axes (the same pixels), on an Agg canvas of
+    its own and outside pyplot's registry; importing plots does not import pyplot."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+    figs = []
+    for make in (plt.subplots, plots.subplots):
+        fig, (ax, bx) = make(2, 1, figsize=(3, 2.5), dpi=50, sharex=True, gridspec_kw={"height_ratios": [2, 1]})
+        ax.plot([0, 1, 2], [3, 1, 2], "o-", label="a")
+        bx.step([0, 1, 2], [1, 0, 1], where="mid")
+        ax.legend()
+        fig.tight_layout()
+        figs.append(fig)
+    assert isinstance(figs[1].canvas, FigureCanvasAgg)
+    assert figs[1] not in [plt.figure(n) for n in plt.get_fignums()] and figs[0] in [plt.figure(n) for n in plt.get_fignums()]
+    assert (_pixels(figs[0]) == _pixels(figs[1])).all()
+    plt.close(figs[0])
+    code = "import sys; from orchestrator.app import plots; print('matplotlib.pyplot' in sys.modules)"
+    assert subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout == "False\n"
+
