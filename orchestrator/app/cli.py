@@ -460,9 +460,14 @@ def console() -> int:
     """The `hopper` command: main(), then gc.freeze() before the interpreter exits. Its exit
     otherwise runs garbage collections over every object the plotting library made, 0.12 s
     of `hopper run`'s 2 s (benchmarks/bench_hopper_run.py --phases); frozen, they are left to
-    the process's end. Not in main(), which tests call again and again in one process."""
+    the process's end. Not in main(), which tests call again and again in one process.
+    Before main(): matplotlib, when a command imports it, without its artists' generated
+    set() docs (artist_docs: 40 % of importing it)."""
     import gc
 
+    from . import artist_docs
+
+    artist_docs.install()
     code = main()
     gc.freeze()
     return code

@@ -1,6 +1,7 @@
 """The figures' helpers: bars as one collection drawn like ax.bar; the plotting library is
-imported while `hopper run`'s workers run, without pyplot, to the same pixels; PNGs written
-by png.encode with savefig's pixels."""
+imported while `hopper run`'s workers run, without pyplot and (in the hopper command's own
+process) without the artists' generated set() docs, to the same pixels; PNGs written by
+png.encode with savefig's pixels."""
 import subprocess
 import sys
 import time
@@ -234,3 +235,57 @@ def test_plots_subplots_are_pyplots_without_pyplot():
     code = "import sys; from orchestrator.app import plots; print('matplotlib.pyplot' in sys.modules)"
     assert subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout == "False\n"
 
+
+ARTISTS = r"""
+import hashlib, inspect, io, sys
+from orchestrator.app import artist_docs
+if sys.argv[1] == "lean":
+    assert artist_docs.install()
+from orchestrator.app import plots
+import matplotlib.lines, matplotlib.patches
+fig, ax = plots.subplots(figsize=(3, 2), dpi=50)
+line, = ax.plot([0, 1, 2], [3, 1, 2])
+line.set(lw=3, c="r", label="a")   # set() with aliases
+ax.bar([1], [1], label="b")
+ax.legend()
+ax.set_title("hip torque per hop")
+fig.tight_layout()
+raw = io.BytesIO()
+fig.savefig(raw, format="rgba", dpi=50)
+method = matplotlib.lines.Line2D.set
+print(str(inspect.signature(method))[:20], method.__qualname__, matplotlib.patches.Rectangle.set.__qualname__,
+      line.get_linewidth(), line.get_color(),
+      any(type(f) is artist_docs._SkipSetDocs for f in sys.meta_path), hashlib.sha256(raw.getvalue()).hexdigest())
+"""
+
+
+def test_the_hopper_commands_matplotlib_skips_the_set_docs_to_the_same_pixels():
+    """artist_docs.install: each artist class keeps a set() of its own (a subclass of a
+    subclass too: Rectangle of Patch) that takes every property and alias as before; only its generated signature and docstring are not made;
+    a figure's pixels are the same; the finder removes itself once used."""
+    out = {}
+    for mode in ("lean", "plain"):
+        res = subprocess.run([sys.executable, "-c", ARTISTS, mode], capture_output=True, text=True)
+        assert res.returncode == 0, res.stderr[-2000:]
+        out[mode] = res.stdout.split()
+    lean, plain = out["lean"], out["plain"]
+    assert lean[0:2] == ["(self,", "**kwargs)"] and plain[0:3] == ["(self,", "*,", "agg_filter"]
+    assert lean[2:] == plain[3:] and lean[2:7] == ["Line2D.set", "Rectangle.set", "3.0", "r", "False"]
+
+
+def test_only_the_hopper_command_skips_them():
+    """console() (the hopper command) installs the skip before its command runs; importing
+    the package (a user's session) does not, and neither does install() once matplotlib's
+    artists are imported (as here)."""
+    from orchestrator.app import artist_docs
+
+    code = ("from orchestrator.app import cli\n"
+            "def main():\n    import inspect, matplotlib.lines\n"
+            "    print(inspect.signature(matplotlib.lines.Line2D.set))\n    return 0\n"
+            "cli.main = main\ncli.console()")
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert res.stdout == "(self, **kwargs)\n"
+    finders = list(sys.meta_path)
+    assert artist_docs.install() is False and sys.meta_path == finders
+    assert str(__import__("inspect").signature(matplotlib.lines.Line2D.set)).startswith("(self, *, agg_filter")
+    assert artist_docs.skip(object()) is False   # no Artist there: nothing replaced
