@@ -261,8 +261,9 @@ print(str(inspect.signature(method))[:20], method.__qualname__, matplotlib.patch
 
 def test_the_hopper_commands_matplotlib_skips_the_set_docs_to_the_same_pixels():
     """artist_docs.install: each artist class keeps a set() of its own (a subclass of a
-    subclass too: Rectangle of Patch) that takes every property and alias as before; only its generated signature and docstring are not made;
-    a figure's pixels are the same; the finder removes itself once used."""
+    subclass too: Rectangle of Patch) that takes every property and alias as before; only
+    its generated signature and docstring are not made; a figure's pixels are the same; the
+    finder removes itself once used."""
     out = {}
     for mode in ("lean", "plain"):
         res = subprocess.run([sys.executable, "-c", ARTISTS, mode], capture_output=True, text=True)
