@@ -45,12 +45,11 @@ def wrapped(owner, name):
         finally:
             stamp("< " + name)
     setattr(owner, name, outer)
-for owner, name in ((execute, "run_tasks"), (cli, "_import_plots"), (cli, "_finish"), (master.Master, "run")):
+for owner, name in ((execute, "run_tasks"), (cli, "_import_plots"), (cli, "_finish"), (master.Master, "run"),
+                    (cli, "leave")):
     wrapped(owner, name)
 sys.argv = ["hopper", "run", "--quiet", "--out", sys.argv[2]]
-code = cli.console()   # the hopper command's own entry point
-stamp("main returned")
-sys.exit(code)
+sys.exit(cli.console())   # the hopper command's own entry point (which ends the process in leave)
 '''
 
 
@@ -68,7 +67,7 @@ def phases(out):
             continue   # a warning of the plotting library
         main_pid = main_pid or parts[1]
         print("  %6s %s %s" % (parts[0], " " if parts[1] == main_pid else "w", parts[2]))
-    print("  %6.3f   process ended (its exit: the interpreter's teardown)" % wall)
+    print("  %6.3f   process ended" % wall)
 
 
 SPIN = "x = 0\nfor i in range(%d): x += i * i" % 8_000_000

@@ -457,20 +457,37 @@ def main(argv=None) -> int:
 
 
 def console() -> int:
-    """The `hopper` command: main(), then gc.freeze() before the interpreter exits. Its exit
-    otherwise runs garbage collections over every object the plotting library made, 0.12 s
-    of `hopper run`'s 2 s (benchmarks/bench_hopper_run.py --phases); frozen, they are left to
-    the process's end. Not in main(), which tests call again and again in one process.
-    Before main(): matplotlib, when a command imports it, without its artists' generated
-    set() docs (artist_docs: 40 % of importing it)."""
-    import gc
-
+    """The `hopper` command: main(), then out (`leave`). Not in main(), which tests call
+    again and again in one process. Before main(): matplotlib, when a command imports it,
+    without its artists' generated set() docs (artist_docs: 40 % of importing it)."""
     from . import artist_docs
 
     artist_docs.install()
-    code = main()
+    return leave(main())
+
+
+def leave(code: int) -> int:
+    """End the hopper process with `code` once its command is done: the exit handlers run
+    (atexit: logging, multiprocessing, the FMUs' extraction folders, ...) and the standard
+    streams are flushed, then the process ends without the interpreter's teardown, which
+    takes apart every module and object one by one (23 ms of `hopper run`'s exit, 34 -> 11
+    ms). While another thread runs, the interpreter's own exit waits for it: then this
+    returns `code` for sys.exit, after gc.freeze() (else its collections go over every object
+    the plotting library made, 0.12 s once)."""
+    import atexit
+    import gc
+    import threading
+
     gc.freeze()
-    return code
+    if threading.active_count() > 1 or not hasattr(atexit, "_run_exitfuncs"):
+        return code
+    atexit._run_exitfuncs()
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):   # a closed pipe (hopper run | head): as the interpreter's exit says it
+            code = code or 120
+    os._exit(code)
 
 
 if __name__ == "__main__":

@@ -76,12 +76,52 @@ def test_a_fresh_venv_installs_the_wheel_and_runs_hopper_from_another_folder(whe
     assert not (work / "fmus").exists(), "the FMUs go to the user's cache, not the working folder"
 
 
-def test_the_hopper_command_freezes_the_heap_before_the_interpreter_exits(tmp_path):
+LEAVE = r"""
+import atexit, gc, sys, threading, time
+from orchestrator.app import cli
+
+
+class Noisy:
+    def __del__(self):
+        print("torn down", flush=True)
+
+
+keep = Noisy()   # deleted only by the interpreter's teardown
+
+
+def main():
+    atexit.register(lambda: print("exit handler ran"))
+    if sys.argv[1] == "thread":
+        threading.Thread(target=lambda: (time.sleep(0.3), print("thread finished, heap frozen:",
+                                                                   gc.get_freeze_count() > 0))).start()
+    sys.stdout.write("x" * 200000 + "\n")   # more than a pipe holds: flushed on the way out
+    return 3
+
+
+cli.main = main
+sys.exit(cli.console())
+"""
+
+
+def test_the_hopper_command_ends_without_the_interpreters_teardown(tmp_path):
+    """console() (the installed command) runs the exit handlers, flushes its output and ends
+    the process with the command's code, skipping the teardown of every module and object;
+    while another thread runs it leaves the exit to the interpreter (which waits for the
+    thread), with the heap frozen so that its collections do not go over it."""
     import tomllib
 
     with open(ROOT / "pyproject.toml", "rb") as f:
         assert tomllib.load(f)["project"]["scripts"]["hopper"] == "orchestrator.app.cli:console"
-    code = ("import gc, sys; from orchestrator.app import cli; sys.argv = ['hopper', 'run', 'no_such_scenario']; "
-            "c = cli.console(); print(c, gc.get_freeze_count() > 1000)")
+    out = {}
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONUNBUFFERED"}   # output buffered, as by default
+    for mode in ("plain", "thread"):
+        res = subprocess.run([sys.executable, "-c", LEAVE, mode], capture_output=True, text=True, cwd=tmp_path,
+                             env=env)
+        assert res.returncode == 3, res.stderr
+        out[mode] = res.stdout.splitlines()
+    assert out["plain"] == ["x" * 200000, "exit handler ran"]
+    assert out["thread"][0] == "x" * 200000
+    assert "thread finished, heap frozen: True" in out["thread"] and "exit handler ran" in out["thread"]
+    code = "import sys; from orchestrator.app import cli; sys.argv = ['hopper', 'run', 'no_such_scenario']; cli.console()"
     res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=tmp_path)
-    assert res.stdout.split() == ["2", "True"], res.stderr   # main()'s exit code, and the heap frozen
+    assert res.returncode == 2 and "no_such_scenario" in res.stderr   # main()'s exit code
