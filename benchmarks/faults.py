@@ -620,7 +620,21 @@ def checkpoint_edited(work: Path) -> Row:
 @case
 def sigkill_then_resume(work: Path) -> Row:
     """SIGKILL during a checkpointed run, then `hopper resume`: results equal the uninterrupted
-    run's; the stale temporary checkpoint and the dead process's extraction folders go."""
+    run's; the stale temporary checkpoint and the dead process's extraction folders go. The
+    FMUs are unpacked into temporary folders here (HOPPER_UNPACKED_DIR=off), as where no kept
+    copies can be made: the kept copies (engine.unpacked) leave nothing behind a kill."""
+    saved = os.environ.get("HOPPER_UNPACKED_DIR")
+    os.environ["HOPPER_UNPACKED_DIR"] = "off"
+    try:
+        return _sigkill_then_resume(work)
+    finally:
+        if saved is None:
+            del os.environ["HOPPER_UNPACKED_DIR"]
+        else:
+            os.environ["HOPPER_UNPACKED_DIR"] = saved
+
+
+def _sigkill_then_resume(work: Path) -> Row:
     import glob
     path = scenario(work, LONG.replace("t_end = 30.0", "t_end = 2.0"), "long")
     whole = cli("run", path, "--out", work / "whole", "--quiet")
