@@ -197,7 +197,12 @@ _FRESH: dict = {}
 (`_signature`) of every file its last full check read, when that check found all three FMUs
 fresh. While the signature is the same, the check is not repeated (a file is not written
 without its change time changing); forked workers inherit it, so `hopper run`'s workers do not
-hash again what their parent checked a moment before (17 ms each)."""
+hash again what their parent checked a moment before (17 ms each). The last one is also kept
+in the folder (FRESH_RECORD), for the next process."""
+FRESH_RECORD = ".fresh.json"
+"""In the FMU folder: the key and signature of the last full check that found the three FMUs
+fresh, so that the next `hopper` process does not hash the sources and FMUs again while
+nothing it read has changed (written atomically; anything unreadable in it means a full check)."""
 RACY_NS = 2_000_000_000
 """A file changed less than this before a check may change again within the same timestamp
 tick ("racy" as git calls it): a check that read one is not remembered."""
@@ -221,10 +226,13 @@ def _signature(paths, since_ns: int | None = None):
 def ensure_built(out_dir: Path = FMU_DIR, log=print, plain_binary: bool = False, platforms=None) -> list[Path]:
     """Build the FMUs that are missing or stale; return the paths of all three. A check that
     found them fresh is not repeated while none of the files it read has changed (_FRESH)."""
-    key = (os.path.abspath(out_dir), plain_binary, _binary_identity(plain_binary, platforms))
+    key = (os.path.abspath(out_dir), plain_binary, _binary_identity(plain_binary, platforms), BUILD_FORMAT,
+           pythonfmu.__version__, str(sys.implementation.cache_tag), sys.executable)
     inputs = list(dict.fromkeys(p for spec in SPECS for p in _hash_inputs(spec, plain_binary)
                                 + [fmu_path(spec, out_dir), hash_path(spec, out_dir)]))
-    if key in _FRESH and _signature(inputs) == _FRESH[key]:
+    now = _signature(inputs)
+    if now is not None and (_FRESH.get(key) == now or _recorded_fresh(out_dir, key) == now):
+        _FRESH[key] = now
         return [fmu_path(spec, out_dir) for spec in SPECS]
     started = time.time_ns()
     paths, built = [], False
@@ -240,7 +248,24 @@ def ensure_built(out_dir: Path = FMU_DIR, log=print, plain_binary: bool = False,
         _FRESH.pop(key, None)
     else:
         _FRESH[key] = signature
+        try:
+            files.write_json(Path(out_dir) / FRESH_RECORD, {"key": list(key), "signature": [list(f) for f in signature]})
+        except OSError:
+            pass   # a folder that cannot be written: the next process checks in full
     return paths
+
+
+def _recorded_fresh(out_dir, key):
+    """The signature FRESH_RECORD holds for `key` (None if it holds none, for another key, or
+    cannot be read)."""
+    try:
+        with open(Path(out_dir) / FRESH_RECORD, encoding="utf-8") as f:
+            record = json.load(f)
+        if record.get("key") != list(key):
+            return None
+        return tuple((str(path), ino, size, mtime, ctime) for path, ino, size, mtime, ctime in record["signature"])
+    except (OSError, ValueError, TypeError, KeyError, AttributeError):
+        return None
 
 
 def build_all(out_dir: Path = FMU_DIR, plain_binary: bool = False, platforms=None) -> list[Path]:

@@ -527,6 +527,43 @@ def test_ensure_built_checks_again_only_when_a_file_it_read_has_changed(tmp_path
     assert build.is_fresh(build.SPECS[1], tmp_path)
 
 
+def test_a_fresh_check_is_kept_for_the_next_process(tmp_path, monkeypatch):
+    """ensure_built keeps its last check that found the FMUs fresh in the folder
+    (build.FRESH_RECORD): a new process (here: the in-process memory emptied) does not hash
+    again while every file keeps its stat signature; a file written since (the same bytes),
+    a damaged record and a record of another Python bring the full check back."""
+    import json
+
+    build.build_all(tmp_path)
+    monkeypatch.setattr(build, "RACY_NS", 0)
+    checked = []
+    inner = build.is_fresh
+    monkeypatch.setattr(build, "is_fresh", lambda spec, *a, **k: (checked.append(spec.identifier), inner(spec, *a, **k))[1])
+
+    def new_process():
+        monkeypatch.setattr(build, "_FRESH", {})
+        return build.ensure_built(tmp_path, log=lambda msg: pytest.fail("rebuilt: %s" % msg))
+
+    record = tmp_path / build.FRESH_RECORD
+    new_process()
+    assert len(checked) == 3 and record.is_file()
+    new_process()
+    assert len(checked) == 3   # taken from the record
+    sha = tmp_path / "robot.fmu.sha256"
+    sha.write_bytes(sha.read_bytes())   # the same bytes, written again: its change time moves
+    new_process()
+    assert len(checked) == 6
+    saved = json.loads(record.read_text())
+    other = dict(saved, key=saved["key"][:-1] + ["/another/python"])
+    for damage in ("{not json", '{"key": 1}', json.dumps(dict(saved, signature=3)), json.dumps(other)):
+        record.write_text(damage)
+        new_process()
+    assert len(checked) == 18   # each: a full check, and the record written again
+    assert json.loads(record.read_text()) == saved
+    new_process()
+    assert len(checked) == 18
+
+
 def _build_robot_repeatedly(out_dir, times=15):
     for _ in range(times):
         build.build_fmu(build.SPECS[1], out_dir)
