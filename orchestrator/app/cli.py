@@ -479,7 +479,7 @@ def leave(code: int) -> int:
     import threading
 
     gc.freeze()
-    if threading.active_count() > 1 or not hasattr(atexit, "_run_exitfuncs"):
+    if threading.active_count() > 1 or not hasattr(atexit, "_run_exitfuncs") or not isinstance(code, int):
         return code
     atexit._run_exitfuncs()
     for stream in (sys.stdout, sys.stderr):

@@ -48,6 +48,8 @@ PREFIX = "hopper_fmu_"
 """Extraction folders in the temporary folder: `hopper_fmu_*`, each with its owner's pid
 (orchestrator.files.claim_owner); those of dead processes are removed by the next one."""
 _swept = []
+_SHARED_USERS: dict[str, int] = {}
+"""Kept unpacked copies (engine.unpacked) in use, by folder: the Fmu objects of this process on each."""
 
 
 @dataclass(frozen=True)
@@ -89,6 +91,9 @@ class Fmu:
         self.unzip_dir = kept or unzip_dir or tempfile.mkdtemp(prefix=PREFIX)
         self.resources = os.path.join(os.path.abspath(self.unzip_dir), "resources")
         EXTRACTED.add(os.path.abspath(self.unzip_dir))
+        self._released = False
+        if self.shared:
+            _SHARED_USERS[self.unzip_dir] = _SHARED_USERS.get(self.unzip_dir, 0) + 1
         try:
             if self.owns_dir:
                 files.claim_owner(self.unzip_dir)
@@ -107,7 +112,17 @@ class Fmu:
 
     def cleanup(self):
         """Remove the extracted folder (if this object made it; a kept copy stays), its entry
-        in sys.path and the modules imported from it (instances still alive keep their classes)."""
+        in sys.path and the modules imported from it (instances still alive keep their classes).
+        A kept copy that another Fmu of this process still uses keeps them; a second call does
+        nothing."""
+        if self._released:
+            return
+        self._released = True
+        if self.shared:
+            _SHARED_USERS[self.unzip_dir] -= 1
+            if _SHARED_USERS[self.unzip_dir] > 0:
+                return
+            del _SHARED_USERS[self.unzip_dir]
         if self.owns_dir or self.shared:
             forget_folder(self.resources)
             EXTRACTED.discard(os.path.abspath(self.unzip_dir))

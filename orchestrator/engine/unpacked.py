@@ -49,8 +49,11 @@ def folder(path, keep=None, tag: str = "") -> str | None:
     if root is None:
         return None
     try:
+        h = hashlib.sha256()
         with open(path, "rb") as f:
-            digest = hashlib.sha256(f.read()).hexdigest()
+            for chunk in iter(lambda: f.read(1 << 20), b""):
+                h.update(chunk)
+        digest = h.hexdigest()
     except OSError:
         return None   # the caller's own unpacking says why the file cannot be read
     stem = os.path.splitext(os.path.basename(str(path)))[0]

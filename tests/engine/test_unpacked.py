@@ -195,3 +195,20 @@ def test_without_the_cache_an_fmu_is_unpacked_into_a_temporary_folder(fmu_dir, m
     assert fmu.owns_dir and not fmu.shared and os.path.basename(fmu.unzip_dir).startswith(PREFIX)
     fmu.cleanup()
     assert not os.path.exists(fmu.unzip_dir)
+
+
+def test_two_fmus_on_one_kept_copy_release_it_when_both_are_done(fmu_dir, cache):
+    """Two Fmu objects of one archive in one process share its kept copy: the first one's
+    cleanup leaves the folder on sys.path and among the FMU folders (interrupt.py) for the
+    second; the second's takes them away; a second cleanup does nothing."""
+    path = fmu_dir / "robot.fmu"
+    a, b = Fmu(path), Fmu(path)
+    assert a.unzip_dir == b.unzip_dir
+    b.instance("robot").free()   # pythonfmu puts the resources folder on sys.path
+    a.cleanup()
+    a.cleanup()
+    assert b.resources in sys.path and os.path.abspath(b.unzip_dir) in EXTRACTED
+    b.cleanup()
+    assert b.resources not in sys.path and os.path.abspath(b.unzip_dir) not in EXTRACTED
+    b.cleanup()
+    assert unpacked.intact(b.unzip_dir)
