@@ -56,7 +56,7 @@ def folder(path, keep=None, tag: str = "") -> str | None:
         digest = h.hexdigest()
     except OSError:
         return None   # the caller's own unpacking says why the file cannot be read
-    stem = os.path.splitext(os.path.basename(str(path)))[0]
+    stem = os.path.splitext(os.path.basename(str(path)))[0].lstrip(".") or "fmu"   # dot names are the cache's own
     entry = os.path.join(root, "%s-%s%s" % (stem, digest[:32], "-" + tag if tag else ""))
     try:
         if intact(entry):

@@ -212,3 +212,8 @@ def test_two_fmus_on_one_kept_copy_release_it_when_both_are_done(fmu_dir, cache)
     assert b.resources not in sys.path and os.path.abspath(b.unzip_dir) not in EXTRACTED
     b.cleanup()
     assert unpacked.intact(b.unzip_dir)
+
+
+def test_an_archive_named_like_the_caches_own_folders_is_kept_and_pruned_as_any(tmp_path, cache):
+    entry = unpacked.folder(make_zip(tmp_path / ".part-x.fmu", MEMBERS))
+    assert os.path.basename(entry).startswith("part-x-")   # not a leftover .part- folder to the pruning
