@@ -1,15 +1,14 @@
-"""The kept copies of unpacked FMUs (orchestrator.engine.unpacked): unpacked once per archive
-content, whole or not at all, checked at every use, never shared with another user, pruned
-without touching one in use; and Fmu, which runs from them."""
+"""The kept copies of unpacked FMUs (orchestrator.engine.unpacked), on small archives made
+here: unpacked once per archive content, whole or not at all, checked at every use, never
+shared with another user, pruned without touching one in use. With built FMUs (Fmu running
+from them): tests/fmus/test_unpacked_fmus.py."""
 import os
-import sys
 import time
 import zipfile
 
 import pytest
 
 from orchestrator.engine import unpacked
-from orchestrator.engine.fmu import EXTRACTED, PREFIX, Fmu
 from orchestrator.packaging import archive
 from orchestrator.packaging.archive import ArchiveError
 
@@ -155,63 +154,6 @@ def test_a_use_counts_as_recent_for_the_pruning(tmp_path, cache):
     os.utime(entry, (1e9, 1e9))
     unpacked.folder(path)
     assert time.time() - os.stat(entry).st_mtime < 60
-
-
-def test_the_model_description_is_validated_once(tmp_path, fmu_dir, cache, monkeypatch):
-    import fmpy
-    seen = []
-    real = fmpy.read_model_description
-    monkeypatch.setattr(fmpy, "read_model_description", lambda *a, **k: seen.append(k.get("validate", True)) or real(*a, **k))
-    entry = unpacked.folder(str(fmu_dir / "terrain.fmu"))
-    first, second = unpacked.model_description(entry), unpacked.model_description(entry)
-    assert seen == [True, False]
-    assert first.guid == second.guid and len(first.modelVariables) == len(second.modelVariables) > 10
-    assert [v.name for v in first.modelVariables] == [v.name for v in second.modelVariables]
-
-
-def test_an_fmu_runs_from_its_kept_copy_and_leaves_it(fmu_dir, cache, counted):
-    """Two Fmu objects of one archive (two processes, in effect) unpack it once; each one's
-    cleanup drops its sys.path entry and modules but leaves the copy for the next."""
-    path = fmu_dir / "terrain.fmu"
-    fmu = Fmu(path)
-    assert fmu.shared and not fmu.owns_dir and os.path.dirname(fmu.unzip_dir) == str(cache)
-    assert not os.path.exists(os.path.join(fmu.unzip_dir, "documentation"))
-    slave = fmu.instance("terrain")
-    assert fmu.resources in sys.path and os.path.abspath(fmu.unzip_dir) in EXTRACTED
-    slave.initialize({})
-    assert slave.do_step(0.0, 1e-3) == 0
-    slave.free()
-    fmu.cleanup()
-    assert fmu.resources not in sys.path and os.path.abspath(fmu.unzip_dir) not in EXTRACTED
-    assert unpacked.intact(fmu.unzip_dir)
-    again = Fmu(path)
-    assert again.unzip_dir == fmu.unzip_dir and len(counted) == 1
-    again.cleanup()
-
-
-def test_without_the_cache_an_fmu_is_unpacked_into_a_temporary_folder(fmu_dir, monkeypatch):
-    monkeypatch.setenv("HOPPER_UNPACKED_DIR", "off")
-    fmu = Fmu(fmu_dir / "terrain.fmu")
-    assert fmu.owns_dir and not fmu.shared and os.path.basename(fmu.unzip_dir).startswith(PREFIX)
-    fmu.cleanup()
-    assert not os.path.exists(fmu.unzip_dir)
-
-
-def test_two_fmus_on_one_kept_copy_release_it_when_both_are_done(fmu_dir, cache):
-    """Two Fmu objects of one archive in one process share its kept copy: the first one's
-    cleanup leaves the folder on sys.path and among the FMU folders (interrupt.py) for the
-    second; the second's takes them away; a second cleanup does nothing."""
-    path = fmu_dir / "robot.fmu"
-    a, b = Fmu(path), Fmu(path)
-    assert a.unzip_dir == b.unzip_dir
-    b.instance("robot").free()   # pythonfmu puts the resources folder on sys.path
-    a.cleanup()
-    a.cleanup()
-    assert b.resources in sys.path and os.path.abspath(b.unzip_dir) in EXTRACTED
-    b.cleanup()
-    assert b.resources not in sys.path and os.path.abspath(b.unzip_dir) not in EXTRACTED
-    b.cleanup()
-    assert unpacked.intact(b.unzip_dir)
 
 
 def test_an_archive_named_like_the_caches_own_folders_is_kept_and_pruned_as_any(tmp_path, cache):
