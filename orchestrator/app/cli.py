@@ -487,7 +487,19 @@ def leave(code: int) -> int:
             stream.flush()
         except (OSError, ValueError):   # a closed pipe (hopper run | head): as the interpreter's exit says it
             code = code or 120
+    _flush_c_streams()
     os._exit(code)
+
+
+def _flush_c_streams() -> None:
+    """fflush(NULL): what compiled code in the process (an engine run in-process, an FMU's
+    binary) wrote through C's buffered streams, which exit() would flush and _exit does not."""
+    try:
+        import ctypes
+        libc = ctypes.CDLL(None)
+        libc.fflush(None)
+    except (OSError, AttributeError):   # no C library to ask (Windows): nothing buffered there to lose
+        pass
 
 
 if __name__ == "__main__":

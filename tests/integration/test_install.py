@@ -95,6 +95,9 @@ def main():
         threading.Thread(target=lambda: (time.sleep(0.3), print("thread finished, heap frozen:",
                                                                    gc.get_freeze_count() > 0))).start()
     sys.stdout.write("x" * 200000 + "\n")   # more than a pipe holds: flushed on the way out
+    sys.stdout.flush()
+    import ctypes
+    ctypes.CDLL(None).printf(b"from C\n")   # buffered by C's stdio (a pipe): flushed by fflush
     return 3
 
 
@@ -119,8 +122,8 @@ def test_the_hopper_command_ends_without_the_interpreters_teardown(tmp_path):
                              env=env)
         assert res.returncode == 3, res.stderr
         out[mode] = res.stdout.splitlines()
-    assert out["plain"] == ["x" * 200000, "exit handler ran"]
-    assert out["thread"][0] == "x" * 200000
+    assert out["plain"] == ["x" * 200000, "exit handler ran", "from C"]
+    assert out["thread"][0] == "x" * 200000 and "from C" in out["thread"]
     assert "thread finished, heap frozen: True" in out["thread"] and "exit handler ran" in out["thread"]
     code = "import sys; from orchestrator.app import cli; sys.argv = ['hopper', 'run', 'no_such_scenario']; cli.console()"
     res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=tmp_path)
