@@ -21,6 +21,29 @@ def pytest_sessionfinish(session, exitstatus):
     shutil.rmtree(_UNPACKED, ignore_errors=True)
 
 
+@pytest.fixture
+def unpacked_cache(tmp_path, monkeypatch):
+    """A kept-copies folder of the test's own (HOPPER_UNPACKED_DIR)."""
+    root = tmp_path / "unpacked"
+    monkeypatch.setenv("HOPPER_UNPACKED_DIR", str(root))
+    return root
+
+
+@pytest.fixture
+def unpack_count(monkeypatch):
+    """The archives unpacked (archive.extract calls), in order."""
+    from orchestrator.packaging import archive
+
+    calls = []
+    real = archive.extract
+
+    def extract(*a, **k):
+        calls.append(a[0])
+        return real(*a, **k)
+    monkeypatch.setattr(archive, "extract", extract)
+    return calls
+
+
 def ecos_missing() -> str | None:
     """Why the C++ engine ecos cannot run here (None when it can): it needs the PyPI package
     ecospy and Debian's libtbb12 (both installed by .ci/run)."""

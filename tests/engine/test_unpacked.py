@@ -24,51 +24,31 @@ MEMBERS = [("modelDescription.xml", b"<x/>"), ("resources/a.py", b"A = 1\n"), ("
            ("documentation/index.html", b"<p/>")]
 
 
-@pytest.fixture
-def cache(tmp_path, monkeypatch):
-    root = tmp_path / "unpacked"
-    monkeypatch.setenv("HOPPER_UNPACKED_DIR", str(root))
-    return root
-
-
-@pytest.fixture
-def counted(monkeypatch):
-    """The number of archives unpacked (archive.extract calls)."""
-    calls = []
-    real = archive.extract
-
-    def extract(*a, **k):
-        calls.append(a[0])
-        return real(*a, **k)
-    monkeypatch.setattr(archive, "extract", extract)
-    return calls
-
-
-def test_an_archive_is_unpacked_once_and_then_read(tmp_path, cache, counted):
+def test_an_archive_is_unpacked_once_and_then_read(tmp_path, unpacked_cache, unpack_count):
     path = make_zip(tmp_path / "m.fmu", MEMBERS)
     keep = (lambda name: not name.startswith(("binaries/", "documentation/")))
     first = unpacked.folder(path, keep=keep, tag="linux64")
-    assert first is not None and os.path.dirname(first) == str(cache)
+    assert first is not None and os.path.dirname(first) == str(unpacked_cache)
     assert os.path.basename(first).startswith("m-") and first.endswith("-linux64")
     assert open(os.path.join(first, "resources", "a.py"), "rb").read() == b"A = 1\n"
     assert not os.path.exists(os.path.join(first, "binaries")) and not os.path.exists(os.path.join(first, "documentation"))
     assert unpacked.folder(path, keep=keep, tag="linux64") == first
-    assert counted == [path]
-    assert sorted(os.listdir(cache)) == [os.path.basename(first)]   # no .part- folder left
+    assert unpack_count == [path]
+    assert sorted(os.listdir(unpacked_cache)) == [os.path.basename(first)]   # no .part- folder left
 
 
-def test_another_content_or_platform_is_another_entry(tmp_path, cache, counted):
+def test_another_content_or_platform_is_another_entry(tmp_path, unpacked_cache, unpack_count):
     path = make_zip(tmp_path / "m.fmu", MEMBERS)
     a = unpacked.folder(path, tag="linux64")
     b = unpacked.folder(path, tag="win64")
     make_zip(path, MEMBERS + [("resources/c.py", b"C = 3\n")])   # rebuilt: same name, other bytes
     c = unpacked.folder(path, tag="linux64")
-    assert len({a, b, c}) == 3 and len(counted) == 3
+    assert len({a, b, c}) == 3 and len(unpack_count) == 3
     assert os.path.isfile(os.path.join(c, "resources", "c.py")) and not os.path.exists(os.path.join(a, "resources", "c.py"))
 
 
 @pytest.mark.parametrize("damage", ["removed", "truncated", "no list"])
-def test_a_damaged_entry_is_unpacked_again(tmp_path, cache, counted, damage):
+def test_a_damaged_entry_is_unpacked_again(tmp_path, unpacked_cache, unpack_count, damage):
     path = make_zip(tmp_path / "m.fmu", MEMBERS)
     entry = unpacked.folder(path)
     target = os.path.join(entry, "resources", "a.py")
@@ -81,29 +61,29 @@ def test_a_damaged_entry_is_unpacked_again(tmp_path, cache, counted, damage):
     assert not unpacked.intact(entry)
     assert unpacked.folder(path) == entry
     assert open(target, "rb").read() == b"A = 1\n" and unpacked.intact(entry)
-    assert len(counted) == 2
-    assert sorted(os.listdir(cache)) == [os.path.basename(entry)]   # the damaged copy is gone
+    assert len(unpack_count) == 2
+    assert sorted(os.listdir(unpacked_cache)) == [os.path.basename(entry)]   # the damaged copy is gone
 
 
-def test_a_process_that_lost_the_race_keeps_the_winners_entry(tmp_path, cache):
+def test_a_process_that_lost_the_race_keeps_the_winners_entry(tmp_path, unpacked_cache):
     """Two processes unpack the same FMU at once: the second rename finds the first's entry
     (intact: it is kept, the second copy removed; damaged: replaced)."""
     path = make_zip(tmp_path / "m.fmu", MEMBERS)
     entry = unpacked.folder(path)
     winner = os.stat(os.path.join(entry, "resources", "a.py")).st_ino
-    part = str(cache / ".part-late")
+    part = str(unpacked_cache / ".part-late")
     archive.extract(path, part)
     open(os.path.join(part, unpacked.MEMBERS), "w").write('{"modelDescription.xml": 4}')
-    unpacked._install(part, entry, str(cache))
+    unpacked._install(part, entry, str(unpacked_cache))
     assert os.path.isdir(part)   # left for _unpack's cleanup: the winner's entry is untouched
     assert os.stat(os.path.join(entry, "resources", "a.py")).st_ino == winner
     os.remove(os.path.join(entry, "resources", "a.py"))   # now damaged: the late copy replaces it
-    unpacked._install(part, entry, str(cache))
+    unpacked._install(part, entry, str(unpacked_cache))
     assert not os.path.exists(part) and unpacked.intact(entry)
-    assert [n for n in os.listdir(cache) if n.startswith(".trash-")] == []
+    assert [n for n in os.listdir(unpacked_cache) if n.startswith(".trash-")] == []
 
 
-def test_an_unsafe_or_unreadable_archive_is_refused_as_without_the_cache(tmp_path, cache):
+def test_an_unsafe_or_unreadable_archive_is_refused_as_without_the_cache(tmp_path, unpacked_cache):
     evil = make_zip(tmp_path / "evil.fmu", [("modelDescription.xml", b"<x/>"), ("../../evil.txt", b"owned")])
     with pytest.raises(ArchiveError, match=r"'\.\./\.\./evil\.txt'"):
         unpacked.folder(evil)
@@ -112,7 +92,7 @@ def test_an_unsafe_or_unreadable_archive_is_refused_as_without_the_cache(tmp_pat
     with pytest.raises(ArchiveError, match="not a readable ZIP"):
         unpacked.folder(str(text))
     assert unpacked.folder(str(tmp_path / "missing.fmu")) is None   # the caller's own open says why
-    assert [n for n in os.listdir(cache)] == [] and not (tmp_path.parent / "evil.txt").exists()
+    assert [n for n in os.listdir(unpacked_cache)] == [] and not (tmp_path.parent / "evil.txt").exists()
 
 
 def test_no_cache_when_it_is_off_shared_or_cannot_be_made(tmp_path, monkeypatch):
@@ -148,7 +128,7 @@ def test_pruning_keeps_the_recent_and_those_in_use(tmp_path, monkeypatch):
     assert sorted(os.listdir(tmp_path)) == [".part-y", "a", "b", "c", "e"]
 
 
-def test_a_use_counts_as_recent_for_the_pruning(tmp_path, cache):
+def test_a_use_counts_as_recent_for_the_pruning(tmp_path, unpacked_cache):
     path = make_zip(tmp_path / "m.fmu", MEMBERS)
     entry = unpacked.folder(path)
     os.utime(entry, (1e9, 1e9))
@@ -156,6 +136,6 @@ def test_a_use_counts_as_recent_for_the_pruning(tmp_path, cache):
     assert time.time() - os.stat(entry).st_mtime < 60
 
 
-def test_an_archive_named_like_the_caches_own_folders_is_kept_and_pruned_as_any(tmp_path, cache):
+def test_an_archive_named_like_the_caches_own_folders_is_kept_and_pruned_as_any(tmp_path, unpacked_cache):
     entry = unpacked.folder(make_zip(tmp_path / ".part-x.fmu", MEMBERS))
     assert os.path.basename(entry).startswith("part-x-")   # not a leftover .part- folder to the pruning

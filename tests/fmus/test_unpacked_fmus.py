@@ -5,35 +5,11 @@ folder as before."""
 import os
 import sys
 
-import pytest
-
 from orchestrator.engine import unpacked
 from orchestrator.engine.fmu import EXTRACTED, PREFIX, Fmu
-from orchestrator.packaging import archive
 
 
-@pytest.fixture
-def cache(tmp_path, monkeypatch):
-    root = tmp_path / "unpacked"
-    monkeypatch.setenv("HOPPER_UNPACKED_DIR", str(root))
-    return root
-
-
-@pytest.fixture
-def counted(monkeypatch):
-    """The number of archives unpacked (archive.extract calls)."""
-    calls = []
-    real = archive.extract
-
-    def extract(*a, **k):
-        calls.append(a[0])
-        return real(*a, **k)
-    monkeypatch.setattr(archive, "extract", extract)
-    return calls
-
-
-
-def test_the_model_description_is_validated_once(tmp_path, fmu_dir, cache, monkeypatch):
+def test_the_model_description_is_validated_once(tmp_path, fmu_dir, unpacked_cache, monkeypatch):
     import fmpy
     seen = []
     real = fmpy.read_model_description
@@ -45,12 +21,12 @@ def test_the_model_description_is_validated_once(tmp_path, fmu_dir, cache, monke
     assert [v.name for v in first.modelVariables] == [v.name for v in second.modelVariables]
 
 
-def test_an_fmu_runs_from_its_kept_copy_and_leaves_it(fmu_dir, cache, counted):
+def test_an_fmu_runs_from_its_kept_copy_and_leaves_it(fmu_dir, unpacked_cache, unpack_count):
     """Two Fmu objects of one archive (two processes, in effect) unpack it once; each one's
     cleanup drops its sys.path entry and modules but leaves the copy for the next."""
     path = fmu_dir / "terrain.fmu"
     fmu = Fmu(path)
-    assert fmu.shared and not fmu.owns_dir and os.path.dirname(fmu.unzip_dir) == str(cache)
+    assert fmu.shared and not fmu.owns_dir and os.path.dirname(fmu.unzip_dir) == str(unpacked_cache)
     assert not os.path.exists(os.path.join(fmu.unzip_dir, "documentation"))
     slave = fmu.instance("terrain")
     assert fmu.resources in sys.path and os.path.abspath(fmu.unzip_dir) in EXTRACTED
@@ -61,7 +37,7 @@ def test_an_fmu_runs_from_its_kept_copy_and_leaves_it(fmu_dir, cache, counted):
     assert fmu.resources not in sys.path and os.path.abspath(fmu.unzip_dir) not in EXTRACTED
     assert unpacked.intact(fmu.unzip_dir)
     again = Fmu(path)
-    assert again.unzip_dir == fmu.unzip_dir and len(counted) == 1
+    assert again.unzip_dir == fmu.unzip_dir and len(unpack_count) == 1
     again.cleanup()
 
 
@@ -73,7 +49,7 @@ def test_without_the_cache_an_fmu_is_unpacked_into_a_temporary_folder(fmu_dir, m
     assert not os.path.exists(fmu.unzip_dir)
 
 
-def test_two_fmus_on_one_kept_copy_release_it_when_both_are_done(fmu_dir, cache):
+def test_two_fmus_on_one_kept_copy_release_it_when_both_are_done(fmu_dir, unpacked_cache):
     """Two Fmu objects of one archive in one process share its kept copy: the first one's
     cleanup leaves the folder on sys.path and among the FMU folders (interrupt.py) for the
     second; the second's takes them away; a second cleanup does nothing."""
