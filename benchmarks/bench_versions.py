@@ -6,7 +6,8 @@ machine's load hits both alike), medians of the repeats, with the load average.
 
 - runs: real-time factor of the shipped Fig. 7 (MP, x-MP) and Fig. 8 runs: run_cosim in one
   process, wall time per run with FMU instantiation, after one warm-up run; steps per run;
-- hopper-run: wall time of `hopper run` (Fig. 7, two runs in parallel, plots) in a fresh process;
+- hopper-run: wall time of `hopper run` (Fig. 7, two runs in parallel, plots) in a fresh process,
+  and its CPU time (user and system, with every process it started);
 - sweep-runs: CPU per run of the first 24 runs of sweeps/stability.toml (25 hops each) in one
   process, as a sweep worker runs them (on reused instances and the sweep's record where the
   version has them).
@@ -78,14 +79,19 @@ def child(tree: Path, code: str) -> dict:
 
 
 def hopper_run(tree: Path) -> dict:
+    """Wall time, and CPU time (user and system, the command and every process it started)."""
+    import resource
+
     with tempfile.TemporaryDirectory() as out:
+        before = resource.getrusage(resource.RUSAGE_CHILDREN)
         t0 = time.perf_counter()
         res = subprocess.run([sys.executable, "-m", "orchestrator.app.cli", "run", "--quiet", "--out", out], cwd=tree,
                              capture_output=True, text=True)
         wall = time.perf_counter() - t0
+        after = resource.getrusage(resource.RUSAGE_CHILDREN)
     if res.returncode != 0:
         sys.exit("hopper run in %s failed: %s" % (tree, res.stderr[-2000:]))
-    return {"wall": wall}
+    return {"wall": wall, "cpu": (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)}
 
 
 def export(rev: str, folder: Path) -> Path:
@@ -130,6 +136,13 @@ def main(argv=None):
                 meds = [statistics.median(r[key] for r in got[label]) for label in trees]
                 print("  " + " | ".join("%s: %.3f s" % (label, m) for label, m in zip(trees, meds))
                       + " | new / old %.2f" % (meds[1] / meds[0]))
+                old_rows, new_rows = got[list(trees)[0]], got["new"]
+                paired = statistics.median(n[key] / o[key] for o, n in zip(old_rows, new_rows))
+                print("  paired: the median of new / old over the %d alternating pairs %.3f" % (args.repeat, paired))
+                if what == "hopper-run":
+                    cpus = [statistics.median(r["cpu"] for r in got[label]) for label in trees]
+                    print("  CPU (user and system): " + " | ".join("%s: %.2f s" % (label, c) for label, c in zip(trees, cpus))
+                          + " | new / old %.2f" % (cpus[1] / cpus[0]))
         print("\nload average after: %.2f %.2f %.2f" % os.getloadavg())
 
 
