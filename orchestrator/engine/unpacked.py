@@ -62,8 +62,7 @@ def folder(path, keep=None, tag: str = "") -> str | None:
         if intact(entry):
             os.utime(entry)   # its last use, for the pruning
             return entry
-        archive.check(path)   # a file that is no ZIP archive is refused as the caller would refuse it
-        _unpack(path, root, entry, keep)
+        _unpack(path, root, entry, keep)   # an unsafe archive, or no ZIP file: ArchiveError
         prune(root, spare=entry)
     except OSError:
         return None

@@ -36,12 +36,16 @@ _RATIO_FLOOR = 1 << 20   # small members may compress as they like
 
 def check(path, limits: Limits = DEFAULT) -> list[zipfile.ZipInfo]:
     """The members of the ZIP archive at `path` after checking every one of them."""
+    with _open(path) as zf:
+        return check_members(zf, str(path), limits)
+
+
+def _open(path) -> zipfile.ZipFile:
+    """The ZIP archive at `path`, or ArchiveError when it is not one or cannot be read."""
     try:
-        zf = zipfile.ZipFile(path)
+        return zipfile.ZipFile(path)
     except (zipfile.BadZipFile, OSError) as exc:
         raise ArchiveError("archive %s: not a readable ZIP file: %s" % (path, exc)) from None
-    with zf:
-        return check_members(zf, str(path), limits)
 
 
 def check_members(zf: zipfile.ZipFile, name: str, limits: Limits = DEFAULT) -> list[zipfile.ZipInfo]:
@@ -74,7 +78,8 @@ def _check_name(archive: str, member: str) -> None:
 
 def extract(path, target, limits: Limits = DEFAULT, keep=None) -> str:
     """Unpack the checked archive at `path` into the folder `target`; returns target. With
-    `keep` (a predicate on member names), only the members it keeps; every member is checked.
+    `keep` (a predicate on member names), only the members it keeps; every member is checked
+    before any is written, and a file that is no ZIP archive is refused as `check` refuses it.
 
     Into an empty folder (an FMU's fresh temporary one) a checked member's path is the
     folder's joined with its name: every folder on the way is one this extraction made, so no
@@ -88,7 +93,7 @@ def extract(path, target, limits: Limits = DEFAULT, keep=None) -> str:
         fresh = next(entries, None) is None
     made = {str(root)}
     written = 0
-    with zipfile.ZipFile(path) as zf:
+    with _open(path) as zf:
         for info in check_members(zf, str(path), limits):
             if keep is not None and not keep(info.filename):
                 continue

@@ -107,6 +107,8 @@ def test_not_a_zip_file_is_an_archive_error(tmp_path):
     path.write_text("not a zip")
     with pytest.raises(ArchiveError, match="not a readable ZIP"):
         archive.check(path)
+    with pytest.raises(ArchiveError, match="not a readable ZIP"):
+        archive.extract(path, tmp_path / "out")
 
 
 def test_fmu_loading_checks_the_archive_before_reading_it(tmp_path):
