@@ -217,7 +217,7 @@ def plot_hops(results, path: str) -> None:
     """Apex height, forward speed and stance torque per hop against the set points, terrain
     regions (of the first run) shaded."""
     fig, (ax, bx, cx) = subplots(3, 1, figsize=(9, 8.5), sharex=True,
-                                     gridspec_kw={"height_ratios": [3, 3, 2]}, dpi=DPI)
+                                 gridspec_kw={"height_ratios": [3, 3, 2]}, dpi=DPI)
     first = results[0].hops if results and results[0].hops else []
     shade_hop_regions((ax, bx, cx), first)
     for res in results:

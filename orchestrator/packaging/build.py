@@ -640,8 +640,9 @@ def bytecode(sources: dict[str, bytes]) -> dict[str, bytes]:
     """The bundled packages' modules compiled for this Python, as the import system caches them
     (`<package>/__pycache__/<module>.<cache tag>.pyc`), so that no process compiles them again
     when it instantiates the FMU: half the time of instantiating the three (0.076 -> 0.037 s),
-    paid by every process that extracts them, since each extraction is a fresh folder and, with
-    PYTHONDONTWRITEBYTECODE, the import system writes no cache of its own. Checked-hash pycs
+    paid by every process that loads them: with PYTHONDONTWRITEBYTECODE the import system
+    writes no cache of its own, neither into a fresh extraction folder nor into the kept
+    unpacked copy (engine.unpacked) the processes share. Checked-hash pycs
     (PEP 552): valid while the source beside them has their hash, whatever the files' times,
     and ignored by another Python (another cache tag). The same sources give the same bytes
     whatever the builder's environment: they are compiled in a subprocess with a fixed hash
