@@ -14,9 +14,18 @@ With --phases, one more `hopper run` whose phases are stamped as they begin and 
 command's own functions wrapped, in the process and in its forked workers): where its wall time
 goes (start-up, the workers' FMU set-up, the runs, the plots, the interpreter's exit).
 
-    python benchmarks/bench_hopper_run.py [--repeat 3] [--phases] [--cores]
+With --env NAME=VALUE (repeatable; NAME= unsets NAME), the same code run in alternating pairs
+as it is and with that environment: the medians of each, the median of the pairs' ratios and
+the CPU times. E.g. `--env OPENBLAS_NUM_THREADS=1`, or on a machine that sets
+PYTHONDONTWRITEBYTECODE, the command with the bytecode of every module it imports, as Python's
+default gives it from the second run on: `--env PYTHONDONTWRITEBYTECODE= --env
+PYTHONPYCACHEPREFIX=/tmp/hopper-pyc` (a folder of its own: bytecode written beside the sources
+would be read by the other side too).
+
+    python benchmarks/bench_hopper_run.py [--repeat 3] [--phases] [--cores] [--env NAME=VALUE ...]
 """
 import argparse
+import os
 import resource
 import statistics
 import subprocess
@@ -95,25 +104,71 @@ def capacity(rounds: int = 3) -> float:
     return 2.0 * statistics.median(alone) / statistics.median(pair)
 
 
+def _one(out, env=None):
+    """(wall, CPU) of one `hopper run` into `out` (its entry point, in a fresh process)."""
+    cpu0, t0 = _children_cpu(), time.perf_counter()
+    res = subprocess.run([sys.executable, "-m", "orchestrator.app.cli", "run", "--quiet", "--overwrite", "--out", out],
+                         capture_output=True, text=True, env=env)
+    wall, cpu = time.perf_counter() - t0, _children_cpu() - cpu0
+    if res.returncode != 0:
+        sys.exit("hopper run failed (%d): %s" % (res.returncode, res.stderr[-2000:]))
+    return wall, cpu
+
+
+def changed_env(settings) -> dict:
+    """os.environ with each NAME=VALUE of `settings` set (NAME= removes NAME)."""
+    env = dict(os.environ)
+    for item in settings:
+        name, sep, value = item.partition("=")
+        if not sep or not name:
+            sys.exit("--env %r: give NAME=VALUE (NAME= to unset NAME)" % item)
+        if value:
+            env[name] = value
+        else:
+            env.pop(name, None)
+    return env
+
+
+def compare_env(settings, repeat) -> None:
+    """Alternating pairs of `hopper run` as it is and with `settings` (after one of each to warm up)."""
+    env = changed_env(settings)
+    rows = {"as is": [], "with": []}
+    with tempfile.TemporaryDirectory() as out:
+        _one(os.path.join(out, "a"))
+        _one(os.path.join(out, "b"), env)
+        for i in range(repeat):
+            order = (("as is", None, "a"), ("with", env, "b"))
+            for side, side_env, sub in (order if i % 2 == 0 else order[::-1]):
+                rows[side].append(_one(os.path.join(out, sub), side_env))
+    print("hopper run as it is against with %s, %d alternating pairs:" % (" ".join(settings), repeat))
+    for side, got in rows.items():
+        print("  %-6s median %.3f s (min %.3f), CPU %.3f s" % (side, statistics.median(w for w, _ in got),
+                                                             min(w for w, _ in got), statistics.median(c for _, c in got)))
+    print("  paired: the median of with / as is %.3f (wall), %.3f (CPU)"
+          % (statistics.median(b[0] / a[0] for a, b in zip(rows["as is"], rows["with"])),
+             statistics.median(b[1] / a[1] for a, b in zip(rows["as is"], rows["with"]))))
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--phases", action="store_true", help="also one run with its phases stamped")
     ap.add_argument("--cores", action="store_true", help="beside each run, what two processes get of the cores")
+    ap.add_argument("--env", action="append", default=[], metavar="NAME=VALUE",
+                    help="compare with this environment instead (NAME= unsets NAME; repeatable)")
     args = ap.parse_args()
     build.ensure_built()
+    if args.env:
+        compare_env(args.env, args.repeat)
+        return
     walls, cpus, caps = [], [], []
     for _ in range(args.repeat):
         if args.cores:
             caps.append(capacity())
         with tempfile.TemporaryDirectory() as out:
-            cpu0, t0 = _children_cpu(), time.perf_counter()
-            res = subprocess.run([sys.executable, "-m", "orchestrator.app.cli", "run", "--quiet", "--out", out],
-                                 capture_output=True, text=True)
-            walls.append(time.perf_counter() - t0)
-            cpus.append(_children_cpu() - cpu0)
-            if res.returncode != 0:
-                sys.exit("hopper run failed (%d): %s" % (res.returncode, res.stderr[-2000:]))
+            wall, cpu = _one(out)
+            walls.append(wall)
+            cpus.append(cpu)
     print("hopper run (Fig. 7, plots included): median %.2f s over %d runs (min %.2f, max %.2f); CPU %.2f s "
           "(median; CPU/wall %.2f)" % (statistics.median(walls), len(walls), min(walls), max(walls),
                                        statistics.median(cpus), statistics.median([c / w for c, w in zip(cpus, walls)])))
