@@ -5,7 +5,8 @@ and every process it started.
 
 With --cores, beside each repeat, the same CPU-bound loop of pure Python run alone and then as
 two processes at once: what two busy processes get of this machine's two cores at that moment
-(2.0 when each gets a whole core, 1.0 when they share one). On a virtual machine the CPU time
+(2.0 when each gets a whole core, 1.0 when they share one), and the loop's time alone: the
+speed of one core then, to read passes of other hours and sessions by. On a virtual machine the CPU time
 is the guest's own account, and it moves with the machine's load as the wall time does (on the
 2-core development machine, 3.1 to 4.2 s of user time for the same commit's `hopper run` within
 an hour, its kernel reporting no steal time).
@@ -88,9 +89,10 @@ def _children_cpu() -> float:
     return r.ru_utime + r.ru_stime
 
 
-def capacity(rounds: int = 3) -> float:
-    """2 x (the loop's wall time alone) / (the wall time of two at once, until both end),
-    medians of `rounds` of each, alternating."""
+def capacity(rounds: int = 3) -> tuple:
+    """(2 x (the loop's wall time alone) / (the wall time of two at once, until both end), the
+    loop's wall time alone): medians of `rounds` of each, alternating. The second is the speed of
+    one core at that moment, to compare passes of other sessions by."""
     alone, pair = [], []
     for _ in range(rounds):
         t0 = time.perf_counter()
@@ -101,7 +103,7 @@ def capacity(rounds: int = 3) -> float:
         for p in both:
             p.wait()
         pair.append(time.perf_counter() - t0)
-    return 2.0 * statistics.median(alone) / statistics.median(pair)
+    return 2.0 * statistics.median(alone) / statistics.median(pair), statistics.median(alone)
 
 
 def _one(out, env=None):
@@ -173,8 +175,9 @@ def main():
           "(median; CPU/wall %.2f)" % (statistics.median(walls), len(walls), min(walls), max(walls),
                                        statistics.median(cpus), statistics.median([c / w for c, w in zip(cpus, walls)])))
     if caps:
-        print("two busy processes got %.2f cores of 2 (median, min %.2f, max %.2f)"
-              % (statistics.median(caps), min(caps), max(caps)))
+        cores = [c for c, _ in caps]
+        print("two busy processes got %.2f cores of 2 (median, min %.2f, max %.2f); the loop alone took %.2f s "
+              "(median)" % (statistics.median(cores), min(cores), max(cores), statistics.median(a for _, a in caps)))
     if args.phases:
         with tempfile.TemporaryDirectory() as out:
             phases(out)
