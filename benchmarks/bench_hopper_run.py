@@ -6,10 +6,11 @@ and every process it started.
 With --cores, beside each repeat, the same CPU-bound loop of pure Python run alone and then as
 two processes at once: what two busy processes get of this machine's two cores at that moment
 (2.0 when each gets a whole core, 1.0 when they share one), and the loop's time alone: the
-speed of one core then, to read passes of other hours and sessions by. On a virtual machine the CPU time
-is the guest's own account, and it moves with the machine's load as the wall time does (on the
-2-core development machine, 3.1 to 4.2 s of user time for the same commit's `hopper run` within
-an hour, its kernel reporting no steal time).
+speed of one core then, to read passes of other hours and sessions by (about 1 s in session 11,
+1.44 s in session 14). On a virtual machine the CPU time is the guest's own account, and it
+moves with the machine's load as the wall time does (on the 2-core development machine, 3.1 to
+4.2 s of user time for the same commit's `hopper run` within an hour, its kernel reporting no
+steal time).
 
 With --phases, one more `hopper run` whose phases are stamped as they begin and end (the
 command's own functions wrapped, in the process and in its forked workers): where its wall time
